@@ -1,0 +1,1 @@
+"""Placeholder package; see README (filled by later pipeline stages)."""

@@ -1,0 +1,203 @@
+"""UMI ``dataset.zarr.zip``: diffusion-policy's ReplayBuffer in a zarr v2 ZipStore.
+
+Layout (many episodes per file)::
+
+    meta/episode_ends              (E,) int64 cumulative end index of each episode
+    data/robot{i}_eef_pos          (N, 3) m
+    data/robot{i}_eef_rot_axis_angle (N, 3) rotation vector (rad)
+    data/robot{i}_gripper_width    (N, 1) m
+    data/robot{i}_demo_start_pose  (N, 6), data/robot{i}_demo_end_pose (N, 6)
+    data/camera{j}_rgb             (N, H, W, 3) uint8, JPEG-XL chunks (imagecodecs)
+
+robot0 = right arm, robot1 = left arm; camera j is robot j's wrist camera. There are no per-frame
+timestamps: sample k of an episode is at ``k / fps`` with fps = 59.94 Hz (UMI's GoPro rate) unless
+``ReadOptions.fps`` says otherwise, or ``data/timestamp`` (s) exists. Arrays are read lazily: an
+episode's slice is loaded when the episode is yielded, images only when frames are read.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Iterator, Sequence
+
+import numpy as np
+
+from vista_core.episode import ArmTrack, ArrayFrames, CameraStream, Episode, seconds_to_ns, uniform_timestamps_ns
+from vista_core.formats.base import FormatSpec, LoadResult, NotRepresentable, ReadOptions, failure
+from vista_core.rotations import quat_to_rotvec, rotvec_to_quat
+
+NAME = "umi_zarr"
+UMI_FPS = 59.94
+_ROBOT_ARM = {0: "right", 1: "left"}
+
+
+_codecs_registered = False
+
+
+def register_codecs() -> None:
+    """Register imagecodecs' numcodecs codecs (JPEG-XL among them) once per process."""
+    global _codecs_registered
+    if not _codecs_registered:
+        from imagecodecs.numcodecs import register_codecs as _register
+
+        _register(verbose=False)
+        _codecs_registered = True
+
+
+def detect(path: Path) -> bool:
+    name = path.name.lower()
+    if path.is_file():
+        return name.endswith(".zarr.zip")
+    return path.is_dir() and name.endswith(".zarr") and (path / ".zgroup").exists()
+
+
+def _open(path: Path, mode: str = "r"):
+    import zarr
+
+    register_codecs()
+    if path.is_dir():
+        store = zarr.DirectoryStore(str(path))
+    else:
+        store = zarr.ZipStore(str(path), mode=mode)
+    return store, zarr.open_group(store, mode=mode)
+
+
+def read(path: Path, episode_id: str, opts: ReadOptions) -> Iterator[LoadResult]:
+    try:
+        store, root = _open(path)
+        ends = np.asarray(root["meta/episode_ends"][:], dtype=np.int64)
+        data = root["data"]
+        keys = set(data.array_keys())
+    except Exception as exc:
+        yield failure(episode_id, path, NAME, "unreadable_file", f"{path.name} is not a readable UMI zarr ReplayBuffer: {exc}")
+        return
+    try:
+        robots = sorted(int(m.group(1)) for k in keys if (m := re.fullmatch(r"robot(\d+)_eef_pos", k)))
+        fps = opts.fps or UMI_FPS
+        starts = np.concatenate([[0], ends[:-1]])
+        for k, (lo, hi) in enumerate(zip(starts, ends)):
+            eid = f"{episode_id}#{k:04d}"
+            if not robots:
+                yield failure(eid, path, NAME, "missing_stream", "no data/robot*_eef_pos arrays (pose stream)")
+                continue
+            try:
+                yield _episode(path, eid, data, keys, robots, int(lo), int(hi), fps)
+            except _Missing as miss:
+                yield failure(eid, path, NAME, "missing_stream", str(miss))
+            except Exception as exc:
+                yield failure(eid, path, NAME, "unreadable_file", f"episode {k}: {type(exc).__name__}: {exc}")
+    finally:
+        store.close()
+
+
+class _Missing(Exception):
+    pass
+
+
+def _episode(path: Path, eid: str, data, keys: set[str], robots: list[int], lo: int, hi: int, fps: float) -> Episode:
+    n = hi - lo
+    if "timestamp" in keys:
+        t_ns = seconds_to_ns(np.asarray(data["timestamp"][lo:hi]).reshape(-1))
+    else:
+        t_ns = uniform_timestamps_ns(n, fps)
+    arms: dict[str, ArmTrack] = {}
+    cameras: dict[str, CameraStream] = {}
+    for i in robots:
+        arm_name = _ROBOT_ARM.get(i)
+        if arm_name is None:
+            raise ValueError(f"robot{i}: only robot0 (right) and robot1 (left) are supported")
+        rot_key = f"robot{i}_eef_rot_axis_angle"
+        if rot_key not in keys:
+            raise _Missing(f"no data/{rot_key} (orientation stream)")
+        pos = np.asarray(data[f"robot{i}_eef_pos"][lo:hi], dtype=np.float64)
+        rot = np.asarray(data[rot_key][lo:hi], dtype=np.float64)
+        grip_key = f"robot{i}_gripper_width"
+        gripper = np.asarray(data[grip_key][lo:hi], dtype=np.float64).reshape(-1) if grip_key in keys else None
+        # arrays shorter than episode_ends says are kept short: the pre-check reports the mismatch
+        quat = rotvec_to_quat(rot) if rot.size else np.zeros((0, 4))
+        arms[arm_name] = ArmTrack(t_ns=t_ns, position=pos, quat_xyzw=quat, gripper_width=gripper)
+        cam_key = f"camera{i}_rgb"
+        if cam_key in keys:
+            arr = data[cam_key]
+            stop = min(hi, int(arr.shape[0]))
+            cameras[f"{arm_name}_wrist"] = CameraStream(
+                frames=_ZarrFrames(path, cam_key, lo, stop), t_ns=t_ns
+            )
+    return Episode(episode_id=eid, source=str(path), format=NAME, arms=arms, cameras=cameras, metadata={"fps": fps, "index_range": [lo, hi]})
+
+
+class _ZarrFrames:
+    """Frames ``[start, stop)`` of ``data/<key>``; the store is opened per read."""
+
+    def __init__(self, path: Path, key: str, start: int, stop: int):
+        self.path, self.key, self.start, self.stop = Path(path), key, start, stop
+
+    def count(self) -> int:
+        return max(0, self.stop - self.start)
+
+    def read(self, indices: Sequence[int]):
+        store, root = _open(self.path)
+        try:
+            return ArrayFrames(root["data"][self.key], start=self.start, stop=self.stop, where=self.describe()).read(indices)
+        finally:
+            store.close()
+
+    def describe(self) -> str:
+        return f"{self.path}:data/{self.key}[{self.start}:{self.stop}]"
+
+
+def write(episodes: Sequence[Episode], path: Path, *, fps: float = UMI_FPS, jpegxl_level: int = 90) -> Path:
+    """Write episodes into one ``dataset.zarr.zip`` (JPEG-XL images, UMI's layout).
+
+    The format has no timestamps: every arm must be sampled at ``fps`` from its first sample.
+    """
+    import zarr
+    from imagecodecs.numcodecs import Jpegxl
+
+    register_codecs()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    arm_robot = {"right": 0, "left": 1}
+    cols: dict[str, list[np.ndarray]] = {}
+    ends: list[int] = []
+    total = 0
+    for ep in episodes:
+        n = ep.n_samples
+        for arm_name, arm in ep.arms.items():
+            expect = uniform_timestamps_ns(arm.n_samples, fps, int(arm.t_ns[0]) if arm.n_samples else 0)
+            if not np.array_equal(arm.t_ns, expect):
+                raise NotRepresentable("UMI zarr has no timestamps: samples must be uniform at fps")
+            i = arm_robot[arm_name]
+            cols.setdefault(f"robot{i}_eef_pos", []).append(arm.position)
+            cols.setdefault(f"robot{i}_eef_rot_axis_angle", []).append(quat_to_rotvec(arm.quat_xyzw))
+            if arm.gripper_width is not None:
+                cols.setdefault(f"robot{i}_gripper_width", []).append(arm.gripper_width[:, None])
+            pose6 = np.concatenate([arm.position, quat_to_rotvec(arm.quat_xyzw)], axis=1)
+            cols.setdefault(f"robot{i}_demo_start_pose", []).append(np.repeat(pose6[:1], arm.n_samples, 0))
+            cols.setdefault(f"robot{i}_demo_end_pose", []).append(np.repeat(pose6[-1:], arm.n_samples, 0))
+            cam = ep.cameras.get(f"{arm_name}_wrist")
+            if cam is not None:
+                cols.setdefault(f"camera{i}_rgb", []).append(cam.frames.read(range(cam.frames.count())))
+        total += n
+        ends.append(total)
+    if path.exists():
+        path.unlink()
+    store = zarr.ZipStore(str(path), mode="w")
+    try:
+        root = zarr.group(store=store)
+        meta = root.require_group("meta")
+        meta.array("episode_ends", np.asarray(ends, dtype=np.int64))
+        data = root.require_group("data")
+        for key, parts in cols.items():
+            arr = np.concatenate(parts, axis=0)
+            if key.endswith("_rgb"):
+                data.array(key, arr, chunks=(1, *arr.shape[1:]), compressor=Jpegxl(level=jpegxl_level))
+            else:
+                data.array(key, arr.astype(np.float32 if "pose" in key or "eef" in key or "gripper" in key else arr.dtype))
+    finally:
+        store.close()
+    return path
+
+
+FORMAT = FormatSpec(name=NAME, is_dir_format=False, detect=detect, read=read, extensions=(".zarr.zip",))

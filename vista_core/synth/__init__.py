@@ -1,0 +1,1 @@
+"""Synthetic UMI episodes (motions, fisheye scene video, faults)."""
