@@ -19,16 +19,9 @@ class VideoError(RuntimeError):
     """A video file that cannot be opened or decoded."""
 
 
-def _quiet_ffmpeg() -> None:
-    import av.logging
-
-    av.logging.set_level(av.logging.ERROR)
-
-
 def _open(path: Path):
     import av
 
-    _quiet_ffmpeg()
     try:
         container = av.open(str(path), mode="r")
     except Exception as exc:  # av raises many FFmpeg-derived types
@@ -83,7 +76,8 @@ class VideoFrames:
         container = _open(self.path)
         try:
             stream = container.streams.video[0]
-            stream.thread_type = "AUTO"
+            # single-threaded on purpose: FFmpeg frame threads + a Python log callback (which
+            # lerobot installs via av.logging) deadlock when the codec context is freed
             if self.start_s:
                 container.seek(int(self.start_s / stream.time_base), stream=stream, backward=True, any_frame=False)
             for frame in container.decode(stream):
@@ -145,7 +139,6 @@ def write_video(path: str | Path, frames: Iterable[NDArray[np.uint8]], fps: floa
     """
     import av
 
-    _quiet_ffmpeg()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     codec = codec or _pick_codec()
@@ -163,7 +156,9 @@ def write_video(path: str | Path, frames: Iterable[NDArray[np.uint8]], fps: floa
                 stream.pix_fmt = "yuv420p"
                 stream.time_base = Fraction(1, int(round(float(rate) * 1000)))
                 if codec in ("libx264", "h264"):
-                    stream.options = {"crf": "18", "preset": "veryfast", "g": "30"}
+                    # x264's own log option: PyAV's Python log callback must stay off (it deadlocks
+                    # threaded decoding when a codec context is freed)
+                    stream.options = {"crf": "18", "preset": "veryfast", "g": "30", "x264-params": "log-level=none"}
                 else:
                     stream.bit_rate = 4_000_000
             if frame.shape[0] % 2 or frame.shape[1] % 2:

@@ -17,7 +17,10 @@ what lerobot produces; v2.1 (which lerobot 0.4 no longer writes) is written here
 from __future__ import annotations
 
 import json
+import os
+import sys
 from collections import defaultdict
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator, Sequence
 
@@ -306,9 +309,12 @@ def write_v30(episodes: Sequence[Episode], root: Path, *, fps: int, repo_id: str
     Frame times are ``frame_index / fps`` (lerobot's own rule), so episodes must be sampled
     uniformly at ``fps``.
     """
+    from datasets.utils.logging import disable_progress_bar
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     from vista_core.episode import uniform_timestamps_ns
+
+    disable_progress_bar()
 
     root = Path(root)
     if not episodes:
@@ -333,10 +339,26 @@ def write_v30(episodes: Sequence[Episode], root: Path, *, fps: int, repo_id: str
                 for arm, imgs in frames.items():
                     frame[f"{IMAGE_PREFIX}{arm}_wrist"] = imgs[i]
                 ds.add_frame(frame)
-            ds.save_episode()
+            with _native_stderr_silenced():  # the encoder prints its statistics through FFmpeg's own log
+                ds.save_episode()
     finally:
         ds.finalize()
     return root
+
+
+@contextmanager
+def _native_stderr_silenced():
+    """Point file descriptor 2 at /dev/null for the duration (Python exceptions still propagate)."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(devnull)
 
 
 FORMAT = FormatSpec(name=NAME, is_dir_format=True, detect=detect, read=read)

@@ -162,6 +162,10 @@ def write(episodes: Sequence[Episode], path: Path, *, fps: float = UMI_FPS, jpeg
     cols: dict[str, list[np.ndarray]] = {}
     ends: list[int] = []
     total = 0
+    for stream in ("gripper", "camera"):
+        have = {_has(ep, stream) for ep in episodes}
+        if len(have) > 1:
+            raise NotRepresentable(f"one zarr array holds every episode's {stream}: all episodes need it, or none")
     for ep in episodes:
         n = ep.n_samples
         for arm_name, arm in ep.arms.items():
@@ -198,6 +202,12 @@ def write(episodes: Sequence[Episode], path: Path, *, fps: float = UMI_FPS, jpeg
     finally:
         store.close()
     return path
+
+
+def _has(ep: Episode, stream: str) -> bool:
+    if stream == "gripper":
+        return all(a.gripper_width is not None for a in ep.arms.values())
+    return all(f"{a}_wrist" in ep.cameras for a in ep.arm_names)
 
 
 FORMAT = FormatSpec(name=NAME, is_dir_format=False, detect=detect, read=read, extensions=(".zarr.zip",))

@@ -82,6 +82,12 @@ def _retime(ep: Episode, name: str, new_t: np.ndarray, keep: np.ndarray | None =
         ep.cameras[k] = CameraStream(frames=frames, t_ns=new_t, intrinsics=cam.intrinsics)
 
 
+def _clock_group(ep: Episode, name: str) -> list[str]:
+    """Arms recorded on the same clock as ``name`` (one recorder: a clock fault hits them all)."""
+    t = ep.arms[name].t_ns
+    return [n for n in ep.arm_names if np.array_equal(ep.arms[n].t_ns, t)]
+
+
 def _window(arm: ArmTrack, seconds: float) -> tuple[int, int]:
     """Sample range of ``seconds`` starting at the middle of the arm's samples."""
     n = arm.n_samples
@@ -96,7 +102,9 @@ def time_gap(ep: Episode, rng: np.random.Generator) -> Episode:
     name, arm = _arm(ep)
     lo, hi = _window(arm, 0.15)
     keep = np.r_[0:lo, hi:arm.n_samples]
-    _retime(ep, name, arm.t_ns[keep], keep)
+    new_t = arm.t_ns[keep]
+    for n in _clock_group(ep, name):
+        _retime(ep, n, new_t, keep)
     return ep
 
 
@@ -133,7 +141,8 @@ def non_monotonic(ep: Episode, rng: np.random.Generator) -> Episode:
     t = arm.t_ns.copy()
     k = arm.n_samples // 3
     t[k], t[k + 1] = t[k + 1], t[k]
-    _retime(ep, name, t)
+    for n in _clock_group(ep, name):
+        _retime(ep, n, t)
     return ep
 
 
@@ -144,7 +153,8 @@ def duplicate_timestamps(ep: Episode, rng: np.random.Generator) -> Episode:
     t = arm.t_ns.copy()
     k = arm.n_samples // 3
     t[k + 1] = t[k]
-    _retime(ep, name, t)
+    for n in _clock_group(ep, name):
+        _retime(ep, n, t)
     return ep
 
 

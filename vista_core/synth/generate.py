@@ -134,7 +134,7 @@ MIXED_FAULTS = (  # (writer, fault): ten distinct faults over single-episode and
     ("fastumi_hdf5", "time_gap"), ("fastumi_hdf5", "non_finite"), ("fastumi_hdf5", "corrupt_file"),
     ("fastumi_session", "gripper_gap"), ("fastumi_session", "bad_quaternion"), ("fastumi_session", "arms_not_overlapping"),
     ("slam_csv", "tracking_jump"), ("slam_csv", "undecodable_video"),
-    ("umi_zarr", "missing_gripper"), ("lerobot_v21", "non_monotonic"),
+    ("umi_zarr", "too_short"), ("lerobot_v21", "non_monotonic"),
 )
 
 

@@ -1,0 +1,187 @@
+"""The ``vista`` command: parses arguments and calls the library, nothing else.
+
+Exit codes: 0 when the command ran (episodes may still fail their pre-check), 2 for usage errors
+(one line on stderr), 1 for unexpected internal errors.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+from collections import Counter
+from pathlib import Path
+from typing import Sequence
+
+
+class UsageError(Exception):
+    pass
+
+
+def _progress(iterable, total: int | None = None, desc: str = ""):
+    """A progress bar on stderr when it is a terminal; the bare iterable otherwise."""
+    if not sys.stderr.isatty():
+        return iterable
+    from tqdm import tqdm
+
+    return tqdm(iterable, total=total, desc=desc, unit="ep", file=sys.stderr, leave=False)
+
+
+def _check_format(name: str | None) -> None:
+    from vista_core.formats import FORMATS
+
+    if name is not None and name not in FORMATS:
+        raise UsageError(f"unknown format '{name}' (known: {', '.join(FORMATS)})")
+
+
+def _run_precheck(source: Path, fmt: str | None, fps: float | None):
+    from vista_core.formats import ReadOptions, read_source
+    from vista_core.precheck import precheck
+
+    if not source.exists():
+        raise UsageError(f"no such file or folder: {source}")
+    _check_format(fmt)
+    return [precheck(item) for item in _progress(read_source(source, fmt, ReadOptions(fps=fps)), desc="pre-check")]
+
+
+def _print_summary(results, out=sys.stdout) -> None:
+    n_fail = sum(not r.passed for r in results)
+    width = max([len(r.episode_id) for r in results] + [10])
+    for r in results:
+        status = "ok  " if r.passed else "FAIL"
+        print(f"{status} {r.episode_id:<{width}}  {r.format:<16} {r.n_samples:>6} samples {r.duration_s:>7.2f}s  "
+              f"{','.join(r.reasons)}", file=out)
+        for d in r.details:
+            print(f"       {d}", file=out)
+    counts = Counter(code for r in results for code in r.reasons)
+    print(f"\n{len(results)} episodes: {len(results) - n_fail} passed, {n_fail} failed", file=out)
+    for code, k in counts.most_common():
+        print(f"  {code:<26} {k}", file=out)
+
+
+def cmd_precheck(args: argparse.Namespace) -> int:
+    results = _run_precheck(Path(args.source), args.format, args.fps)
+    if args.json:
+        json.dump([r.to_dict() for r in results], sys.stdout, indent=1)
+        sys.stdout.write("\n")
+    else:
+        _print_summary(results)
+    return 0
+
+
+def cmd_formats(args: argparse.Namespace) -> int:
+    from vista_core.formats import FORMATS
+    from vista_core.synth.generate import WRITERS
+
+    for spec in FORMATS.values():
+        kind = "folder" if spec.is_dir_format else "file"
+        print(f"{spec.name:<16} {kind:<6} gripper={'yes' if spec.carries_gripper else 'no ':<3} video={'yes' if spec.carries_video else 'no'}")
+    print(f"\nwriters (vista synth --format): {', '.join(WRITERS)}")
+    return 0
+
+
+def cmd_synth(args: argparse.Namespace) -> int:
+    from vista_core.formats.base import NotRepresentable
+    from vista_core.synth.faults import FAULTS
+    from vista_core.synth.generate import MULTI_EPISODE, WRITERS, SynthConfig, arms_for, damage, inject, synth_episode, write_episodes
+
+    if args.format not in WRITERS:
+        raise UsageError(f"unknown writer '{args.format}' (known: {', '.join(WRITERS)})")
+    if args.fault and args.fault not in FAULTS:
+        raise UsageError(f"unknown fault '{args.fault}' (known: {', '.join(FAULTS)})")
+    if args.episodes < 1:
+        raise UsageError("--episodes must be at least 1")
+    cfg = SynthConfig(arms=arms_for(args.format, args.arms == 2), fps=args.fps, image_size=args.size, n_waypoints=args.waypoints)
+    out = Path(args.out)
+    eps = []
+    for k in range(args.episodes):
+        ep = synth_episode(args.seed + k, cfg)
+        if args.fault:
+            try:
+                ep = inject(ep, args.fault, args.format, seed=args.seed + k)
+            except ValueError as exc:
+                raise UsageError(str(exc)) from None
+        eps.append(ep)
+    try:
+        if args.format in MULTI_EPISODE:
+            paths = [write_episodes(eps, args.format, out, args.name, fps=args.fps)]
+        else:
+            paths = [write_episodes([ep], args.format, out, f"{args.name}_{k}", fps=args.fps) for k, ep in enumerate(eps)]
+    except NotRepresentable as exc:
+        raise UsageError(f"cannot write as {args.format}: {exc}") from None
+    if args.fault:
+        for p in paths:
+            damage(p, args.fault, seed=args.seed)
+    for p in paths:
+        print(p)
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from vista_core.synth.generate import make_mixed_dataset
+
+    out = Path(args.out)
+    episodes = out / "episodes"
+    if episodes.exists():
+        shutil.rmtree(episodes)  # deterministic: regenerating gives the same episodes
+    print(f"generating sample episodes in {episodes} ...", file=sys.stderr)
+    plan = make_mixed_dataset(episodes, seed=args.seed)
+    results = _run_precheck(episodes, None, None)
+    _print_summary(results)
+    report = out / "precheck.json"
+    report.write_text(json.dumps([r.to_dict() for r in results], indent=1))
+    faulty = sum(bool(v) for v in plan.expected.values())
+    print(f"\nsample episodes: {episodes} ({len(plan.expected)} generated, {faulty} with injected faults)")
+    print(f"pre-check results: {report}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="vista", description="VISTA pipeline: validate UMI demonstrations and build VLA training data.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    pc = sub.add_parser("precheck", help="completeness pre-check of raw episodes (file or folder)")
+    pc.add_argument("source", help="episode file or folder (searched recursively)")
+    pc.add_argument("--format", help="force a reader instead of auto-detection (see `vista formats`)")
+    pc.add_argument("--fps", type=float, help="sample rate for files that store no timestamps")
+    pc.add_argument("--json", action="store_true", help="print one JSON array, one object per episode")
+    pc.set_defaults(func=cmd_precheck)
+
+    fm = sub.add_parser("formats", help="list the supported raw formats and writers")
+    fm.set_defaults(func=cmd_formats)
+
+    sy = sub.add_parser("synth", help="generate synthetic UMI episodes")
+    sy.add_argument("out", help="output folder")
+    sy.add_argument("--format", default="fastumi_hdf5", help="writer (see `vista formats`)")
+    sy.add_argument("--episodes", type=int, default=4)
+    sy.add_argument("--seed", type=int, default=0)
+    sy.add_argument("--arms", type=int, choices=(1, 2), default=2)
+    sy.add_argument("--fps", type=float, default=30.0)
+    sy.add_argument("--size", type=int, default=96, help="image size in pixels (square)")
+    sy.add_argument("--waypoints", type=int, default=3, help="waypoints per hand")
+    sy.add_argument("--fault", help="inject a fault (e.g. time_gap, non_finite, truncated_file)")
+    sy.add_argument("--name", default="episode", help="container name stem")
+    sy.set_defaults(func=cmd_synth)
+
+    de = sub.add_parser("demo", help="the main job on the embedded defaults: sample episodes -> pre-check -> summary")
+    de.add_argument("--out", default="vista-out/demo", help="working folder")
+    de.add_argument("--seed", type=int, default=0)
+    de.set_defaults(func=cmd_demo)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except UsageError as exc:
+        print(f"vista: error: {exc}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
