@@ -35,14 +35,14 @@ def _check_format(name: str | None) -> None:
         raise UsageError(f"unknown format '{name}' (known: {', '.join(FORMATS)})")
 
 
-def _run_precheck(source: Path, fmt: str | None, fps: float | None):
+def _run_precheck(source: Path, fmt: str | None, fps: float | None, task: str = ""):
     from vista_core.formats import ReadOptions, read_source
     from vista_core.precheck import precheck
 
     if not source.exists():
         raise UsageError(f"no such file or folder: {source}")
     _check_format(fmt)
-    return [precheck(item) for item in _progress(read_source(source, fmt, ReadOptions(fps=fps)), desc="pre-check")]
+    return [precheck(item) for item in _progress(read_source(source, fmt, ReadOptions(fps=fps, task=task)), desc="pre-check")]
 
 
 def _print_summary(results, out=sys.stdout) -> None:
@@ -61,7 +61,7 @@ def _print_summary(results, out=sys.stdout) -> None:
 
 
 def cmd_precheck(args: argparse.Namespace) -> int:
-    results = _run_precheck(Path(args.source), args.format, args.fps)
+    results = _run_precheck(Path(args.source), args.format, args.fps, args.task)
     if args.json:
         json.dump([r.to_dict() for r in results], sys.stdout, indent=1)
         sys.stdout.write("\n")
@@ -145,6 +145,7 @@ def build_parser() -> argparse.ArgumentParser:
     pc.add_argument("source", help="episode file or folder (searched recursively)")
     pc.add_argument("--format", help="force a reader instead of auto-detection (see `vista formats`)")
     pc.add_argument("--fps", type=float, help="sample rate for files that store no timestamps")
+    pc.add_argument("--task", default="", help="task text for files that carry none")
     pc.add_argument("--json", action="store_true", help="print one JSON array, one object per episode")
     pc.set_defaults(func=cmd_precheck)
 

@@ -26,11 +26,13 @@ class ReadOptions:
         (FastUMI HDF5 without ``timestamps``; UMI zarr defaults to 59.94).
     single_arm: arm name for single-arm data whose file does not name the arm.
     hdf5_bgr: FastUMI HDF5 images are BGR (OpenCV-written) unless the file says otherwise.
+    task: task text for episodes whose files carry none (UMI zarr, SLAM csv, bare sessions).
     """
 
     fps: float | None = None
     single_arm: str = SINGLE_ARM_DEFAULT
     hdf5_bgr: bool = True
+    task: str = ""
 
 
 @dataclass(frozen=True)

@@ -135,7 +135,7 @@ def read(path: Path, episode_id: str, opts: ReadOptions) -> Iterator[LoadResult]
             for cam, frames in cams.items():
                 key = f"{arm_name}_wrist" if len(cams) == 1 else f"{arm_name}_{cam}"
                 cameras[key] = CameraStream(frames=frames, t_ns=arm.t_ns)
-        task = f.attrs.get("task", f.attrs.get("language_instruction", ""))
+        task = f.attrs.get("task", f.attrs.get("language_instruction", opts.task))
         task = task.decode() if isinstance(task, bytes) else str(task)
         yield Episode(
             episode_id=episode_id,

@@ -8,6 +8,7 @@ Layout::
         Clamp_Data/clamp_data_tum.txt             "t width" (s, width in mm, about 0-100)
         RGB_Images/video.mp4                      60 fps wrist video
         RGB_Images/timestamps.csv                 one row per video frame
+      task.txt                                    optional: the task instruction (our convention)
 
 Lines starting with ``#`` are comments. The gripper has its own clock (clamp timestamps); the video
 has its own (timestamps.csv). timestamps.csv: the column named ``timestamp``/``time``/``t`` (else
@@ -32,6 +33,7 @@ TRAJ = Path("Merged_Trajectory/merged_trajectory.txt")
 CLAMP = Path("Clamp_Data/clamp_data_tum.txt")
 VIDEO = Path("RGB_Images/video.mp4")
 VIDEO_TS = Path("RGB_Images/timestamps.csv")
+TASK = Path("task.txt")
 
 
 def arm_folders(path: Path) -> dict[str, Path]:
@@ -124,7 +126,9 @@ def read(path: Path, episode_id: str, opts: ReadOptions) -> Iterator[LoadResult]
                 yield failure(episode_id, path, NAME, "missing_stream", f"{where}{VIDEO_TS} missing (video without frame times)")
                 return
             cameras[f"{arm_name}_wrist"] = CameraStream(frames=VideoFrames(folder / VIDEO), t_ns=ts)
-    yield Episode(episode_id=episode_id, source=str(path), format=NAME, arms=arms, cameras=cameras,
+    task_file = path / TASK
+    task = task_file.read_text(encoding="utf-8").strip() if task_file.is_file() else opts.task
+    yield Episode(episode_id=episode_id, source=str(path), format=NAME, arms=arms, cameras=cameras, task=task,
                   metadata={"arm_folders": {a: f.name for a, f in folders.items()}})
 
 
@@ -132,6 +136,9 @@ def write(episode: Episode, path: Path, *, fps: float = 60.0, folder_names: dict
     """Write one episode as a session folder (gripper in mm, seconds with ns precision)."""
     path = Path(path)
     names = folder_names or {"left": "left_hand", "right": "right_hand"}
+    path.mkdir(parents=True, exist_ok=True)
+    if episode.task:
+        (path / TASK).write_text(episode.task + "\n", encoding="utf-8")
     for arm_name in episode.arm_names:
         arm = episode.arms[arm_name]
         folder = path / names[arm_name]

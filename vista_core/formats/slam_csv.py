@@ -60,7 +60,7 @@ def read(path: Path, episode_id: str, opts: ReadOptions) -> Iterator[LoadResult]
     if video.exists():
         cameras[f"{opts.single_arm}_wrist"] = CameraStream(frames=VideoFrames(video), t_ns=t_ns)
     yield Episode(episode_id=episode_id, source=str(path), format=NAME, arms={opts.single_arm: arm},
-                  cameras=cameras)
+                  cameras=cameras, task=opts.task)
 
 
 def write(episode: Episode, path: Path, *, fps: float = 59.94) -> Path:

@@ -10,8 +10,10 @@ Layout (many episodes per file)::
     data/camera{j}_rgb             (N, H, W, 3) uint8, JPEG-XL chunks (imagecodecs)
 
 robot0 = right arm, robot1 = left arm; camera j is robot j's wrist camera. There are no per-frame
-timestamps: sample k of an episode is at ``k / fps`` with fps = 59.94 Hz (UMI's GoPro rate) unless
-``ReadOptions.fps`` says otherwise, or ``data/timestamp`` (s) exists. Arrays are read lazily: an
+timestamps: sample k of an episode is at ``k / fps`` with fps from ``ReadOptions.fps``, else the
+root attribute ``fps`` (which our writer sets), else 59.94 Hz (UMI's GoPro rate); a
+``data/timestamp`` array (s) wins when present. Task text: the root attribute ``episode_tasks``
+(our writer's) else ``ReadOptions.task`` (UMI datasets hold one task each). Arrays are read lazily: an
 episode's slice is loaded when the episode is yielded, images only when frames are read.
 """
 
@@ -74,7 +76,8 @@ def read(path: Path, episode_id: str, opts: ReadOptions) -> Iterator[LoadResult]
         return
     try:
         robots = sorted(int(m.group(1)) for k in keys if (m := re.fullmatch(r"robot(\d+)_eef_pos", k)))
-        fps = opts.fps or UMI_FPS
+        fps = opts.fps or float(root.attrs.get("fps", UMI_FPS))
+        tasks = list(root.attrs.get("episode_tasks", []))
         starts = np.concatenate([[0], ends[:-1]])
         for k, (lo, hi) in enumerate(zip(starts, ends)):
             eid = f"{episode_id}#{k:04d}"
@@ -82,7 +85,9 @@ def read(path: Path, episode_id: str, opts: ReadOptions) -> Iterator[LoadResult]
                 yield failure(eid, path, NAME, "missing_stream", "no data/robot*_eef_pos arrays (pose stream)")
                 continue
             try:
-                yield _episode(path, eid, data, keys, robots, int(lo), int(hi), fps)
+                ep = _episode(path, eid, data, keys, robots, int(lo), int(hi), fps)
+                ep.task = str(tasks[k]) if k < len(tasks) else opts.task
+                yield ep
             except _Missing as miss:
                 yield failure(eid, path, NAME, "missing_stream", str(miss))
             except Exception as exc:
@@ -190,6 +195,9 @@ def write(episodes: Sequence[Episode], path: Path, *, fps: float = UMI_FPS, jpeg
     store = zarr.ZipStore(str(path), mode="w")
     try:
         root = zarr.group(store=store)
+        # our additions; UMI's own files have neither (59.94 Hz, one task per dataset)
+        root.attrs["fps"] = float(fps)
+        root.attrs["episode_tasks"] = [ep.task for ep in episodes]
         meta = root.require_group("meta")
         meta.array("episode_ends", np.asarray(ends, dtype=np.int64))
         data = root.require_group("data")

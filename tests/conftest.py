@@ -1,0 +1,24 @@
+"""Shared fixtures. Caches that libraries write under $HOME are pointed at a temporary folder."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import pytest
+
+_CACHE = Path(tempfile.mkdtemp(prefix="vista-test-cache-"))
+os.environ.setdefault("HF_HOME", str(_CACHE / "hf"))
+os.environ.setdefault("HF_LEROBOT_HOME", str(_CACHE / "lerobot"))
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+os.environ.setdefault("RAY_TMPDIR", str(_CACHE / "ray"))
+os.environ.setdefault("MPLCONFIGDIR", str(_CACHE / "mpl"))
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared"
+
+
+@pytest.fixture(scope="session")
+def repo_root() -> Path:
+    return REPO
