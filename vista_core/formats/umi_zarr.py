@@ -196,8 +196,8 @@ def write(episodes: Sequence[Episode], path: Path, *, fps: float = UMI_FPS, jpeg
     try:
         root = zarr.group(store=store)
         # our additions; UMI's own files have neither (59.94 Hz, one task per dataset)
-        root.attrs["fps"] = float(fps)
-        root.attrs["episode_tasks"] = [ep.task for ep in episodes]
+        # a zip store appends every write: set all attributes in one
+        root.attrs.put({"fps": float(fps), "episode_tasks": [ep.task for ep in episodes]})
         meta = root.require_group("meta")
         meta.array("episode_ends", np.asarray(ends, dtype=np.int64))
         data = root.require_group("data")

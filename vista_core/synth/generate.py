@@ -86,7 +86,7 @@ def write_episodes(episodes: Sequence[Episode], writer: str, out_dir: Path, name
     if writer == "fastumi_session":
         return fastumi_session.write(ep, out_dir / f"session_{name}", fps=fps)
     if writer == "slam_csv":
-        return slam_csv.write(ep, out_dir / name, fps=fps).parent
+        return slam_csv.write(ep, out_dir / name, fps=fps)
     if writer == "umi_zarr":
         return umi_zarr.write(episodes, out_dir / f"{name}.zarr.zip", fps=fps)
     if writer == "lerobot_v21":
@@ -171,7 +171,7 @@ def make_mixed_dataset(out: Path, *, seed: int = 0, config: SynthConfig = SynthC
             path = write_episodes([ep], writer, out / writer, f"episode_{k}", fps=config.fps)
             if fault:
                 damage(path, fault, seed=s)
-            eid = f"{writer}/{path.name}"
+            eid = path.relative_to(out).as_posix()
             plan.expected[eid] = [FAULTS[fault].code] if fault else []
             if fault:
                 plan.faults[eid] = fault
