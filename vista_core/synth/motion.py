@@ -52,6 +52,8 @@ def random_keyframes(rng: np.random.Generator, side: float, *, n_waypoints: int,
         r = Rotation.from_euler("z", yaw, degrees=True) * Rotation.from_euler("xy", tilt, degrees=True) * Rotation.from_quat(DOWN_XYZW)
         quats.append(normalize(r.as_quat()))
     closed = False
+    toggles = rng.random(n_waypoints) < 0.5
+    toggles[int(rng.integers(n_waypoints))] = True  # every hand grasps at least once
     keys = [Keyframe(0.0, rng.uniform(0.2, 0.5), pos[0], quats[0], GRIPPER_OPEN_M)]
     t = keys[0].dwell
     for i in range(1, len(pos)):
@@ -59,7 +61,7 @@ def random_keyframes(rng: np.random.Generator, side: float, *, n_waypoints: int,
         peak = rng.uniform(*peak_speed)
         duration = max(dist * 1.875 / peak, 0.5)
         t += duration
-        if rng.random() < 0.5:
+        if toggles[i - 1]:
             closed = not closed
         keys.append(Keyframe(t, rng.uniform(0.2, 0.6), pos[i], quats[i], GRIPPER_CLOSED_M if closed else GRIPPER_OPEN_M))
         t += keys[-1].dwell
