@@ -7,6 +7,7 @@ file (LeRobot v3 concatenates many episodes into one mp4): frames whose presenta
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from fractions import Fraction
 from pathlib import Path
 from typing import Iterable, Sequence
@@ -17,6 +18,20 @@ from numpy.typing import NDArray
 
 class VideoError(RuntimeError):
     """A video file that cannot be opened or decoded."""
+
+
+@contextmanager
+def _opened(path: Path, what: str):
+    """An open container whose FFmpeg errors surface as :class:`VideoError` ("cannot <what> ...")."""
+    container = _open(path)
+    try:
+        yield container
+    except VideoError:
+        raise
+    except Exception as exc:
+        raise VideoError(f"cannot {what} video {path}: {exc}") from exc
+    finally:
+        container.close()
 
 
 def _open(path: Path):
@@ -54,8 +69,7 @@ class VideoFrames:
 
     def count(self) -> int:
         """Frames in the window, counted from the demuxed packets (no decoding)."""
-        container = _open(self.path)
-        try:
+        with _opened(self.path, "demux") as container:
             stream = container.streams.video[0]
             n = 0
             for packet in container.demux(stream):
@@ -64,17 +78,10 @@ class VideoFrames:
                 if self._in_window(self._frame_time(packet.pts, stream.time_base)):
                     n += 1
             return n
-        except VideoError:
-            raise
-        except Exception as exc:
-            raise VideoError(f"cannot demux video {self.path}: {exc}") from exc
-        finally:
-            container.close()
 
     def iter_frames(self) -> Iterable[NDArray[np.uint8]]:
         """Decode every frame in the window, in presentation order."""
-        container = _open(self.path)
-        try:
+        with _opened(self.path, "decode") as container:
             stream = container.streams.video[0]
             # single-threaded on purpose: FFmpeg frame threads + a Python log callback (which
             # lerobot installs via av.logging) deadlock when the codec context is freed
@@ -86,12 +93,6 @@ class VideoFrames:
                     break
                 if self._in_window(t):
                     yield frame.to_ndarray(format="rgb24")
-        except VideoError:
-            raise
-        except Exception as exc:
-            raise VideoError(f"cannot decode video {self.path}: {exc}") from exc
-        finally:
-            container.close()
 
     def read(self, indices: Sequence[int]) -> NDArray[np.uint8]:
         """Decode the frames at ``indices`` in one forward pass (stops after the largest index)."""

@@ -134,28 +134,33 @@ def video_gap(ep: Episode, rng: np.random.Generator) -> Episode:
     return ep
 
 
-def non_monotonic(ep: Episode, rng: np.random.Generator) -> Episode:
-    """Swap two consecutive pose timestamps."""
+def _edit_pose_clock(ep: Episode, edit: Callable[[np.ndarray, int], None]) -> Episode:
+    """Apply ``edit(t, k)`` to a copy of one arm's pose times (k = a third in); its clock group follows."""
     ep = _copy(ep)
     name, arm = _arm(ep)
     t = arm.t_ns.copy()
-    k = arm.n_samples // 3
-    t[k], t[k + 1] = t[k + 1], t[k]
+    edit(t, arm.n_samples // 3)
     for n in _clock_group(ep, name):
         _retime(ep, n, t)
     return ep
+
+
+def _swap(t: np.ndarray, k: int) -> None:
+    t[k], t[k + 1] = t[k + 1], t[k]
+
+
+def _repeat(t: np.ndarray, k: int) -> None:
+    t[k + 1] = t[k]
+
+
+def non_monotonic(ep: Episode, rng: np.random.Generator) -> Episode:
+    """Swap two consecutive pose timestamps."""
+    return _edit_pose_clock(ep, _swap)
 
 
 def duplicate_timestamps(ep: Episode, rng: np.random.Generator) -> Episode:
     """Repeat one pose timestamp."""
-    ep = _copy(ep)
-    name, arm = _arm(ep)
-    t = arm.t_ns.copy()
-    k = arm.n_samples // 3
-    t[k + 1] = t[k]
-    for n in _clock_group(ep, name):
-        _retime(ep, n, t)
-    return ep
+    return _edit_pose_clock(ep, _repeat)
 
 
 def non_finite(ep: Episode, rng: np.random.Generator) -> Episode:

@@ -63,7 +63,8 @@ def random_keyframes(rng: np.random.Generator, side: float, *, n_waypoints: int,
         t += duration
         if toggles[i - 1]:
             closed = not closed
-        keys.append(Keyframe(t, rng.uniform(0.2, 0.6), pos[i], quats[i], GRIPPER_CLOSED_M if closed else GRIPPER_OPEN_M))
+        dwell = rng.uniform(0.2, 0.6) if i < len(pos) - 1 else rng.uniform(0.5, 0.8)  # a last grasp completes
+        keys.append(Keyframe(t, dwell, pos[i], quats[i], GRIPPER_CLOSED_M if closed else GRIPPER_OPEN_M))
         t += keys[-1].dwell
     return keys
 
