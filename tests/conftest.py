@@ -22,3 +22,9 @@ SHARED = REPO.parent / "shared"
 @pytest.fixture(scope="session")
 def repo_root() -> Path:
     return REPO
+
+# property tests draw the same examples on every run (reproducible CI), many of them
+from hypothesis import settings as _hsettings
+
+_hsettings.register_profile("vista", derandomize=True, deadline=None, print_blob=True)
+_hsettings.load_profile("vista")

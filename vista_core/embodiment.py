@@ -1,0 +1,379 @@
+"""Embodiments: a robot model (MJCF, or URDF) plus a short YAML spec, validated by pydantic.
+
+A robot folder holds ``model.xml`` (or the file ``model`` names) and ``embodiment.yaml``. The
+YAML is the one source of truth for what MuJoCo models do not carry: which joints form each arm
+and its end-effector site, joint velocity limits, the joint-level position controller (gains and
+force limits -- position actuators are added to the compiled model from it), the gripper width
+-> joint mapping, self-collision groups, and how a UMI trajectory is placed on the robot.
+
+Frames and units: the robot frame is the model's world frame (z up, x forward, metres).
+Quaternions here follow MuJoCo, ``[w, x, y, z]``. Angles in radians, speeds in rad/s, forces in N
+or N·m.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from itertools import combinations
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, Field, field_validator, model_validator
+
+SPEC_FILE = "embodiment.yaml"
+
+
+class GripperSpec(BaseModel):
+    """Parallel gripper: each finger joint's position = ``scale * width + offset`` (width in m)."""
+
+    joints: list[str]
+    scale: float = 0.5
+    offset: float = 0.0
+    max_width_m: float = Field(gt=0)
+
+
+class ArmSpec(BaseModel):
+    joints: list[str] = Field(min_length=1)
+    ee_site: str
+    flange_site: str | None = None
+    gripper: GripperSpec | None = None
+
+
+class ControllerGroup(BaseModel):
+    """Joint-level position servo for a group of joints: ``tau = kp (q* - q) - kv qdot``, clipped."""
+
+    joints: list[str]
+    kp: float = Field(gt=0, description="N·m/rad (N/m for prismatic)")
+    kv: float = Field(ge=0, description="N·m·s/rad")
+    force_limit: float = Field(gt=0, description="N·m (N for prismatic)")
+
+
+class CollisionSpec(BaseModel):
+    """Self-collision set: every geom pair between two listed groups (or inside one group), minus
+    pairs of bodies that are adjacent in the kinematic tree and the listed exclusions."""
+
+    groups: dict[str, list[str]] = Field(description="group -> body names (their geoms join the group)")
+    pairs: list[tuple[str, str]] = Field(description="group pairs to check; (g, g) checks within a group")
+    exclude_bodies: list[tuple[str, str]] = Field(default_factory=list)
+
+
+class AlignmentSpec(BaseModel):
+    """How a relative UMI trajectory is placed on this robot (see SPEC §5).
+
+    The demonstration pose relative to its first sample is applied at the arm's home TCP:
+    position offsets are added in the robot frame after rotating by ``axes_wxyz`` (UMI tracking
+    frame -> robot frame); rotations are left-multiplied likewise. ``base_offset_m`` shifts the
+    start point from the home TCP.
+    """
+
+    axes_wxyz: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    base_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    single_arm: str = "right"
+
+
+class EmbodimentSpec(BaseModel):
+    name: str
+    description: str = ""
+    model: str = "model.xml"
+    arms: dict[Literal["left", "right"], ArmSpec]
+    extra_joints: list[str] = Field(default_factory=list, description="actuated joints held at home (torso)")
+    home: dict[str, float] = Field(default_factory=dict, description="joint -> home position; others use the 'home' keyframe or 0")
+    velocity_limits: dict[str, float] = Field(description="joint -> max speed (rad/s or m/s)")
+    controller: list[ControllerGroup]
+    collision: CollisionSpec
+    alignment: AlignmentSpec = AlignmentSpec()
+    table_height_m: float = Field(0.0, description="height of the work surface in the robot frame")
+    sources: str = ""
+
+    @field_validator("velocity_limits")
+    @classmethod
+    def _positive(cls, v: dict[str, float]) -> dict[str, float]:
+        bad = [k for k, x in v.items() if not x > 0]
+        if bad:
+            raise ValueError(f"velocity limits must be > 0: {bad}")
+        return v
+
+    @model_validator(mode="after")
+    def _every_actuated_joint_is_specified(self) -> "EmbodimentSpec":
+        actuated = self.actuated_joints()
+        controlled = [j for g in self.controller for j in g.joints]
+        dup = {j for j in controlled if controlled.count(j) > 1}
+        if dup:
+            raise ValueError(f"joints in more than one controller group: {sorted(dup)}")
+        missing_ctrl = [j for j in actuated if j not in controlled]
+        missing_vel = [j for j in actuated if j not in self.velocity_limits]
+        if missing_ctrl:
+            raise ValueError(f"no controller group for joints {missing_ctrl}")
+        if missing_vel:
+            raise ValueError(f"no velocity limit for joints {missing_vel}")
+        unknown = [g for pair in self.collision.pairs for g in pair if g not in self.collision.groups]
+        if unknown:
+            raise ValueError(f"collision pairs name unknown groups {sorted(set(unknown))}")
+        return self
+
+    def actuated_joints(self) -> list[str]:
+        out = list(self.extra_joints)
+        for arm in self.arms.values():
+            out += arm.joints + (arm.gripper.joints if arm.gripper else [])
+        return out
+
+
+class EmbodimentError(ValueError):
+    """A robot folder, model or spec that cannot be loaded, with the reason."""
+
+
+@dataclass(frozen=True)
+class ArmModel:
+    """Indices of one arm in the compiled model."""
+
+    name: str
+    joint_names: tuple[str, ...]
+    qpos_adr: np.ndarray  # (n,) int
+    dof_adr: np.ndarray  # (n,) int
+    ee_site_id: int
+    flange_site_id: int | None
+    gripper_qpos_adr: np.ndarray  # (k,) int, empty without a gripper
+    gripper: GripperSpec | None
+
+
+class Embodiment:
+    """A loaded robot: the compiled MuJoCo model (with position actuators), arms, limits, pairs."""
+
+    def __init__(self, spec: EmbodimentSpec, root: Path, model: Any):
+        import mujoco
+
+        self.spec, self.root, self.model = spec, Path(root), model
+        m = model
+        self.arms: dict[str, ArmModel] = {}
+        for arm_name, arm in spec.arms.items():
+            jids = [self._joint_id(j) for j in arm.joints]
+            gids = [self._joint_id(j) for j in (arm.gripper.joints if arm.gripper else [])]
+            site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, arm.ee_site)
+            if site < 0:
+                raise EmbodimentError(f"{spec.name}: arm {arm_name}: no site '{arm.ee_site}' in the model")
+            flange = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, arm.flange_site) if arm.flange_site else -1
+            self.arms[arm_name] = ArmModel(
+                name=arm_name, joint_names=tuple(arm.joints),
+                qpos_adr=np.array([m.jnt_qposadr[j] for j in jids]), dof_adr=np.array([m.jnt_dofadr[j] for j in jids]),
+                ee_site_id=site, flange_site_id=flange if flange >= 0 else None,
+                gripper_qpos_adr=np.array([m.jnt_qposadr[j] for j in gids], dtype=int), gripper=arm.gripper,
+            )
+        self.home_qpos = self._home()
+        self.velocity_limit = np.full(m.nv, np.inf)
+        for j, v in spec.velocity_limits.items():
+            self.velocity_limit[m.jnt_dofadr[self._joint_id(j)]] = v
+        self.collision_pairs = self._collision_pairs()
+
+    # -- construction -------------------------------------------------------------------------
+    def _joint_id(self, name: str) -> int:
+        import mujoco
+
+        j = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, name)
+        if j < 0:
+            raise EmbodimentError(f"{self.spec.name}: no joint '{name}' in the model")
+        return j
+
+    def _home(self) -> np.ndarray:
+        import mujoco
+
+        m = self.model
+        k = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_KEY, "home")
+        q = m.key_qpos[k].copy() if k >= 0 else m.qpos0.copy()
+        for j, v in self.spec.home.items():
+            q[m.jnt_qposadr[self._joint_id(j)]] = v
+        return q
+
+    def _collision_pairs(self) -> list[tuple[int, int]]:
+        import mujoco
+
+        m = self.model
+        body_of_group: dict[str, set[int]] = {}
+        for g, bodies in self.spec.collision.groups.items():
+            ids = set()
+            for b in bodies:
+                bid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, b)
+                if bid < 0:
+                    raise EmbodimentError(f"{self.spec.name}: collision group '{g}' names unknown body '{b}'")
+                ids.add(bid)
+            body_of_group[g] = ids
+        geoms_of_body: dict[int, list[int]] = {}
+        for gid in range(m.ngeom):
+            if m.geom_group[gid] == COLLISION_GEOM_GROUP:
+                geoms_of_body.setdefault(int(m.geom_bodyid[gid]), []).append(gid)
+        excluded = set()
+        for a, b in self.spec.collision.exclude_bodies:
+            ia = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, a)
+            ib = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, b)
+            if ia < 0 or ib < 0:
+                raise EmbodimentError(f"{self.spec.name}: excluded pair names unknown body ({a}, {b})")
+            excluded.add(frozenset((ia, ib)))
+        pairs: set[tuple[int, int]] = set()
+        for ga, gb in self.spec.collision.pairs:
+            if ga == gb:
+                body_pairs = combinations(sorted(body_of_group[ga]), 2)
+            else:
+                body_pairs = ((a, b) for a in body_of_group[ga] for b in body_of_group[gb] if a != b)
+            for ba, bb in body_pairs:
+                if self.adjacent(ba, bb) or frozenset((ba, bb)) in excluded:
+                    continue
+                for x in geoms_of_body.get(ba, []):
+                    for y in geoms_of_body.get(bb, []):
+                        pairs.add((min(x, y), max(x, y)))
+        return sorted(pairs)
+
+    def adjacent(self, a: int, b: int) -> bool:
+        """Bodies joined directly by one joint: welded (joint-free) bodies count as their parent."""
+        m = self.model
+
+        def rigid(x: int) -> int:
+            while x > 0 and m.body_jntnum[x] == 0:
+                x = int(m.body_parentid[x])
+            return x
+
+        ra, rb = rigid(a), rigid(b)
+        return ra == rb or rigid(int(m.body_parentid[ra])) == rb or rigid(int(m.body_parentid[rb])) == ra
+
+    # -- queries --------------------------------------------------------------------------------
+    @property
+    def name(self) -> str:
+        return self.spec.name
+
+    @property
+    def dof(self) -> int:
+        return int(self.model.nu)
+
+    def make_data(self, qpos: np.ndarray | None = None):
+        """A fresh MjData at ``qpos`` (home by default), forward kinematics done."""
+        import mujoco
+
+        d = mujoco.MjData(self.model)
+        d.qpos[:] = self.home_qpos if qpos is None else qpos
+        d.ctrl[:] = self.ctrl_for(d.qpos)
+        mujoco.mj_forward(self.model, d)
+        return d
+
+    def ctrl_for(self, qpos: np.ndarray) -> np.ndarray:
+        """Actuator targets that hold ``qpos`` (actuator i drives joint ``actuator_trnid[i]``)."""
+        m = self.model
+        return np.array([qpos[m.jnt_qposadr[m.actuator_trnid[i, 0]]] for i in range(m.nu)])
+
+    def site_pose(self, data, site_id: int) -> tuple[np.ndarray, np.ndarray]:
+        """(position m, quaternion wxyz) of a site in the robot frame."""
+        import mujoco
+
+        q = np.empty(4)
+        mujoco.mju_mat2Quat(q, data.site_xmat[site_id])
+        return data.site_xpos[site_id].copy(), q
+
+    def home_tcp(self, arm: str) -> tuple[np.ndarray, np.ndarray]:
+        d = self.make_data()
+        return self.site_pose(d, self.arms[arm].ee_site_id)
+
+    def gripper_qpos(self, arm: str, width_m: float) -> np.ndarray:
+        """Finger joint positions for an opening ``width_m`` (clipped to the gripper's range)."""
+        g = self.arms[arm].gripper
+        if g is None:
+            return np.zeros(0)
+        w = float(np.clip(width_m, 0.0, g.max_width_m))
+        return np.full(len(g.joints), g.scale * w + g.offset)
+
+    def min_pair_distance(self, data, cutoff: float = 0.2) -> tuple[float, tuple[int, int] | None]:
+        """Smallest signed distance (m) over the self-collision pairs (negative = penetration)."""
+        import mujoco
+
+        best, where = cutoff, None
+        fromto = np.zeros(6)
+        for a, b in self.collision_pairs:
+            dist = mujoco.mj_geomDistance(self.model, data, a, b, cutoff, fromto)
+            if dist < best:
+                best, where = dist, (a, b)
+        return best, where
+
+    def pair_names(self, pair: tuple[int, int]) -> tuple[str, str]:
+        import mujoco
+
+        m = self.model
+        return tuple(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, int(m.geom_bodyid[g])) for g in pair)  # type: ignore[return-value]
+
+    def joint_table(self) -> list[dict[str, Any]]:
+        """Every actuated joint with its range, velocity limit and force limit."""
+        import mujoco
+
+        m = self.model
+        rows = []
+        for i in range(m.nu):
+            j = int(m.actuator_trnid[i, 0])
+            rows.append({
+                "name": mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j),
+                "type": "slide" if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_SLIDE else "hinge",
+                "range": [float(m.jnt_range[j, 0]), float(m.jnt_range[j, 1])],
+                "velocity_limit": float(self.velocity_limit[m.jnt_dofadr[j]]),
+                "force_limit": float(m.actuator_forcerange[i, 1]),
+                "kp": float(m.actuator_gainprm[i, 0]),
+            })
+        return rows
+
+    def describe(self) -> dict[str, Any]:
+        d = self.make_data()
+        arms = []
+        for name, arm in self.arms.items():
+            pos, quat = self.site_pose(d, arm.ee_site_id)
+            arms.append({"name": name, "joints": list(arm.joint_names), "ee_site": self.spec.arms[name].ee_site,
+                         "home_tcp_pos": [round(float(x), 6) for x in pos], "home_tcp_quat": [round(float(x), 6) for x in quat],
+                         "gripper_joints": list(arm.gripper.joints) if arm.gripper else []})
+        dist, pair = self.min_pair_distance(d, cutoff=1.0)
+        return {"name": self.name, "description": self.spec.description, "root": str(self.root), "dof": self.dof,
+                "arms": arms, "extra_joints": list(self.spec.extra_joints), "joints": self.joint_table(),
+                "n_collision_pairs": len(self.collision_pairs),
+                "home_min_pair_distance_m": round(float(dist), 6),
+                "home_closest_pair": list(self.pair_names(pair)) if pair else None,
+                "table_height_m": self.spec.table_height_m}
+
+
+#: geoms in this MuJoCo geom group are collision geometry (visual-only geoms use other groups)
+COLLISION_GEOM_GROUP = 3
+
+
+def load_spec(folder: Path) -> EmbodimentSpec:
+    path = Path(folder) / SPEC_FILE
+    if not path.is_file():
+        raise EmbodimentError(f"no {SPEC_FILE} in {folder}")
+    try:
+        raw = yaml.safe_load(path.read_text())
+        return EmbodimentSpec.model_validate(raw)
+    except Exception as exc:
+        raise EmbodimentError(f"{path}: {exc}") from exc
+
+
+def load_embodiment(folder: str | Path) -> Embodiment:
+    """Load ``folder/embodiment.yaml`` and its model; add the position actuators it specifies."""
+    import mujoco
+
+    folder = Path(folder).resolve()
+    spec = load_spec(folder)
+    model_path = folder / spec.model
+    if not model_path.is_file():
+        raise EmbodimentError(f"{spec.name}: model file {model_path} not found")
+    try:
+        mspec = mujoco.MjSpec.from_file(str(model_path))
+    except Exception as exc:
+        raise EmbodimentError(f"{spec.name}: cannot parse {model_path.name}: {exc}") from exc
+    existing = {a.name for a in mspec.actuators}
+    for group in spec.controller:
+        for j in group.joints:
+            name = f"act_{j}"
+            if name in existing:
+                continue
+            act = mspec.add_actuator()
+            act.name, act.target, act.trntype = name, j, mujoco.mjtTrn.mjTRN_JOINT
+            act.set_to_position(kp=group.kp, kv=group.kv)
+            act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
+            act.forcerange = [-group.force_limit, group.force_limit]
+    # joint-space order of actuators: arms, then extra joints, as the spec lists them
+    try:
+        model = mspec.compile()
+    except Exception as exc:
+        raise EmbodimentError(f"{spec.name}: MuJoCo cannot compile {model_path.name}: {exc}") from exc
+    return Embodiment(spec, folder, model)
