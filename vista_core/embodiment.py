@@ -52,11 +52,14 @@ class ControllerGroup(BaseModel):
 
 class CollisionSpec(BaseModel):
     """Self-collision set: every geom pair between two listed groups (or inside one group), minus
-    pairs of bodies that are adjacent in the kinematic tree and the listed exclusions."""
+    pairs of bodies that are adjacent in the kinematic tree, pairs fewer than ``min_joint_gap``
+    joints apart (a wrist's or shoulder's links are close by construction, as SRDFs disable), and
+    the listed exclusions."""
 
     groups: dict[str, list[str]] = Field(description="group -> body names (their geoms join the group)")
     pairs: list[tuple[str, str]] = Field(description="group pairs to check; (g, g) checks within a group")
     exclude_bodies: list[tuple[str, str]] = Field(default_factory=list)
+    min_joint_gap: int = Field(1, ge=1, description="skip body pairs fewer joints apart than this (1 = adjacent only)")
 
 
 class AlignmentSpec(BaseModel):
@@ -218,6 +221,8 @@ class Embodiment:
             for ba, bb in body_pairs:
                 if self.adjacent(ba, bb) or frozenset((ba, bb)) in excluded:
                     continue
+                if self.joint_gap(ba, bb) < self.spec.collision.min_joint_gap:
+                    continue
                 for x in geoms_of_body.get(ba, []):
                     for y in geoms_of_body.get(bb, []):
                         pairs.add((min(x, y), max(x, y)))
@@ -234,6 +239,22 @@ class Embodiment:
 
         ra, rb = rigid(a), rigid(b)
         return ra == rb or rigid(int(m.body_parentid[ra])) == rb or rigid(int(m.body_parentid[rb])) == ra
+
+    def joint_gap(self, a: int, b: int) -> int:
+        """Number of joints on the kinematic-tree path between two bodies."""
+        m = self.model
+
+        def ancestors(x: int) -> list[int]:
+            out = [x]
+            while x > 0:
+                x = int(m.body_parentid[x])
+                out.append(x)
+            return out
+
+        pa, pb = ancestors(a), ancestors(b)
+        common = next(x for x in pa if x in set(pb))
+        path = pa[: pa.index(common)] + pb[: pb.index(common)]
+        return int(sum(m.body_jntnum[x] for x in path))
 
     # -- queries --------------------------------------------------------------------------------
     @property
