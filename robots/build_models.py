@@ -152,14 +152,14 @@ RM75_D = [0.2405, 0.0, 0.256, 0.0, 0.210, 0.0, 0.144]
 RM75_ALPHA = [0.0, -PI / 2, PI / 2, -PI / 2, PI / 2, -PI / 2, PI / 2]
 RM75_LIMITS = [3.106, 2.2689, 3.106, 2.356, 3.106, 2.234, 6.28]
 RM75_TCP = 0.155  # flange -> fingertip centre of a 2F-85 with its coupling (m, along flange z)
-# capsules covering RealMan's link meshes, in each link's frame (fitted: tests/test_robot_models.py)
+# capsules covering RealMan's link meshes, in each link's frame (coverage checked by tests/test_robot_models.py)
 RM75_GEOMS = {
     "base_link": [cap((0, 0, 0.0), (0, 0, 0.10), 0.062)],
     "link_1": [cap((0, 0, -0.10), (0, 0, 0.0), 0.05), cap((0, 0, 0), (0, -0.03, 0), 0.05)],
     "link_2": [cap((0, 0, 0.0), (0, -0.15, 0), 0.05)],
-    "link_3": [cap((0, 0, -0.10), (0, 0, 0.0), 0.045), cap((0, 0, 0), (0, -0.03, 0), 0.045)],
+    "link_3": [cap((0, 0, -0.10), (0, 0, 0.0), 0.048), cap((0, 0, 0), (0, -0.03, 0), 0.048)],
     "link_4": [cap((0, 0, 0.0), (0, -0.125, 0), 0.045)],
-    "link_5": [cap((0, 0, -0.08), (0, 0, 0.0), 0.038), cap((0, 0, 0), (0, -0.025, 0), 0.038)],
+    "link_5": [cap((0, 0, -0.08), (0, 0, 0.0), 0.040), cap((0, 0, 0), (0, -0.025, 0), 0.040)],
     "link_6": [cap((0, 0, 0.0), (0, -0.11, 0), 0.04)],
     "link_7": [cap((0, 0, -0.02), (0, 0, 0.0), 0.045)],
 }
@@ -187,7 +187,7 @@ def rm75_arm(side: str, base_pos, base_quat) -> Body:
 # of the bases, 0.25 m above the table, pointing down -- room for >= 0.15 m in every direction.
 RM75_BASE_Y = 0.25
 RM75_RISER = 0.15  # arm bases stand on a riser this high above the table top (m)
-RM75_HOME_TCP = (0.40, 0.25, 0.15)  # left arm; right mirrored in y (m, robot frame; table top z = 0)
+RM75_HOME_TCP = (0.45, 0.25, 0.25)  # left arm; right mirrored in y (m, robot frame; table top z = 0)
 RM75_HOME_TILT = np.radians(30.0)  # tool axis tilted forward from straight down
 
 
@@ -255,7 +255,7 @@ def build_rm75(home: dict[str, list[float]] | None = None) -> str:
                 "RealMan dual RM75 (7-DoF, modified DH d=[0.2405,0,0.256,0,0.210,0,0.144], alpha=[0,-pi/2,pi/2,-pi/2,pi/2,-pi/2,pi/2])\n"
                 "with Robotiq 2F-85-like parallel grippers (85 mm stroke, TCP 0.155 m beyond the flange).\n"
                 "Mount: both arms upright on a 0.15 m riser on the table top (z = 0), bases at y = +-0.25 m.\n"
-                "Home (solved at build time): TCP at (0.40, +-0.25, 0.15) m, tool axis 30 deg forward of straight down,\n"
+                "Home (solved at build time): TCP at (0.45, +-0.25, 0.25) m, tool axis 30 deg forward of straight down,\n"
                 "joints as far from their limits as possible.")
 
 

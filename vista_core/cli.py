@@ -137,6 +137,61 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _load_robot(name: str):
+    from vista_core.embodiment import EmbodimentError, load_robot
+
+    try:
+        return load_robot(name)
+    except EmbodimentError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def cmd_robots_list(args: argparse.Namespace) -> int:
+    from vista_core.embodiment import available_robots
+
+    rows = []
+    for name in available_robots():
+        e = _load_robot(name)
+        rows.append({"name": name, "description": e.spec.description, "dof": e.dof, "arms": list(e.arms),
+                     "n_collision_pairs": len(e.collision_pairs), "root": str(e.root)})
+    if args.json:
+        print(json.dumps(rows, indent=1))
+    else:
+        for r in rows:
+            print(f"{r['name']:<8} {r['dof']:>3} dof  arms={','.join(r['arms']):<11} {r['description']}")
+    return 0
+
+
+def cmd_robots_show(args: argparse.Namespace) -> int:
+    d = _load_robot(args.robot).describe()
+    if args.json:
+        print(json.dumps(d, indent=1))
+        return 0
+    print(f"{d['name']}: {d['description']}\n  folder: {d['root']}\n  {d['dof']} actuated joints, "
+          f"{d['n_collision_pairs']} self-collision geom pairs; at home the closest pair is "
+          f"{' - '.join(d['home_closest_pair'] or ['none'])} at {1000 * d['home_min_pair_distance_m']:.0f} mm")
+    for arm in d["arms"]:
+        p, q = arm["home_tcp_pos"], arm["home_tcp_quat"]
+        print(f"  arm {arm['name']}: ee_site {arm['ee_site']}; home TCP ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m, "
+              f"quat wxyz ({q[0]:.3f}, {q[1]:.3f}, {q[2]:.3f}, {q[3]:.3f})")
+    print(f"  {'joint':<30} {'range':>20} {'vel':>7} {'force':>7} {'kp':>7}")
+    for j in d["joints"]:
+        print(f"  {j['name']:<30} [{j['range'][0]:>8.4f}, {j['range'][1]:>8.4f}] {j['velocity_limit']:>7.2f} {j['force_limit']:>7.1f} {j['kp']:>7.0f}")
+    return 0
+
+
+def cmd_robots_render(args: argparse.Namespace) -> int:
+    import os
+
+    os.environ.setdefault("MUJOCO_GL", "osmesa")  # headless CPU rendering; EGL where a GPU exists
+    from vista_core.render import render_home
+
+    e = _load_robot(args.robot)
+    out = render_home(e, Path(args.out), width=args.width, height=args.height)
+    print(out)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="vista", description="VISTA pipeline: validate UMI demonstrations and build VLA training data.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -164,6 +219,22 @@ def build_parser() -> argparse.ArgumentParser:
     sy.add_argument("--fault", help="inject a fault (e.g. time_gap, non_finite, truncated_file)")
     sy.add_argument("--name", default="episode", help="container name stem")
     sy.set_defaults(func=cmd_synth)
+
+    rb = sub.add_parser("robots", help="the target robots (embodiments)")
+    rsub = rb.add_subparsers(dest="robots_command", required=True)
+    rl = rsub.add_parser("list", help="the robots on the search path")
+    rl.add_argument("--json", action="store_true")
+    rl.set_defaults(func=cmd_robots_list)
+    rs = rsub.add_parser("show", help="arms, joints, limits, home TCP poses, collision pairs")
+    rs.add_argument("robot", help="a robot name or a robot folder")
+    rs.add_argument("--json", action="store_true")
+    rs.set_defaults(func=cmd_robots_show)
+    rr = rsub.add_parser("render", help="render the robot at home to a PNG (offscreen)")
+    rr.add_argument("robot")
+    rr.add_argument("--out", required=True)
+    rr.add_argument("--width", type=int, default=960)
+    rr.add_argument("--height", type=int, default=720)
+    rr.set_defaults(func=cmd_robots_render)
 
     de = sub.add_parser("demo", help="the main job on the embedded defaults: sample episodes -> pre-check -> summary")
     de.add_argument("--out", default="vista-out/demo", help="working folder")

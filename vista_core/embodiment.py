@@ -328,7 +328,7 @@ class Embodiment:
             j = int(m.actuator_trnid[i, 0])
             rows.append({
                 "name": mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j),
-                "type": "slide" if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_SLIDE else "hinge",
+                "type": "slide" if int(m.jnt_type[j]) == int(mujoco.mjtJoint.mjJNT_SLIDE) else "hinge",
                 "range": [float(m.jnt_range[j, 0]), float(m.jnt_range[j, 1])],
                 "velocity_limit": float(self.velocity_limit[m.jnt_dofadr[j]]),
                 "force_limit": float(m.actuator_forcerange[i, 1]),
@@ -355,6 +355,42 @@ class Embodiment:
 
 #: geoms in this MuJoCo geom group are collision geometry (visual-only geoms use other groups)
 COLLISION_GEOM_GROUP = 3
+
+
+def robot_search_path() -> list[Path]:
+    """Folders holding robot folders: ``$VISTA_ROBOTS_PATH`` (os.pathsep-separated), then the
+    project's ``robots/`` assets (located without importing that package)."""
+    import importlib.util
+    import os
+
+    dirs = [Path(p) for p in os.environ.get("VISTA_ROBOTS_PATH", "").split(os.pathsep) if p]
+    spec = importlib.util.find_spec("robots")
+    if spec is not None and spec.submodule_search_locations:
+        dirs += [Path(p) for p in spec.submodule_search_locations]
+    return dirs
+
+
+def available_robots() -> list[str]:
+    names: set[str] = set()
+    for d in robot_search_path():
+        names.update(p.parent.name for p in d.glob(f"*/{SPEC_FILE}"))
+    return sorted(names)
+
+
+def resolve_robot(name_or_path: str | Path) -> Path:
+    """A robot folder: the given folder, or the first ``<dir>/<name>`` on the search path."""
+    p = Path(name_or_path)
+    if p.is_dir():
+        return p
+    for d in robot_search_path():
+        if (d / str(name_or_path) / SPEC_FILE).is_file():
+            return d / str(name_or_path)
+    raise EmbodimentError(f"unknown robot '{name_or_path}': not a folder and not one of {', '.join(available_robots())}")
+
+
+def load_robot(name_or_path: str | Path) -> Embodiment:
+    """Load a robot by name (search path) or folder."""
+    return load_embodiment(resolve_robot(name_or_path))
 
 
 def load_spec(folder: Path) -> EmbodimentSpec:

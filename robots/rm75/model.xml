@@ -2,7 +2,7 @@
 RealMan dual RM75 (7-DoF, modified DH d=[0.2405,0,0.256,0,0.210,0,0.144], alpha=[0,-pi/2,pi/2,-pi/2,pi/2,-pi/2,pi/2])
 with Robotiq 2F-85-like parallel grippers (85 mm stroke, TCP 0.155 m beyond the flange).
 Mount: both arms upright on a 0.15 m riser on the table top (z = 0), bases at y = +-0.25 m.
-Home (solved at build time): TCP at (0.40, +-0.25, 0.15) m, tool axis 30 deg forward of straight down,
+Home (solved at build time): TCP at (0.45, +-0.25, 0.25) m, tool axis 30 deg forward of straight down,
 joints as far from their limits as possible.
 -->
 <mujoco model="rm75">
@@ -35,15 +35,15 @@ joints as far from their limits as possible.
             <geom type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 -0.15 0" size="0.05"/>
             <body name="left_link_3" pos="0 -0.256 1.5675479e-17" quat="0.7071067812 0.7071067812 0 0">
               <joint name="left_joint_3" type="hinge" axis="0 0 1" range="-3.106 3.106" limited="true" armature="0.1" damping="0.5"/>
-              <geom type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 -0.1 0 0 0" size="0.045"/>
-              <geom type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 -0.03 0" size="0.045"/>
+              <geom type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 -0.1 0 0 0" size="0.048"/>
+              <geom type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 -0.03 0" size="0.048"/>
               <body name="left_link_4" pos="0 0 0" quat="0.7071067812 -0.7071067812 0 0">
                 <joint name="left_joint_4" type="hinge" axis="0 0 1" range="-2.356 2.356" limited="true" armature="0.1" damping="0.5"/>
                 <geom type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 -0.125 0" size="0.045"/>
                 <body name="left_link_5" pos="0 -0.21 1.2858791e-17" quat="0.7071067812 0.7071067812 0 0">
                   <joint name="left_joint_5" type="hinge" axis="0 0 1" range="-3.106 3.106" limited="true" armature="0.05" damping="0.5"/>
-                  <geom type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 -0.08 0 0 0" size="0.038"/>
-                  <geom type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 -0.025 0" size="0.038"/>
+                  <geom type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 -0.08 0 0 0" size="0.04"/>
+                  <geom type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 -0.025 0" size="0.04"/>
                   <body name="left_link_6" pos="0 0 0" quat="0.7071067812 -0.7071067812 0 0">
                     <joint name="left_joint_6" type="hinge" axis="0 0 1" range="-2.234 2.234" limited="true" armature="0.05" damping="0.5"/>
                     <geom type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 -0.11 0" size="0.04"/>
@@ -83,15 +83,15 @@ joints as far from their limits as possible.
             <geom type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 -0.15 0" size="0.05"/>
             <body name="right_link_3" pos="0 -0.256 1.5675479e-17" quat="0.7071067812 0.7071067812 0 0">
               <joint name="right_joint_3" type="hinge" axis="0 0 1" range="-3.106 3.106" limited="true" armature="0.1" damping="0.5"/>
-              <geom type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 -0.1 0 0 0" size="0.045"/>
-              <geom type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 -0.03 0" size="0.045"/>
+              <geom type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 -0.1 0 0 0" size="0.048"/>
+              <geom type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 -0.03 0" size="0.048"/>
               <body name="right_link_4" pos="0 0 0" quat="0.7071067812 -0.7071067812 0 0">
                 <joint name="right_joint_4" type="hinge" axis="0 0 1" range="-2.356 2.356" limited="true" armature="0.1" damping="0.5"/>
                 <geom type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 -0.125 0" size="0.045"/>
                 <body name="right_link_5" pos="0 -0.21 1.2858791e-17" quat="0.7071067812 0.7071067812 0 0">
                   <joint name="right_joint_5" type="hinge" axis="0 0 1" range="-3.106 3.106" limited="true" armature="0.05" damping="0.5"/>
-                  <geom type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 -0.08 0 0 0" size="0.038"/>
-                  <geom type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 -0.025 0" size="0.038"/>
+                  <geom type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 -0.08 0 0 0" size="0.04"/>
+                  <geom type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 -0.025 0" size="0.04"/>
                   <body name="right_link_6" pos="0 0 0" quat="0.7071067812 -0.7071067812 0 0">
                     <joint name="right_joint_6" type="hinge" axis="0 0 1" range="-2.234 2.234" limited="true" armature="0.05" damping="0.5"/>
                     <geom type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 -0.11 0" size="0.04"/>
@@ -123,6 +123,6 @@ joints as far from their limits as possible.
     </body>
   </worldbody>
   <keyframe>
-    <key name="home" qpos="-0 0.643698 0 2.0185 5e-06 -0.044205 -5e-06 0.0425 0.0425 -0 0.643698 0 2.0185 5e-06 -0.044205 -5e-06 0.0425 0.0425"/>
+    <key name="home" qpos="-1.6e-05 0.488599 2.3e-05 1.62017 -2.4e-05 0.509221 1.9e-05 0.0425 0.0425 -1.6e-05 0.488599 2.3e-05 1.62017 -2.4e-05 0.509221 1.9e-05 0.0425 0.0425"/>
   </keyframe>
 </mujoco>
