@@ -1,0 +1,74 @@
+"""Overall scores and re-scoring from raw measures (no replay).
+
+``S(xi, e) = 100 * prod_i (s_i / 100) ** w_i`` with ``w_i >= 0`` and ``sum w_i = 3`` (default
+1, 1, 1, then ``S = s_tc * s_sr * s_ef / 1e4``). ``S_cross(xi)`` is the mean of S over the
+embodiments. Every score is a function of five raw measures -- the largest sample step (m, deg),
+the minimum self-collision distance (m) and the largest tracking error (m, deg) -- so new weights,
+curves or collision thresholds are applied by :func:`rescore` without replaying anything.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydantic import BaseModel, Field, field_validator
+
+from vista_core.scoring.continuity import continuity_score
+from vista_core.scoring.curves import CollisionMap, GCurve, rotation_curve, translation_curve
+
+
+class ScoreParams(BaseModel):
+    """Everything that maps raw measures to scores."""
+
+    weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    pos_curve: GCurve = Field(default_factory=translation_curve)
+    rot_curve: GCurve = Field(default_factory=rotation_curve)
+    collision: CollisionMap = Field(default_factory=CollisionMap)
+
+    @field_validator("weights")
+    @classmethod
+    def _weights(cls, w: tuple[float, float, float]) -> tuple[float, float, float]:
+        if any(x < 0 for x in w) or abs(sum(w) - 3.0) > 1e-9:
+            raise ValueError(f"weights must be >= 0 and sum to 3, got {w}")
+        return w
+
+
+@dataclass(frozen=True)
+class RawMeasures:
+    """What a replay measured; NaN where not measured (e.g. a pre-check failure)."""
+
+    max_step_pos_m: float
+    max_step_rot_deg: float
+    min_collision_dist_m: float
+    max_track_pos_err_m: float
+    max_track_rot_err_deg: float
+
+
+@dataclass(frozen=True)
+class Scores:
+    s_tc: float
+    s_sr: float
+    s_ef: float
+    S: float
+
+
+def overall(s_tc: float, s_sr: float, s_ef: float, weights=(1.0, 1.0, 1.0)) -> float:
+    """S = 100 * prod (s_i/100)^w_i (a zero score with weight 0 counts as 1, as 0^0 = 1)."""
+    s = np.array([s_tc, s_sr, s_ef], dtype=np.float64) / 100.0
+    return float(100.0 * np.prod(np.power(s, np.asarray(weights, dtype=np.float64))))
+
+
+def rescore(raw: RawMeasures, params: ScoreParams | None = None) -> Scores:
+    """All scores from the raw measures under ``params``."""
+    p = params or ScoreParams()
+    s_tc = continuity_score(raw.max_step_pos_m, raw.max_step_rot_deg, p.pos_curve, p.rot_curve)
+    s_sr = float(p.collision(raw.min_collision_dist_m))
+    s_ef = float(min(p.pos_curve(1000.0 * raw.max_track_pos_err_m), p.rot_curve(raw.max_track_rot_err_deg)))
+    return Scores(s_tc, s_sr, s_ef, overall(s_tc, s_sr, s_ef, p.weights))
+
+
+def cross_embodiment(scores_by_embodiment: dict[str, float]) -> float:
+    """S_cross: the mean of S over the embodiments (NaN for none)."""
+    vals = list(scores_by_embodiment.values())
+    return float(np.mean(vals)) if vals else float("nan")
