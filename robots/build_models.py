@@ -37,8 +37,8 @@ class Geom:
     quat: Sequence[float] | None = None
     rgba: str = "0.7 0.7 0.75 1"
 
-    def xml(self) -> str:
-        a = {"type": self.kind, "group": "3", "contype": "0", "conaffinity": "0", "rgba": self.rgba}
+    def xml(self, name: str = "") -> str:
+        a = {"name": name, "type": self.kind, "group": "3", "contype": "0", "conaffinity": "0", "rgba": self.rgba}
         if self.fromto is not None:
             a["fromto"] = " ".join(f"{v:.6g}" for v in self.fromto)
         else:
@@ -66,15 +66,17 @@ class Body:
 
     def xml(self, indent: int) -> str:
         pad = "  " * indent
-        attrs = f'name="{self.name}" pos="{" ".join(f"{v:.8g}" for v in self.pos)}"'
+        # gravcomp: the joint controllers compensate gravity (through the actuators, within their limits)
+        attrs = f'name="{self.name}" pos="{" ".join(f"{v:.8g}" for v in self.pos)}" gravcomp="1"'
         if self.quat is not None:
             attrs += f' quat="{" ".join(f"{v:.10g}" for v in self.quat)}"'
         lines = [f"{pad}<body {attrs}>"]
         if self.joint:
             jt = "slide" if self.slide else "hinge"
             lines.append(f'{pad}  <joint name="{self.joint}" type="{jt}" axis="{" ".join(f"{v:g}" for v in self.axis)}" '
-                         f'range="{self.range[0]:.6g} {self.range[1]:.6g}" limited="true" armature="{self.armature:g}" damping="{self.damping:g}"/>')
-        lines += [f"{pad}  {g.xml()}" for g in self.geoms]
+                         f'range="{self.range[0]:.6g} {self.range[1]:.6g}" limited="true" armature="{self.armature:g}" damping="{self.damping:g}" '
+                         'actuatorgravcomp="true"/>')
+        lines += [f"{pad}  {g.xml(f'{self.name}_col{k}')}" for k, g in enumerate(self.geoms)]
         lines += [f'{pad}  <site name="{n}" pos="{" ".join(f"{v:.8g}" for v in p)}" size="0.01" rgba="1 0.2 0.2 1" group="4"/>' for n, p in self.sites]
         lines += [c.xml(indent + 1) for c in self.children]
         lines.append(f"{pad}</body>")

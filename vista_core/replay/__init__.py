@@ -1,0 +1,1 @@
+"""Replay of UMI trajectories on an embodiment in MuJoCo with mink IK (SPEC §5)."""

@@ -1,0 +1,98 @@
+"""UMI trajectory -> robot frame, resampled to the control rate.
+
+Placement (SPEC §5, per embodiment ``alignment``): each arm's demonstration is taken relative to
+its first sample and applied at the arm's home TCP pose ``(p_h, R_h)``::
+
+    p(t) = p_h + b + A (p_umi(t) - p_umi(0))
+    R(t) = A R_umi(t) R_umi(0)^T A^T R_h
+
+with ``A`` the UMI-tracking-frame -> robot-frame rotation (``axes_wxyz``) and ``b`` the base
+offset. Data ``left`` drives the robot's ``left`` arm; single-arm data drives
+``alignment.single_arm`` while the other arm holds home. Resampling is by timestamps onto a
+uniform grid at ``control_hz`` over the time all driven arms share: positions and gripper linearly,
+orientations by SLERP.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from vista_core.embodiment import Embodiment
+from vista_core.episode import NS_PER_S, Episode
+from vista_core.rotations import slerp, wxyz_to_xyzw, xyzw_to_wxyz
+
+
+@dataclass
+class ArmTargets:
+    """Desired TCP pose per control tick: positions (T, 3) m, quaternions (T, 4) wxyz, gripper (T,) m."""
+
+    position: np.ndarray
+    quat_wxyz: np.ndarray
+    gripper_m: np.ndarray | None
+
+
+@dataclass
+class AlignedTrajectory:
+    t_s: np.ndarray  # (T,) seconds from the first tick
+    control_hz: float
+    arms: dict[str, ArmTargets]  # robot arm name -> targets
+    source_arms: dict[str, str]  # robot arm -> data arm
+
+
+def resample(t_ns: np.ndarray, values: np.ndarray, grid_ns: np.ndarray) -> np.ndarray:
+    """Linear interpolation of ``values`` (N, k) at ``grid_ns``."""
+    x = (t_ns - t_ns[0]).astype(np.float64)
+    g = (grid_ns - t_ns[0]).astype(np.float64)
+    return np.stack([np.interp(g, x, values[:, k]) for k in range(values.shape[1])], axis=1)
+
+
+def resample_quat(t_ns: np.ndarray, q_xyzw: np.ndarray, grid_ns: np.ndarray) -> np.ndarray:
+    """SLERP of unit quaternions (xyzw) at ``grid_ns``."""
+    x = (t_ns - t_ns[0]).astype(np.float64)
+    g = np.clip((grid_ns - t_ns[0]).astype(np.float64), x[0], x[-1])
+    i = np.clip(np.searchsorted(x, g, side="right") - 1, 0, len(x) - 2)
+    u = np.where(x[i + 1] > x[i], (g - x[i]) / np.maximum(x[i + 1] - x[i], 1e-12), 0.0)
+    return slerp(q_xyzw[i], q_xyzw[i + 1], u)
+
+
+def align(ep: Episode, emb: Embodiment, control_hz: float = 50.0) -> AlignedTrajectory:
+    """Desired robot TCP poses at ``control_hz`` for every arm the episode drives."""
+    al = emb.spec.alignment
+    if len(ep.arms) == 1:
+        mapping = {al.single_arm: ep.arm_names[0]}
+    else:
+        mapping = {a: a for a in ep.arm_names if a in emb.arms}
+    missing = [a for a in mapping if a not in emb.arms]
+    if missing:
+        raise ValueError(f"{emb.name} has no arm {missing}")
+    start = max(int(ep.arms[d].t_ns[0]) for d in mapping.values())
+    end = min(int(ep.arms[d].t_ns[-1]) for d in mapping.values())
+    if end <= start:
+        raise ValueError("the driven arms share no time span")
+    step = NS_PER_S / control_hz
+    n = int(np.floor((end - start) / step)) + 1
+    grid = start + np.round(np.arange(n) * step).astype(np.int64)
+    A = Rotation.from_quat(wxyz_to_xyzw(np.asarray(al.axes_wxyz, float)))
+    base = np.asarray(al.base_offset_m, float)
+    arms: dict[str, ArmTargets] = {}
+    for robot_arm, data_arm in mapping.items():
+        src = ep.arms[data_arm]
+        q = src.quat_xyzw / np.linalg.norm(src.quat_xyzw, axis=1, keepdims=True)
+        pos = resample(src.t_ns, src.position, grid)
+        quat = resample_quat(src.t_ns, q, grid)
+        p_home, q_home_wxyz = emb.home_tcp(robot_arm)
+        R_home = Rotation.from_quat(wxyz_to_xyzw(q_home_wxyz))
+        R0 = Rotation.from_quat(quat[0])
+        rel = Rotation.from_quat(quat) * R0.inv()  # world-frame rotation since the first tick
+        R = A * rel * A.inv() * R_home
+        p = p_home + base + A.apply(pos - pos[0])
+        grip = None
+        if src.gripper_width is not None and src.gripper_width.size >= 2:
+            grip = resample(src.gripper_t_ns, src.gripper_width[:, None], grid)[:, 0]
+            if src.gripper_normalized and emb.arms[robot_arm].gripper is not None:
+                grip = grip * emb.arms[robot_arm].gripper.max_width_m
+        arms[robot_arm] = ArmTargets(position=p, quat_wxyz=xyzw_to_wxyz(R.as_quat()), gripper_m=grip)
+    return AlignedTrajectory(t_s=(grid - grid[0]) / NS_PER_S, control_hz=control_hz, arms=arms, source_arms=mapping)
