@@ -7,8 +7,9 @@ primitive (capsules, boxes) sized to cover each link's reference mesh (checked b
 ``tests/test_robot_models.py`` against ``../shared/robots``).
 
 Conventions: MJCF ``pos`` in metres in the parent body frame, ``quat`` ``[w, x, y, z]``.
-Collision geoms live in geom group 3 with ``contype = conaffinity = 0``: they never generate
-contact forces (the replay measures self-collision by distance queries), only mass and inertia.
+Collision geoms live in geom group 3 (contype/conaffinity 1, so distance queries and mink's
+collision avoidance see them) and the model disables contacts: self-collision is measured by
+distance, never resolved by contact forces.
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ class Geom:
     rgba: str = "0.7 0.7 0.75 1"
 
     def xml(self, name: str = "") -> str:
-        a = {"name": name, "type": self.kind, "group": "3", "contype": "0", "conaffinity": "0", "rgba": self.rgba}
+        a = {"name": name, "type": self.kind, "group": "3", "contype": "1", "conaffinity": "1", "rgba": self.rgba}
         if self.fromto is not None:
             a["fromto"] = " ".join(f"{v:.6g}" for v in self.fromto)
         else:
@@ -123,7 +124,9 @@ def mjcf(name: str, root_bodies: list[Body], keyframe: dict[str, float], joint_o
 -->
 <mujoco model="{name}">
   <compiler angle="radian" inertiafromgeom="true" autolimits="true"/>
-  <option timestep="0.002" gravity="0 0 -9.81" integrator="implicitfast"/>
+  <option timestep="0.002" gravity="0 0 -9.81" integrator="implicitfast">
+    <flag contact="disable"/>
+  </option>
   <default>
     <geom density="1100"/>
   </default>
@@ -290,7 +293,7 @@ def x5_arm(side: str, base_pos) -> Body:
     for i in range(6):
         links.append(Body(f"{p}link{i + 1}", pos=X5_OFFSETS[i], joint=f"{p}joint{i + 1}", axis=X5_AXES[i], range=X5_LIMITS[i],
                           armature=0.05 if i < 3 else 0.02, geoms=x5_geoms(i)))
-    hand = Body(f"{p}gripper", geoms=[cap((0.0, 0, 0), (0.08, 0, 0), 0.035, rgba="0.2 0.2 0.22 1")],
+    hand = Body(f"{p}gripper", geoms=[cap((0.035, 0, 0), (0.085, 0, 0), 0.03, rgba="0.2 0.2 0.22 1")],
                 sites=[(f"{p}flange", (0, 0, 0)), (f"{p}tcp", (X5_TCP, 0, 0))])
     hand.children += parallel_gripper(f"{p}gripper", 0.044, 0.06, X5_TCP + 0.005, axis_open=(0, 1, 0), along=(1, 0, 0))
     links[-1].children.append(hand)
@@ -426,11 +429,11 @@ def _arm_spec(side: str, joints: list[str], stroke: float) -> dict:
             "gripper": {"joints": _fingers(side), "scale": 0.5, "offset": 0.0, "max_width_m": 2 * stroke}}
 
 
-def _collision(groups: dict[str, list[str]], arm_groups=("left_arm", "right_arm"), others=()) -> dict:
+def _collision(groups: dict[str, list[str]], arm_groups=("left_arm", "right_arm"), others=(), min_joint_gap: int = 3) -> dict:
     pairs = [list(arm_groups)] + [[a, a] for a in arm_groups] + [[a, o] for a in arm_groups for o in others]
     excl = [_finger_bodies(s) for s in ("left", "right")]  # the two fingers of one hand touch when closed
     # bodies fewer than 3 joints apart (a wrist, a shoulder and its mount) are close by design
-    return {"groups": groups, "pairs": pairs, "exclude_bodies": excl, "min_joint_gap": 3}
+    return {"groups": groups, "pairs": pairs, "exclude_bodies": excl, "min_joint_gap": min_joint_gap}
 
 
 def spec_rm75() -> dict:
@@ -463,7 +466,9 @@ def spec_acone() -> dict:
         groups[f"{s}_arm"] = [f"{s}_link{i}" for i in range(1, 7)] + [f"{s}_gripper"] + _finger_bodies(s)
     return {"name": "acone", "description": "ARX AC One: two ARX X5 6-DoF arms on a torso, parallel grippers",
             "model": "model.xml", "arms": arms, "velocity_limits": vel, "controller": ctrl,
-            "collision": _collision(groups, others=("torso",)), "table_height_m": 0.75,
+            # the authors' folded home puts the X5 wrist over its shoulder: on this 6-DoF arm only
+            # bodies >= 4 joints apart are checked within an arm (link1-link4 is a fixed near pair)
+            "collision": _collision(groups, others=("torso",), min_joint_gap=4), "table_height_m": 0.75,
             "alignment": {"axes_wxyz": [1, 0, 0, 0], "base_offset_m": [0, 0, 0], "single_arm": "right"},
             "sources": "kinematics: arx5-interface X5.urdf (MIT); limits, speeds and home: SPEC §6"}
 

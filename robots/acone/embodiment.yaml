@@ -126,7 +126,7 @@ collision:
     - left_gripper_finger_b
   - - right_gripper_finger_a
     - right_gripper_finger_b
-  min_joint_gap: 3
+  min_joint_gap: 4
 table_height_m: 0.75
 alignment:
   axes_wxyz:

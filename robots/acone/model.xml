@@ -4,7 +4,9 @@ arm bases at (-0.016, +-0.25, -0.035) m from the torso body; parallel grippers 0
 -->
 <mujoco model="acone">
   <compiler angle="radian" inertiafromgeom="true" autolimits="true"/>
-  <option timestep="0.002" gravity="0 0 -9.81" integrator="implicitfast"/>
+  <option timestep="0.002" gravity="0 0 -9.81" integrator="implicitfast">
+    <flag contact="disable"/>
+  </option>
   <default>
     <geom density="1100"/>
   </default>
@@ -20,39 +22,39 @@ arm bases at (-0.016, +-0.25, -0.035) m from the torso body; parallel grippers 0
     <light pos="-1 1 2" dir="0.5 -0.5 -1" diffuse="0.4 0.4 0.4"/>
     <geom name="floor" type="plane" size="3 3 0.05" material="grid" contype="0" conaffinity="0" group="1"/>
     <body name="base_link" pos="0 0 0" gravcomp="1">
-      <geom name="base_link_col0" type="box" group="3" contype="0" conaffinity="0" rgba="0.3 0.3 0.33 1" pos="-0.05 0 0.25" size="0.25 0.25 0.25"/>
+      <geom name="base_link_col0" type="box" group="3" contype="1" conaffinity="1" rgba="0.3 0.3 0.33 1" pos="-0.05 0 0.25" size="0.25 0.25 0.25"/>
       <body name="torso" pos="0 0 0.8" gravcomp="1">
-        <geom name="torso_col0" type="box" group="3" contype="0" conaffinity="0" rgba="0.35 0.35 0.4 1" pos="-0.08 0 -0.25" size="0.07 0.17 0.25"/>
+        <geom name="torso_col0" type="box" group="3" contype="1" conaffinity="1" rgba="0.35 0.35 0.4 1" pos="-0.08 0 -0.25" size="0.07 0.17 0.25"/>
         <body name="left_base_link" pos="-0.016 0.25 -0.035" gravcomp="1">
-          <geom name="left_base_link_col0" type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 -0.01 0 0 0.0603" size="0.045"/>
+          <geom name="left_base_link_col0" type="capsule" group="3" contype="1" conaffinity="1" rgba="0.75 0.75 0.8 1" fromto="0 0 -0.01 0 0 0.0603" size="0.045"/>
           <body name="left_link1" pos="0 0 0.0603" gravcomp="1">
             <joint name="left_joint1" type="hinge" axis="0 0 1" range="-2.094 3.14159" limited="true" armature="0.05" damping="0.5" actuatorgravcomp="true"/>
-            <geom name="left_link1_col0" type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0.02 0 0.0402" size="0.035"/>
+            <geom name="left_link1_col0" type="capsule" group="3" contype="1" conaffinity="1" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0.02 0 0.0402" size="0.035"/>
             <body name="left_link2" pos="0.02 0 0.0402" gravcomp="1">
               <joint name="left_joint2" type="hinge" axis="0 1 0" range="0 3.665" limited="true" armature="0.05" damping="0.5" actuatorgravcomp="true"/>
-              <geom name="left_link2_col0" type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 0 -0.264 0 0" size="0.035"/>
+              <geom name="left_link2_col0" type="capsule" group="3" contype="1" conaffinity="1" rgba="0.75 0.75 0.8 1" fromto="0 0 0 -0.264 0 0" size="0.035"/>
               <body name="left_link3" pos="-0.264 0 0" gravcomp="1">
                 <joint name="left_joint3" type="hinge" axis="0 -1 0" range="0 3.24" limited="true" armature="0.05" damping="0.5" actuatorgravcomp="true"/>
-                <geom name="left_link3_col0" type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0.245 0 0.056" size="0.03"/>
+                <geom name="left_link3_col0" type="capsule" group="3" contype="1" conaffinity="1" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0.245 0 0.056" size="0.03"/>
                 <body name="left_link4" pos="0.245 0 0.056" gravcomp="1">
                   <joint name="left_joint4" type="hinge" axis="0 -1 0" range="-1.671 1.671" limited="true" armature="0.02" damping="0.5" actuatorgravcomp="true"/>
-                  <geom name="left_link4_col0" type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0.06575 0.001 0.0825" size="0.028"/>
+                  <geom name="left_link4_col0" type="capsule" group="3" contype="1" conaffinity="1" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0.06575 0.001 0.0825" size="0.028"/>
                   <body name="left_link5" pos="0.06575 0.001 0.0825" gravcomp="1">
                     <joint name="left_joint5" type="hinge" axis="0 0 -1" range="-1.671 1.671" limited="true" armature="0.02" damping="0.5" actuatorgravcomp="true"/>
-                    <geom name="left_link5_col0" type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0.02845 0 -0.0825" size="0.028"/>
+                    <geom name="left_link5_col0" type="capsule" group="3" contype="1" conaffinity="1" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0.02845 0 -0.0825" size="0.028"/>
                     <body name="left_link6" pos="0.02845 0 -0.0825" gravcomp="1">
                       <joint name="left_joint6" type="hinge" axis="1 0 0" range="-2.094 2.094" limited="true" armature="0.02" damping="0.5" actuatorgravcomp="true"/>
                       <body name="left_gripper" pos="0 0 0" gravcomp="1">
-                        <geom name="left_gripper_col0" type="capsule" group="3" contype="0" conaffinity="0" rgba="0.2 0.2 0.22 1" fromto="0 0 0 0.08 0 0" size="0.035"/>
+                        <geom name="left_gripper_col0" type="capsule" group="3" contype="1" conaffinity="1" rgba="0.2 0.2 0.22 1" fromto="0.035 0 0 0.085 0 0" size="0.03"/>
                         <site name="left_flange" pos="0 0 0" size="0.01" rgba="1 0.2 0.2 1" group="4"/>
                         <site name="left_tcp" pos="0.1424 0 0" size="0.01" rgba="1 0.2 0.2 1" group="4"/>
                         <body name="left_gripper_finger_a" pos="0 0 0" gravcomp="1">
                           <joint name="left_gripper_finger_a_joint" type="slide" axis="0 1 0" range="0 0.044" limited="true" armature="0.01" damping="2" actuatorgravcomp="true"/>
-                          <geom name="left_gripper_finger_a_col0" type="box" group="3" contype="0" conaffinity="0" rgba="0.25 0.25 0.28 1" pos="0.1174 0.012 0" size="0.03 0.006 0.011"/>
+                          <geom name="left_gripper_finger_a_col0" type="box" group="3" contype="1" conaffinity="1" rgba="0.25 0.25 0.28 1" pos="0.1174 0.012 0" size="0.03 0.006 0.011"/>
                         </body>
                         <body name="left_gripper_finger_b" pos="0 0 0" gravcomp="1">
                           <joint name="left_gripper_finger_b_joint" type="slide" axis="-0 -1 -0" range="0 0.044" limited="true" armature="0.01" damping="2" actuatorgravcomp="true"/>
-                          <geom name="left_gripper_finger_b_col0" type="box" group="3" contype="0" conaffinity="0" rgba="0.25 0.25 0.28 1" pos="0.1174 -0.012 0" size="0.03 0.006 0.011"/>
+                          <geom name="left_gripper_finger_b_col0" type="box" group="3" contype="1" conaffinity="1" rgba="0.25 0.25 0.28 1" pos="0.1174 -0.012 0" size="0.03 0.006 0.011"/>
                         </body>
                       </body>
                     </body>
@@ -63,35 +65,35 @@ arm bases at (-0.016, +-0.25, -0.035) m from the torso body; parallel grippers 0
           </body>
         </body>
         <body name="right_base_link" pos="-0.016 -0.25 -0.035" gravcomp="1">
-          <geom name="right_base_link_col0" type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 -0.01 0 0 0.0603" size="0.045"/>
+          <geom name="right_base_link_col0" type="capsule" group="3" contype="1" conaffinity="1" rgba="0.75 0.75 0.8 1" fromto="0 0 -0.01 0 0 0.0603" size="0.045"/>
           <body name="right_link1" pos="0 0 0.0603" gravcomp="1">
             <joint name="right_joint1" type="hinge" axis="0 0 1" range="-2.094 3.14159" limited="true" armature="0.05" damping="0.5" actuatorgravcomp="true"/>
-            <geom name="right_link1_col0" type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0.02 0 0.0402" size="0.035"/>
+            <geom name="right_link1_col0" type="capsule" group="3" contype="1" conaffinity="1" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0.02 0 0.0402" size="0.035"/>
             <body name="right_link2" pos="0.02 0 0.0402" gravcomp="1">
               <joint name="right_joint2" type="hinge" axis="0 1 0" range="0 3.665" limited="true" armature="0.05" damping="0.5" actuatorgravcomp="true"/>
-              <geom name="right_link2_col0" type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 0 -0.264 0 0" size="0.035"/>
+              <geom name="right_link2_col0" type="capsule" group="3" contype="1" conaffinity="1" rgba="0.75 0.75 0.8 1" fromto="0 0 0 -0.264 0 0" size="0.035"/>
               <body name="right_link3" pos="-0.264 0 0" gravcomp="1">
                 <joint name="right_joint3" type="hinge" axis="0 -1 0" range="0 3.24" limited="true" armature="0.05" damping="0.5" actuatorgravcomp="true"/>
-                <geom name="right_link3_col0" type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0.245 0 0.056" size="0.03"/>
+                <geom name="right_link3_col0" type="capsule" group="3" contype="1" conaffinity="1" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0.245 0 0.056" size="0.03"/>
                 <body name="right_link4" pos="0.245 0 0.056" gravcomp="1">
                   <joint name="right_joint4" type="hinge" axis="0 -1 0" range="-1.671 1.671" limited="true" armature="0.02" damping="0.5" actuatorgravcomp="true"/>
-                  <geom name="right_link4_col0" type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0.06575 0.001 0.0825" size="0.028"/>
+                  <geom name="right_link4_col0" type="capsule" group="3" contype="1" conaffinity="1" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0.06575 0.001 0.0825" size="0.028"/>
                   <body name="right_link5" pos="0.06575 0.001 0.0825" gravcomp="1">
                     <joint name="right_joint5" type="hinge" axis="0 0 -1" range="-1.671 1.671" limited="true" armature="0.02" damping="0.5" actuatorgravcomp="true"/>
-                    <geom name="right_link5_col0" type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0.02845 0 -0.0825" size="0.028"/>
+                    <geom name="right_link5_col0" type="capsule" group="3" contype="1" conaffinity="1" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0.02845 0 -0.0825" size="0.028"/>
                     <body name="right_link6" pos="0.02845 0 -0.0825" gravcomp="1">
                       <joint name="right_joint6" type="hinge" axis="1 0 0" range="-2.094 2.094" limited="true" armature="0.02" damping="0.5" actuatorgravcomp="true"/>
                       <body name="right_gripper" pos="0 0 0" gravcomp="1">
-                        <geom name="right_gripper_col0" type="capsule" group="3" contype="0" conaffinity="0" rgba="0.2 0.2 0.22 1" fromto="0 0 0 0.08 0 0" size="0.035"/>
+                        <geom name="right_gripper_col0" type="capsule" group="3" contype="1" conaffinity="1" rgba="0.2 0.2 0.22 1" fromto="0.035 0 0 0.085 0 0" size="0.03"/>
                         <site name="right_flange" pos="0 0 0" size="0.01" rgba="1 0.2 0.2 1" group="4"/>
                         <site name="right_tcp" pos="0.1424 0 0" size="0.01" rgba="1 0.2 0.2 1" group="4"/>
                         <body name="right_gripper_finger_a" pos="0 0 0" gravcomp="1">
                           <joint name="right_gripper_finger_a_joint" type="slide" axis="0 1 0" range="0 0.044" limited="true" armature="0.01" damping="2" actuatorgravcomp="true"/>
-                          <geom name="right_gripper_finger_a_col0" type="box" group="3" contype="0" conaffinity="0" rgba="0.25 0.25 0.28 1" pos="0.1174 0.012 0" size="0.03 0.006 0.011"/>
+                          <geom name="right_gripper_finger_a_col0" type="box" group="3" contype="1" conaffinity="1" rgba="0.25 0.25 0.28 1" pos="0.1174 0.012 0" size="0.03 0.006 0.011"/>
                         </body>
                         <body name="right_gripper_finger_b" pos="0 0 0" gravcomp="1">
                           <joint name="right_gripper_finger_b_joint" type="slide" axis="-0 -1 -0" range="0 0.044" limited="true" armature="0.01" damping="2" actuatorgravcomp="true"/>
-                          <geom name="right_gripper_finger_b_col0" type="box" group="3" contype="0" conaffinity="0" rgba="0.25 0.25 0.28 1" pos="0.1174 -0.012 0" size="0.03 0.006 0.011"/>
+                          <geom name="right_gripper_finger_b_col0" type="box" group="3" contype="1" conaffinity="1" rgba="0.25 0.25 0.28 1" pos="0.1174 -0.012 0" size="0.03 0.006 0.011"/>
                         </body>
                       </body>
                     </body>

@@ -4,7 +4,9 @@ Apache-2.0), box collision geometry equal to Galaxea's collision boxes, parallel
 -->
 <mujoco model="r1pro">
   <compiler angle="radian" inertiafromgeom="true" autolimits="true"/>
-  <option timestep="0.002" gravity="0 0 -9.81" integrator="implicitfast"/>
+  <option timestep="0.002" gravity="0 0 -9.81" integrator="implicitfast">
+    <flag contact="disable"/>
+  </option>
   <default>
     <geom density="1100"/>
   </default>
@@ -20,53 +22,53 @@ Apache-2.0), box collision geometry equal to Galaxea's collision boxes, parallel
     <light pos="-1 1 2" dir="0.5 -0.5 -1" diffuse="0.4 0.4 0.4"/>
     <geom name="floor" type="plane" size="3 3 0.05" material="grid" contype="0" conaffinity="0" group="1"/>
     <body name="base_link" pos="0 0 0" gravcomp="1">
-      <geom name="base_link_col0" type="box" group="3" contype="0" conaffinity="0" rgba="0.7 0.7 0.75 1" pos="-0.06432 -0.00242 0.21267" quat="0.036203 -0.703029 -0.710175 -0.009503" size="0.16892 0.157 0.09596"/>
+      <geom name="base_link_col0" type="box" group="3" contype="1" conaffinity="1" rgba="0.7 0.7 0.75 1" pos="-0.06432 -0.00242 0.21267" quat="0.036203 -0.703029 -0.710175 -0.009503" size="0.16892 0.157 0.09596"/>
       <body name="torso_link1" pos="-0.079032 0 0.34265" gravcomp="1">
         <joint name="torso_joint1" type="hinge" axis="0 1 0" range="-1.1345 1.8326" limited="true" armature="0.2" damping="0.5" actuatorgravcomp="true"/>
-        <geom name="torso_link1_col0" type="box" group="3" contype="0" conaffinity="0" rgba="0.7 0.7 0.75 1" pos="0.00082 -0.00105 0.19716" size="0.03125 0.04425 0.13123"/>
+        <geom name="torso_link1_col0" type="box" group="3" contype="1" conaffinity="1" rgba="0.7 0.7 0.75 1" pos="0.00082 -0.00105 0.19716" size="0.03125 0.04425 0.13123"/>
         <body name="torso_link2" pos="0 0 0.4" gravcomp="1">
           <joint name="torso_joint2" type="hinge" axis="0 1 0" range="-2.7925 2.5307" limited="true" armature="0.2" damping="0.5" actuatorgravcomp="true"/>
-          <geom name="torso_link2_col0" type="box" group="3" contype="0" conaffinity="0" rgba="0.7 0.7 0.75 1" pos="0.00264 -0.00434 0.15105" size="0.03125 0.04575 0.10625"/>
+          <geom name="torso_link2_col0" type="box" group="3" contype="1" conaffinity="1" rgba="0.7 0.7 0.75 1" pos="0.00264 -0.00434 0.15105" size="0.03125 0.04575 0.10625"/>
           <body name="torso_link3" pos="0 0.0001005 0.3" gravcomp="1">
             <joint name="torso_joint3" type="hinge" axis="0 -1 0" range="-1.8326 1.5708" limited="true" armature="0.2" damping="0.5" actuatorgravcomp="true"/>
-            <geom name="torso_link3_col0" type="box" group="3" contype="0" conaffinity="0" rgba="0.7 0.7 0.75 1" pos="0 -0.00375 0.03123" size="0.03139 0.03345 0.04681"/>
+            <geom name="torso_link3_col0" type="box" group="3" contype="1" conaffinity="1" rgba="0.7 0.7 0.75 1" pos="0 -0.00375 0.03123" size="0.03139 0.03345 0.04681"/>
             <body name="torso_link4" pos="0 -0.00010015 0.09962" gravcomp="1">
               <joint name="torso_joint4" type="hinge" axis="0 0 1" range="-3.0543 3.0543" limited="true" armature="0.2" damping="0.5" actuatorgravcomp="true"/>
-              <geom name="torso_link4_col0" type="box" group="3" contype="0" conaffinity="0" rgba="0.7 0.7 0.75 1" pos="0.01232 0 0.21018" quat="0.692293 -0 -0.721616 1e-06" size="0.11243 0.0871 0.05272"/>
+              <geom name="torso_link4_col0" type="box" group="3" contype="1" conaffinity="1" rgba="0.7 0.7 0.75 1" pos="0.01232 0 0.21018" quat="0.692293 -0 -0.721616 1e-06" size="0.11243 0.0871 0.05272"/>
               <body name="left_arm_base_link" pos="-0.00048618 0.097234 0.30302" gravcomp="1">
-                <geom name="left_arm_base_link_col0" type="box" group="3" contype="0" conaffinity="0" rgba="0.7 0.7 0.75 1" pos="0.00134 0.03414 0" size="0.03093 0.01838 0.032"/>
+                <geom name="left_arm_base_link_col0" type="box" group="3" contype="1" conaffinity="1" rgba="0.7 0.7 0.75 1" pos="0.00134 0.03414 0" size="0.03093 0.01838 0.032"/>
                 <body name="left_arm_link1" pos="0 0.0735 0" gravcomp="1">
                   <joint name="left_arm_joint1" type="hinge" axis="0 1 0" range="-4.4506 1.309" limited="true" armature="0.08" damping="0.5" actuatorgravcomp="true"/>
-                  <geom name="left_arm_link1_col0" type="box" group="3" contype="0" conaffinity="0" rgba="0.7 0.7 0.75 1" pos="0.00035 0.07172 0.00052" size="0.01225 0.03292 0.02518"/>
+                  <geom name="left_arm_link1_col0" type="box" group="3" contype="1" conaffinity="1" rgba="0.7 0.7 0.75 1" pos="0.00035 0.07172 0.00052" size="0.01225 0.03292 0.02518"/>
                   <body name="left_arm_link2" pos="0.025012 0.081265 0" gravcomp="1">
                     <joint name="left_arm_joint2" type="hinge" axis="1 0 0" range="-0.1745 3.14159" limited="true" armature="0.08" damping="0.5" actuatorgravcomp="true"/>
-                    <geom name="left_arm_link2_col0" type="box" group="3" contype="0" conaffinity="0" rgba="0.7 0.7 0.75 1" pos="-0.02526 -0.00339 -0.02036" size="0.02716 0.02871 0.037"/>
+                    <geom name="left_arm_link2_col0" type="box" group="3" contype="1" conaffinity="1" rgba="0.7 0.7 0.75 1" pos="-0.02526 -0.00339 -0.02036" size="0.02716 0.02871 0.037"/>
                     <body name="left_arm_link3" pos="-0.025012 0 -0.1155" gravcomp="1">
                       <joint name="left_arm_joint3" type="hinge" axis="0 0 1" range="-2.3562 2.3562" limited="true" armature="0.08" damping="0.5" actuatorgravcomp="true"/>
-                      <geom name="left_arm_link3_col0" type="box" group="3" contype="0" conaffinity="0" rgba="0.7 0.7 0.75 1" pos="-8e-05 9e-05 -0.10003" quat="0.510906 -0.48885 -0.510906 -0.488851" size="0.06347 0.02381 0.02312"/>
+                      <geom name="left_arm_link3_col0" type="box" group="3" contype="1" conaffinity="1" rgba="0.7 0.7 0.75 1" pos="-8e-05 9e-05 -0.10003" quat="0.510906 -0.48885 -0.510906 -0.488851" size="0.06347 0.02381 0.02312"/>
                       <body name="left_arm_link4" pos="0 0.035065 -0.1945" gravcomp="1">
                         <joint name="left_arm_joint4" type="hinge" axis="0 1 0" range="-1.7453 0.3491" limited="true" armature="0.08" damping="0.5" actuatorgravcomp="true"/>
-                        <geom name="left_arm_link4_col0" type="box" group="3" contype="0" conaffinity="0" rgba="0.7 0.7 0.75 1" pos="0.00071 -0.03518 -0.0436" size="0.02135 0.02242 0.03762"/>
+                        <geom name="left_arm_link4_col0" type="box" group="3" contype="1" conaffinity="1" rgba="0.7 0.7 0.75 1" pos="0.00071 -0.03518 -0.0436" size="0.02135 0.02242 0.03762"/>
                         <body name="left_arm_link5" pos="0 -0.035065 -0.095" gravcomp="1">
                           <joint name="left_arm_joint5" type="hinge" axis="0 0 1" range="-2.3562 2.3562" limited="true" armature="0.03" damping="0.5" actuatorgravcomp="true"/>
-                          <geom name="left_arm_link5_col0" type="box" group="3" contype="0" conaffinity="0" rgba="0.7 0.7 0.75 1" pos="0 -0.00412 -0.07626" quat="0.707093 -0.00447 0.707088 -0.005109" size="0.05435 0.02047 0.02039"/>
+                          <geom name="left_arm_link5_col0" type="box" group="3" contype="1" conaffinity="1" rgba="0.7 0.7 0.75 1" pos="0 -0.00412 -0.07626" quat="0.707093 -0.00447 0.707088 -0.005109" size="0.05435 0.02047 0.02039"/>
                           <body name="left_arm_link6" pos="0 -0.028 -0.16305" gravcomp="1">
                             <joint name="left_arm_joint6" type="hinge" axis="0 1 0" range="-1.0472 1.0472" limited="true" armature="0.03" damping="0.5" actuatorgravcomp="true"/>
-                            <geom name="left_arm_link6_col0" type="box" group="3" contype="0" conaffinity="0" rgba="0.7 0.7 0.75 1" pos="0.00064 0.02565 -0.00034" size="0.01463 0.01588 0.01475"/>
+                            <geom name="left_arm_link6_col0" type="box" group="3" contype="1" conaffinity="1" rgba="0.7 0.7 0.75 1" pos="0.00064 0.02565 -0.00034" size="0.01463 0.01588 0.01475"/>
                             <body name="left_arm_link7" pos="0.0295 0.028 0" gravcomp="1">
                               <joint name="left_arm_joint7" type="hinge" axis="1 0 0" range="-1.5708 1.5708" limited="true" armature="0.03" damping="0.5" actuatorgravcomp="true"/>
-                              <geom name="left_arm_link7_col0" type="box" group="3" contype="0" conaffinity="0" rgba="0.7 0.7 0.75 1" pos="-0.0223 0 -0.04294" quat="0.468632 -0.468501 0.529645 0.529498" size="0.03013 0.0163 0.015"/>
+                              <geom name="left_arm_link7_col0" type="box" group="3" contype="1" conaffinity="1" rgba="0.7 0.7 0.75 1" pos="-0.0223 0 -0.04294" quat="0.468632 -0.468501 0.529645 0.529498" size="0.03013 0.0163 0.015"/>
                               <body name="left_gripper_link" pos="-0.0295 0 -0.16065" gravcomp="1">
-                                <geom name="left_gripper_link_col0" type="box" group="3" contype="0" conaffinity="0" rgba="0.7 0.7 0.75 1" pos="0 -0 0.03046" quat="0.501942 0.501944 -0.49805 -0.498049" size="0.027 0.01916 0.015"/>
+                                <geom name="left_gripper_link_col0" type="box" group="3" contype="1" conaffinity="1" rgba="0.7 0.7 0.75 1" pos="0 -0 0.03046" quat="0.501942 0.501944 -0.49805 -0.498049" size="0.027 0.01916 0.015"/>
                                 <site name="left_flange" pos="0 0 0" size="0.01" rgba="1 0.2 0.2 1" group="4"/>
                                 <site name="left_tcp" pos="0 0 -0.07" size="0.01" rgba="1 0.2 0.2 1" group="4"/>
                                 <body name="left_gripper_finger_a" pos="0 0 0" gravcomp="1">
                                   <joint name="left_gripper_finger_a_joint" type="slide" axis="0 1 0" range="0 0.05" limited="true" armature="0.01" damping="2" actuatorgravcomp="true"/>
-                                  <geom name="left_gripper_finger_a_col0" type="box" group="3" contype="0" conaffinity="0" rgba="0.25 0.25 0.28 1" pos="0 0.012 -0.05" size="0.011 0.006 0.025"/>
+                                  <geom name="left_gripper_finger_a_col0" type="box" group="3" contype="1" conaffinity="1" rgba="0.25 0.25 0.28 1" pos="0 0.012 -0.05" size="0.011 0.006 0.025"/>
                                 </body>
                                 <body name="left_gripper_finger_b" pos="0 0 0" gravcomp="1">
                                   <joint name="left_gripper_finger_b_joint" type="slide" axis="-0 -1 -0" range="0 0.05" limited="true" armature="0.01" damping="2" actuatorgravcomp="true"/>
-                                  <geom name="left_gripper_finger_b_col0" type="box" group="3" contype="0" conaffinity="0" rgba="0.25 0.25 0.28 1" pos="0 -0.012 -0.05" size="0.011 0.006 0.025"/>
+                                  <geom name="left_gripper_finger_b_col0" type="box" group="3" contype="1" conaffinity="1" rgba="0.25 0.25 0.28 1" pos="0 -0.012 -0.05" size="0.011 0.006 0.025"/>
                                 </body>
                               </body>
                             </body>
@@ -78,39 +80,39 @@ Apache-2.0), box collision geometry equal to Galaxea's collision boxes, parallel
                 </body>
               </body>
               <body name="right_arm_base_link" pos="-0.00048706 -0.097236 0.30302" gravcomp="1">
-                <geom name="right_arm_base_link_col0" type="box" group="3" contype="0" conaffinity="0" rgba="0.7 0.7 0.75 1" pos="-0.00134 -0.03414 0" size="0.03093 0.01838 0.032"/>
+                <geom name="right_arm_base_link_col0" type="box" group="3" contype="1" conaffinity="1" rgba="0.7 0.7 0.75 1" pos="-0.00134 -0.03414 0" size="0.03093 0.01838 0.032"/>
                 <body name="right_arm_link1" pos="0 -0.0735 0" gravcomp="1">
                   <joint name="right_arm_joint1" type="hinge" axis="0 1 0" range="-4.4506 1.309" limited="true" armature="0.08" damping="0.5" actuatorgravcomp="true"/>
-                  <geom name="right_arm_link1_col0" type="box" group="3" contype="0" conaffinity="0" rgba="0.7 0.7 0.75 1" pos="-0.00035 -0.07172 0.00052" size="0.01225 0.03292 0.02518"/>
+                  <geom name="right_arm_link1_col0" type="box" group="3" contype="1" conaffinity="1" rgba="0.7 0.7 0.75 1" pos="-0.00035 -0.07172 0.00052" size="0.01225 0.03292 0.02518"/>
                   <body name="right_arm_link2" pos="0.023988 -0.081265 0" gravcomp="1">
                     <joint name="right_arm_joint2" type="hinge" axis="1 0 0" range="-3.14159 0.1745" limited="true" armature="0.08" damping="0.5" actuatorgravcomp="true"/>
-                    <geom name="right_arm_link2_col0" type="box" group="3" contype="0" conaffinity="0" rgba="0.7 0.7 0.75 1" pos="-0.02375 0.00356 -0.02065" size="0.02716 0.02871 0.03706"/>
+                    <geom name="right_arm_link2_col0" type="box" group="3" contype="1" conaffinity="1" rgba="0.7 0.7 0.75 1" pos="-0.02375 0.00356 -0.02065" size="0.02716 0.02871 0.03706"/>
                     <body name="right_arm_link3" pos="-0.023988 0 -0.1155" gravcomp="1">
                       <joint name="right_arm_joint3" type="hinge" axis="0 0 1" range="-2.3562 2.3562" limited="true" armature="0.08" damping="0.5" actuatorgravcomp="true"/>
-                      <geom name="right_arm_link3_col0" type="box" group="3" contype="0" conaffinity="0" rgba="0.7 0.7 0.75 1" pos="-8e-05 8e-05 -0.10003" quat="0.48885 0.510906 -0.488851 0.510906" size="0.06347 0.02381 0.02312"/>
+                      <geom name="right_arm_link3_col0" type="box" group="3" contype="1" conaffinity="1" rgba="0.7 0.7 0.75 1" pos="-8e-05 8e-05 -0.10003" quat="0.48885 0.510906 -0.488851 0.510906" size="0.06347 0.02381 0.02312"/>
                       <body name="right_arm_link4" pos="0 0.035058 -0.1945" gravcomp="1">
                         <joint name="right_arm_joint4" type="hinge" axis="0 1 0" range="-1.7453 0.3491" limited="true" armature="0.08" damping="0.5" actuatorgravcomp="true"/>
-                        <geom name="right_arm_link4_col0" type="box" group="3" contype="0" conaffinity="0" rgba="0.7 0.7 0.75 1" pos="0.00067 -0.03516 -0.04508" size="0.02136 0.02242 0.03762"/>
+                        <geom name="right_arm_link4_col0" type="box" group="3" contype="1" conaffinity="1" rgba="0.7 0.7 0.75 1" pos="0.00067 -0.03516 -0.04508" size="0.02136 0.02242 0.03762"/>
                         <body name="right_arm_link5" pos="0 -0.035058 -0.095" gravcomp="1">
                           <joint name="right_arm_joint5" type="hinge" axis="0 0 1" range="-2.3562 2.3562" limited="true" armature="0.03" damping="0.5" actuatorgravcomp="true"/>
-                          <geom name="right_arm_link5_col0" type="box" group="3" contype="0" conaffinity="0" rgba="0.7 0.7 0.75 1" pos="4e-05 0.0045 -0.08742" quat="0.707392 0.010897 0.706727 -0.003872" size="0.04678 0.02058 0.02039"/>
+                          <geom name="right_arm_link5_col0" type="box" group="3" contype="1" conaffinity="1" rgba="0.7 0.7 0.75 1" pos="4e-05 0.0045 -0.08742" quat="0.707392 0.010897 0.706727 -0.003872" size="0.04678 0.02058 0.02039"/>
                           <body name="right_arm_link6" pos="0 0.028001 -0.16305" gravcomp="1">
                             <joint name="right_arm_joint6" type="hinge" axis="0 1 0" range="-1.0472 1.0472" limited="true" armature="0.03" damping="0.5" actuatorgravcomp="true"/>
-                            <geom name="right_arm_link6_col0" type="box" group="3" contype="0" conaffinity="0" rgba="0.7 0.7 0.75 1" pos="0.00064 -0.02565 -0.00034" size="0.01463 0.01588 0.01475"/>
+                            <geom name="right_arm_link6_col0" type="box" group="3" contype="1" conaffinity="1" rgba="0.7 0.7 0.75 1" pos="0.00064 -0.02565 -0.00034" size="0.01463 0.01588 0.01475"/>
                             <body name="right_arm_link7" pos="0.0295 -0.028001 0" gravcomp="1">
                               <joint name="right_arm_joint7" type="hinge" axis="1 0 0" range="-1.5708 1.5708" limited="true" armature="0.03" damping="0.5" actuatorgravcomp="true"/>
-                              <geom name="right_arm_link7_col0" type="box" group="3" contype="0" conaffinity="0" rgba="0.7 0.7 0.75 1" pos="-0.02216 2e-05 -0.04294" quat="0.529469 -0.529587 -0.468993 -0.468237" size="0.03013 0.01631 0.01496"/>
+                              <geom name="right_arm_link7_col0" type="box" group="3" contype="1" conaffinity="1" rgba="0.7 0.7 0.75 1" pos="-0.02216 2e-05 -0.04294" quat="0.529469 -0.529587 -0.468993 -0.468237" size="0.03013 0.01631 0.01496"/>
                               <body name="right_gripper_link" pos="-0.0295 0 -0.16065" gravcomp="1">
-                                <geom name="right_gripper_link_col0" type="box" group="3" contype="0" conaffinity="0" rgba="0.7 0.7 0.75 1" pos="0 -0 0.03046" quat="0.501942 0.501944 -0.49805 -0.498049" size="0.027 0.01916 0.015"/>
+                                <geom name="right_gripper_link_col0" type="box" group="3" contype="1" conaffinity="1" rgba="0.7 0.7 0.75 1" pos="0 -0 0.03046" quat="0.501942 0.501944 -0.49805 -0.498049" size="0.027 0.01916 0.015"/>
                                 <site name="right_flange" pos="0 0 0" size="0.01" rgba="1 0.2 0.2 1" group="4"/>
                                 <site name="right_tcp" pos="0 0 -0.07" size="0.01" rgba="1 0.2 0.2 1" group="4"/>
                                 <body name="right_gripper_finger_a" pos="0 0 0" gravcomp="1">
                                   <joint name="right_gripper_finger_a_joint" type="slide" axis="0 1 0" range="0 0.05" limited="true" armature="0.01" damping="2" actuatorgravcomp="true"/>
-                                  <geom name="right_gripper_finger_a_col0" type="box" group="3" contype="0" conaffinity="0" rgba="0.25 0.25 0.28 1" pos="0 0.012 -0.05" size="0.011 0.006 0.025"/>
+                                  <geom name="right_gripper_finger_a_col0" type="box" group="3" contype="1" conaffinity="1" rgba="0.25 0.25 0.28 1" pos="0 0.012 -0.05" size="0.011 0.006 0.025"/>
                                 </body>
                                 <body name="right_gripper_finger_b" pos="0 0 0" gravcomp="1">
                                   <joint name="right_gripper_finger_b_joint" type="slide" axis="-0 -1 -0" range="0 0.05" limited="true" armature="0.01" damping="2" actuatorgravcomp="true"/>
-                                  <geom name="right_gripper_finger_b_col0" type="box" group="3" contype="0" conaffinity="0" rgba="0.25 0.25 0.28 1" pos="0 -0.012 -0.05" size="0.011 0.006 0.025"/>
+                                  <geom name="right_gripper_finger_b_col0" type="box" group="3" contype="1" conaffinity="1" rgba="0.25 0.25 0.28 1" pos="0 -0.012 -0.05" size="0.011 0.006 0.025"/>
                                 </body>
                               </body>
                             </body>

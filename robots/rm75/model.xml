@@ -7,7 +7,9 @@ joints as far from their limits as possible.
 -->
 <mujoco model="rm75">
   <compiler angle="radian" inertiafromgeom="true" autolimits="true"/>
-  <option timestep="0.002" gravity="0 0 -9.81" integrator="implicitfast"/>
+  <option timestep="0.002" gravity="0 0 -9.81" integrator="implicitfast">
+    <flag contact="disable"/>
+  </option>
   <default>
     <geom density="1100"/>
   </default>
@@ -23,45 +25,45 @@ joints as far from their limits as possible.
     <light pos="-1 1 2" dir="0.5 -0.5 -1" diffuse="0.4 0.4 0.4"/>
     <geom name="floor" type="plane" size="3 3 0.05" material="grid" contype="0" conaffinity="0" group="1"/>
     <body name="mount_plate" pos="0 0 0" gravcomp="1">
-      <geom name="mount_plate_col0" type="box" group="3" contype="0" conaffinity="0" rgba="0.35 0.35 0.4 1" pos="-0.05 0 0.075" size="0.12 0.4 0.075"/>
+      <geom name="mount_plate_col0" type="box" group="3" contype="1" conaffinity="1" rgba="0.35 0.35 0.4 1" pos="-0.05 0 0.075" size="0.12 0.4 0.075"/>
       <body name="left_base_link" pos="0 0.25 0.15" gravcomp="1">
-        <geom name="left_base_link_col0" type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 0 0.1" size="0.062"/>
+        <geom name="left_base_link_col0" type="capsule" group="3" contype="1" conaffinity="1" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 0 0.1" size="0.062"/>
         <body name="left_link_1" pos="0 -0 0.2405" gravcomp="1" quat="1 0 0 0">
           <joint name="left_joint_1" type="hinge" axis="0 0 1" range="-3.106 3.106" limited="true" armature="0.1" damping="0.5" actuatorgravcomp="true"/>
-          <geom name="left_link_1_col0" type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 -0.1 0 0 0" size="0.05"/>
-          <geom name="left_link_1_col1" type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 -0.03 0" size="0.05"/>
+          <geom name="left_link_1_col0" type="capsule" group="3" contype="1" conaffinity="1" rgba="0.75 0.75 0.8 1" fromto="0 0 -0.1 0 0 0" size="0.05"/>
+          <geom name="left_link_1_col1" type="capsule" group="3" contype="1" conaffinity="1" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 -0.03 0" size="0.05"/>
           <body name="left_link_2" pos="0 0 0" gravcomp="1" quat="0.7071067812 -0.7071067812 0 0">
             <joint name="left_joint_2" type="hinge" axis="0 0 1" range="-2.2689 2.2689" limited="true" armature="0.1" damping="0.5" actuatorgravcomp="true"/>
-            <geom name="left_link_2_col0" type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 -0.15 0" size="0.05"/>
+            <geom name="left_link_2_col0" type="capsule" group="3" contype="1" conaffinity="1" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 -0.15 0" size="0.05"/>
             <body name="left_link_3" pos="0 -0.256 1.5675479e-17" gravcomp="1" quat="0.7071067812 0.7071067812 0 0">
               <joint name="left_joint_3" type="hinge" axis="0 0 1" range="-3.106 3.106" limited="true" armature="0.1" damping="0.5" actuatorgravcomp="true"/>
-              <geom name="left_link_3_col0" type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 -0.1 0 0 0" size="0.048"/>
-              <geom name="left_link_3_col1" type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 -0.03 0" size="0.048"/>
+              <geom name="left_link_3_col0" type="capsule" group="3" contype="1" conaffinity="1" rgba="0.75 0.75 0.8 1" fromto="0 0 -0.1 0 0 0" size="0.048"/>
+              <geom name="left_link_3_col1" type="capsule" group="3" contype="1" conaffinity="1" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 -0.03 0" size="0.048"/>
               <body name="left_link_4" pos="0 0 0" gravcomp="1" quat="0.7071067812 -0.7071067812 0 0">
                 <joint name="left_joint_4" type="hinge" axis="0 0 1" range="-2.356 2.356" limited="true" armature="0.1" damping="0.5" actuatorgravcomp="true"/>
-                <geom name="left_link_4_col0" type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 -0.125 0" size="0.045"/>
+                <geom name="left_link_4_col0" type="capsule" group="3" contype="1" conaffinity="1" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 -0.125 0" size="0.045"/>
                 <body name="left_link_5" pos="0 -0.21 1.2858791e-17" gravcomp="1" quat="0.7071067812 0.7071067812 0 0">
                   <joint name="left_joint_5" type="hinge" axis="0 0 1" range="-3.106 3.106" limited="true" armature="0.05" damping="0.5" actuatorgravcomp="true"/>
-                  <geom name="left_link_5_col0" type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 -0.08 0 0 0" size="0.04"/>
-                  <geom name="left_link_5_col1" type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 -0.025 0" size="0.04"/>
+                  <geom name="left_link_5_col0" type="capsule" group="3" contype="1" conaffinity="1" rgba="0.75 0.75 0.8 1" fromto="0 0 -0.08 0 0 0" size="0.04"/>
+                  <geom name="left_link_5_col1" type="capsule" group="3" contype="1" conaffinity="1" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 -0.025 0" size="0.04"/>
                   <body name="left_link_6" pos="0 0 0" gravcomp="1" quat="0.7071067812 -0.7071067812 0 0">
                     <joint name="left_joint_6" type="hinge" axis="0 0 1" range="-2.234 2.234" limited="true" armature="0.05" damping="0.5" actuatorgravcomp="true"/>
-                    <geom name="left_link_6_col0" type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 -0.11 0" size="0.04"/>
+                    <geom name="left_link_6_col0" type="capsule" group="3" contype="1" conaffinity="1" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 -0.11 0" size="0.04"/>
                     <body name="left_link_7" pos="0 -0.144 8.817457e-18" gravcomp="1" quat="0.7071067812 0.7071067812 0 0">
                       <joint name="left_joint_7" type="hinge" axis="0 0 1" range="-6.28 6.28" limited="true" armature="0.05" damping="0.5" actuatorgravcomp="true"/>
-                      <geom name="left_link_7_col0" type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 -0.02 0 0 0" size="0.045"/>
+                      <geom name="left_link_7_col0" type="capsule" group="3" contype="1" conaffinity="1" rgba="0.75 0.75 0.8 1" fromto="0 0 -0.02 0 0 0" size="0.045"/>
                       <body name="left_gripper" pos="0 0 0" gravcomp="1">
-                        <geom name="left_gripper_col0" type="capsule" group="3" contype="0" conaffinity="0" rgba="0.2 0.2 0.22 1" fromto="0 0 0 0 0 0.09" size="0.045"/>
-                        <geom name="left_gripper_col1" type="box" group="3" contype="0" conaffinity="0" rgba="0.2 0.2 0.22 1" pos="0 0 0.075" size="0.02 0.055 0.02"/>
+                        <geom name="left_gripper_col0" type="capsule" group="3" contype="1" conaffinity="1" rgba="0.2 0.2 0.22 1" fromto="0 0 0 0 0 0.09" size="0.045"/>
+                        <geom name="left_gripper_col1" type="box" group="3" contype="1" conaffinity="1" rgba="0.2 0.2 0.22 1" pos="0 0 0.075" size="0.02 0.055 0.02"/>
                         <site name="left_flange" pos="0 0 0" size="0.01" rgba="1 0.2 0.2 1" group="4"/>
                         <site name="left_tcp" pos="0 0 0.155" size="0.01" rgba="1 0.2 0.2 1" group="4"/>
                         <body name="left_gripper_finger_a" pos="0 0 0" gravcomp="1">
                           <joint name="left_gripper_finger_a_joint" type="slide" axis="0 1 0" range="0 0.0425" limited="true" armature="0.01" damping="2" actuatorgravcomp="true"/>
-                          <geom name="left_gripper_finger_a_col0" type="box" group="3" contype="0" conaffinity="0" rgba="0.25 0.25 0.28 1" pos="0 0.012 0.135" size="0.011 0.006 0.025"/>
+                          <geom name="left_gripper_finger_a_col0" type="box" group="3" contype="1" conaffinity="1" rgba="0.25 0.25 0.28 1" pos="0 0.012 0.135" size="0.011 0.006 0.025"/>
                         </body>
                         <body name="left_gripper_finger_b" pos="0 0 0" gravcomp="1">
                           <joint name="left_gripper_finger_b_joint" type="slide" axis="-0 -1 -0" range="0 0.0425" limited="true" armature="0.01" damping="2" actuatorgravcomp="true"/>
-                          <geom name="left_gripper_finger_b_col0" type="box" group="3" contype="0" conaffinity="0" rgba="0.25 0.25 0.28 1" pos="0 -0.012 0.135" size="0.011 0.006 0.025"/>
+                          <geom name="left_gripper_finger_b_col0" type="box" group="3" contype="1" conaffinity="1" rgba="0.25 0.25 0.28 1" pos="0 -0.012 0.135" size="0.011 0.006 0.025"/>
                         </body>
                       </body>
                     </body>
@@ -73,43 +75,43 @@ joints as far from their limits as possible.
         </body>
       </body>
       <body name="right_base_link" pos="0 -0.25 0.15" gravcomp="1">
-        <geom name="right_base_link_col0" type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 0 0.1" size="0.062"/>
+        <geom name="right_base_link_col0" type="capsule" group="3" contype="1" conaffinity="1" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 0 0.1" size="0.062"/>
         <body name="right_link_1" pos="0 -0 0.2405" gravcomp="1" quat="1 0 0 0">
           <joint name="right_joint_1" type="hinge" axis="0 0 1" range="-3.106 3.106" limited="true" armature="0.1" damping="0.5" actuatorgravcomp="true"/>
-          <geom name="right_link_1_col0" type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 -0.1 0 0 0" size="0.05"/>
-          <geom name="right_link_1_col1" type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 -0.03 0" size="0.05"/>
+          <geom name="right_link_1_col0" type="capsule" group="3" contype="1" conaffinity="1" rgba="0.75 0.75 0.8 1" fromto="0 0 -0.1 0 0 0" size="0.05"/>
+          <geom name="right_link_1_col1" type="capsule" group="3" contype="1" conaffinity="1" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 -0.03 0" size="0.05"/>
           <body name="right_link_2" pos="0 0 0" gravcomp="1" quat="0.7071067812 -0.7071067812 0 0">
             <joint name="right_joint_2" type="hinge" axis="0 0 1" range="-2.2689 2.2689" limited="true" armature="0.1" damping="0.5" actuatorgravcomp="true"/>
-            <geom name="right_link_2_col0" type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 -0.15 0" size="0.05"/>
+            <geom name="right_link_2_col0" type="capsule" group="3" contype="1" conaffinity="1" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 -0.15 0" size="0.05"/>
             <body name="right_link_3" pos="0 -0.256 1.5675479e-17" gravcomp="1" quat="0.7071067812 0.7071067812 0 0">
               <joint name="right_joint_3" type="hinge" axis="0 0 1" range="-3.106 3.106" limited="true" armature="0.1" damping="0.5" actuatorgravcomp="true"/>
-              <geom name="right_link_3_col0" type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 -0.1 0 0 0" size="0.048"/>
-              <geom name="right_link_3_col1" type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 -0.03 0" size="0.048"/>
+              <geom name="right_link_3_col0" type="capsule" group="3" contype="1" conaffinity="1" rgba="0.75 0.75 0.8 1" fromto="0 0 -0.1 0 0 0" size="0.048"/>
+              <geom name="right_link_3_col1" type="capsule" group="3" contype="1" conaffinity="1" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 -0.03 0" size="0.048"/>
               <body name="right_link_4" pos="0 0 0" gravcomp="1" quat="0.7071067812 -0.7071067812 0 0">
                 <joint name="right_joint_4" type="hinge" axis="0 0 1" range="-2.356 2.356" limited="true" armature="0.1" damping="0.5" actuatorgravcomp="true"/>
-                <geom name="right_link_4_col0" type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 -0.125 0" size="0.045"/>
+                <geom name="right_link_4_col0" type="capsule" group="3" contype="1" conaffinity="1" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 -0.125 0" size="0.045"/>
                 <body name="right_link_5" pos="0 -0.21 1.2858791e-17" gravcomp="1" quat="0.7071067812 0.7071067812 0 0">
                   <joint name="right_joint_5" type="hinge" axis="0 0 1" range="-3.106 3.106" limited="true" armature="0.05" damping="0.5" actuatorgravcomp="true"/>
-                  <geom name="right_link_5_col0" type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 -0.08 0 0 0" size="0.04"/>
-                  <geom name="right_link_5_col1" type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 -0.025 0" size="0.04"/>
+                  <geom name="right_link_5_col0" type="capsule" group="3" contype="1" conaffinity="1" rgba="0.75 0.75 0.8 1" fromto="0 0 -0.08 0 0 0" size="0.04"/>
+                  <geom name="right_link_5_col1" type="capsule" group="3" contype="1" conaffinity="1" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 -0.025 0" size="0.04"/>
                   <body name="right_link_6" pos="0 0 0" gravcomp="1" quat="0.7071067812 -0.7071067812 0 0">
                     <joint name="right_joint_6" type="hinge" axis="0 0 1" range="-2.234 2.234" limited="true" armature="0.05" damping="0.5" actuatorgravcomp="true"/>
-                    <geom name="right_link_6_col0" type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 -0.11 0" size="0.04"/>
+                    <geom name="right_link_6_col0" type="capsule" group="3" contype="1" conaffinity="1" rgba="0.75 0.75 0.8 1" fromto="0 0 0 0 -0.11 0" size="0.04"/>
                     <body name="right_link_7" pos="0 -0.144 8.817457e-18" gravcomp="1" quat="0.7071067812 0.7071067812 0 0">
                       <joint name="right_joint_7" type="hinge" axis="0 0 1" range="-6.28 6.28" limited="true" armature="0.05" damping="0.5" actuatorgravcomp="true"/>
-                      <geom name="right_link_7_col0" type="capsule" group="3" contype="0" conaffinity="0" rgba="0.75 0.75 0.8 1" fromto="0 0 -0.02 0 0 0" size="0.045"/>
+                      <geom name="right_link_7_col0" type="capsule" group="3" contype="1" conaffinity="1" rgba="0.75 0.75 0.8 1" fromto="0 0 -0.02 0 0 0" size="0.045"/>
                       <body name="right_gripper" pos="0 0 0" gravcomp="1">
-                        <geom name="right_gripper_col0" type="capsule" group="3" contype="0" conaffinity="0" rgba="0.2 0.2 0.22 1" fromto="0 0 0 0 0 0.09" size="0.045"/>
-                        <geom name="right_gripper_col1" type="box" group="3" contype="0" conaffinity="0" rgba="0.2 0.2 0.22 1" pos="0 0 0.075" size="0.02 0.055 0.02"/>
+                        <geom name="right_gripper_col0" type="capsule" group="3" contype="1" conaffinity="1" rgba="0.2 0.2 0.22 1" fromto="0 0 0 0 0 0.09" size="0.045"/>
+                        <geom name="right_gripper_col1" type="box" group="3" contype="1" conaffinity="1" rgba="0.2 0.2 0.22 1" pos="0 0 0.075" size="0.02 0.055 0.02"/>
                         <site name="right_flange" pos="0 0 0" size="0.01" rgba="1 0.2 0.2 1" group="4"/>
                         <site name="right_tcp" pos="0 0 0.155" size="0.01" rgba="1 0.2 0.2 1" group="4"/>
                         <body name="right_gripper_finger_a" pos="0 0 0" gravcomp="1">
                           <joint name="right_gripper_finger_a_joint" type="slide" axis="0 1 0" range="0 0.0425" limited="true" armature="0.01" damping="2" actuatorgravcomp="true"/>
-                          <geom name="right_gripper_finger_a_col0" type="box" group="3" contype="0" conaffinity="0" rgba="0.25 0.25 0.28 1" pos="0 0.012 0.135" size="0.011 0.006 0.025"/>
+                          <geom name="right_gripper_finger_a_col0" type="box" group="3" contype="1" conaffinity="1" rgba="0.25 0.25 0.28 1" pos="0 0.012 0.135" size="0.011 0.006 0.025"/>
                         </body>
                         <body name="right_gripper_finger_b" pos="0 0 0" gravcomp="1">
                           <joint name="right_gripper_finger_b_joint" type="slide" axis="-0 -1 -0" range="0 0.0425" limited="true" armature="0.01" damping="2" actuatorgravcomp="true"/>
-                          <geom name="right_gripper_finger_b_col0" type="box" group="3" contype="0" conaffinity="0" rgba="0.25 0.25 0.28 1" pos="0 -0.012 0.135" size="0.011 0.006 0.025"/>
+                          <geom name="right_gripper_finger_b_col0" type="box" group="3" contype="1" conaffinity="1" rgba="0.25 0.25 0.28 1" pos="0 -0.012 0.135" size="0.011 0.006 0.025"/>
                         </body>
                       </body>
                     </body>

@@ -7,7 +7,8 @@ FrameTask per driven arm on its TCP site, a light PostureTask towards home, and 
 - :class:`TickVelocityLimit`: the *total* joint motion within the tick stays inside
   ``[-v_max T, v_max T]`` however many iterations it takes (mink's own VelocityLimit bounds a
   single step only); held joints (torso, fingers) get a zero budget;
-- ``CollisionAvoidanceLimit`` on hand<->hand and hand<->body geom pairs (optional).
+- ``CollisionAvoidanceLimit`` (optional) keeping the distal part of each arm (forearm, wrist,
+  hand: ``avoidance_arm_fraction`` of its bodies) away from the other arm's and from the torso/base.
 
 Iteration stops when the position error < ``tol_pos_m`` and the rotation error < ``tol_rot_rad``
 for every arm, or after ``max_iters``.
@@ -33,6 +34,7 @@ class IKParams(BaseModel):
     posture_cost: float = 1e-3
     damping: float = 1e-4
     collision_avoidance: bool = True
+    avoidance_arm_fraction: float = Field(0.6, gt=0, le=1, description="distal share of each arm's bodies kept apart")
     collision_min_distance_m: float = Field(0.01, ge=0)
     collision_detection_m: float = Field(0.1, gt=0)
     solver: str = "daqp"
@@ -100,7 +102,7 @@ class TickIK:
                     collision_detection_distance=self.p.collision_detection_m))
 
     def _avoidance_pairs(self):
-        """Hand geoms (gripper + last link) against the other hand and everything not in their arm."""
+        """Distal arm geoms against the other arm's distal geoms and against non-arm groups."""
         import mujoco
 
         m, emb = self.emb.model, self.emb
@@ -109,7 +111,7 @@ class TickIK:
         hands = {}
         for arm, spec in emb.spec.arms.items():
             body_ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, b) for b in groups.get(f"{arm}_arm", [])]
-            tail = body_ids[-4:]  # last link, gripper and fingers
+            tail = body_ids[-max(1, int(round(self.p.avoidance_arm_fraction * len(body_ids)))):]
             hands[arm] = [g for g in range(m.ngeom) if m.geom_bodyid[g] in tail and m.geom_group[g] == 3]
         if len(hands) == 2:
             pairs.append((hands["left"], hands["right"]))
