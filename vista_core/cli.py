@@ -192,6 +192,88 @@ def cmd_robots_render(args: argparse.Namespace) -> int:
     return 0
 
 
+SCORE_KEYS = ("s_tc", "s_sr", "s_ef", "S", "max_step_pos_m", "max_step_rot_deg", "min_collision_dist_m",
+              "min_collision_pair", "max_track_pos_err_m", "max_track_rot_err_deg", "control_hz", "n_ticks")
+
+
+def _parse_weights(text: str | None):
+    from vista_core.scoring.aggregate import ScoreParams
+
+    if not text:
+        return ScoreParams()
+    try:
+        w = tuple(float(x) for x in text.split(","))
+        if len(w) != 3:
+            raise ValueError("three weights expected")
+        return ScoreParams(weights=w)
+    except Exception as exc:
+        raise UsageError(f"--weights: {exc}") from None
+
+
+def cmd_score(args: argparse.Namespace) -> int:
+    from vista_core.formats import ReadOptions, read_source
+    from vista_core.precheck import precheck
+    from vista_core.replay.diagnostics import write_diagnostics
+    from vista_core.replay.engine import ReplayParams, score_episode
+    from vista_core.replay.ik import IKParams
+    from vista_core.scoring.aggregate import cross_embodiment
+
+    source = Path(args.source)
+    if not source.exists():
+        raise UsageError(f"no such file or folder: {source}")
+    _check_format(args.format)
+    params = _parse_weights(args.weights)
+    embs = [_load_robot(n) for n in args.embodiment.split(",") if n]
+    if not embs:
+        raise UsageError("--embodiment needs at least one robot")
+    replay = ReplayParams(control_hz=args.control_hz, keep_diagnostics=bool(args.diagnostics),
+                          ik=IKParams(collision_avoidance=not args.no_collision_avoidance))
+    rows = []
+    for item in _progress(read_source(source, args.format, ReadOptions(fps=args.fps)), desc="score"):
+        pre = precheck(item)
+        ep_rows = []
+        for emb in embs:
+            row = {"episode_id": pre.episode_id, "embodiment": emb.name, "precheck_passed": pre.passed, "reasons": pre.reasons}
+            if not pre.passed:
+                row.update({k: None for k in SCORE_KEYS}, cause=None)
+            else:
+                try:
+                    res = score_episode(item, emb, replay, params)
+                except Exception as exc:  # one broken replay never stops the batch
+                    row.update({k: None for k in SCORE_KEYS}, cause=None, error=f"{type(exc).__name__}: {exc}")
+                else:
+                    d = res.to_dict()
+                    row.update({k: d[k] for k in SCORE_KEYS}, cause=res.cause, weights=list(params.weights))
+                    if args.diagnostics:
+                        row["diagnostics"] = str(write_diagnostics(res, emb, Path(args.diagnostics)))
+            ep_rows.append(row)
+        scored = {r["embodiment"]: r["S"] for r in ep_rows if r.get("S") is not None}
+        s_cross = cross_embodiment(scored) if len(scored) == len(embs) else None
+        for r in ep_rows:
+            r["S_cross"] = s_cross
+        rows += ep_rows
+    if args.json:
+        print(json.dumps(rows, indent=1))
+    else:
+        for r in rows:
+            if r["S"] is None:
+                print(f"{r['episode_id']:<40} {r['embodiment']:<7} not scored: {','.join(r['reasons']) or r.get('error')}")
+            else:
+                print(f"{r['episode_id']:<40} {r['embodiment']:<7} s_tc {r['s_tc']:6.2f}  s_sr {r['s_sr']:6.2f}  "
+                      f"s_ef {r['s_ef']:6.2f}  S {r['S']:6.2f}  ({r['cause']})")
+    return 0
+
+
+def cmd_plot_replay(args: argparse.Namespace) -> int:
+    from vista_core.replay.diagnostics import plot_replay
+
+    src = Path(args.diagnostics)
+    if not src.is_file():
+        raise UsageError(f"no such diagnostics file: {src}")
+    print(plot_replay(src, Path(args.out), _parse_weights(args.weights)))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="vista", description="VISTA pipeline: validate UMI demonstrations and build VLA training data.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -219,6 +301,24 @@ def build_parser() -> argparse.ArgumentParser:
     sy.add_argument("--fault", help="inject a fault (e.g. time_gap, non_finite, truncated_file)")
     sy.add_argument("--name", default="episode", help="container name stem")
     sy.set_defaults(func=cmd_synth)
+
+    sc = sub.add_parser("score", help="pre-check, then replay and score every episode on each embodiment")
+    sc.add_argument("source")
+    sc.add_argument("--embodiment", required=True, help="robot names or folders, comma-separated")
+    sc.add_argument("--format")
+    sc.add_argument("--fps", type=float)
+    sc.add_argument("--weights", help="w1,w2,w3 (>= 0, summing to 3; default 1,1,1)")
+    sc.add_argument("--control-hz", type=float, default=50.0)
+    sc.add_argument("--no-collision-avoidance", action="store_true")
+    sc.add_argument("--diagnostics", help="folder for per-tick Parquet diagnostics")
+    sc.add_argument("--json", action="store_true")
+    sc.set_defaults(func=cmd_score)
+
+    pr = sub.add_parser("plot-replay", help="plot a replay's diagnostics: desired vs reached, errors, scores")
+    pr.add_argument("diagnostics", help="a Parquet file written by `vista score --diagnostics`")
+    pr.add_argument("--out", required=True)
+    pr.add_argument("--weights")
+    pr.set_defaults(func=cmd_plot_replay)
 
     rb = sub.add_parser("robots", help="the target robots (embodiments)")
     rsub = rb.add_subparsers(dest="robots_command", required=True)

@@ -1,0 +1,69 @@
+"""`vista score` and `vista plot-replay` through the console script."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+
+from test_robot_models import UR_MJCF, UR_YAML  # noqa: E402  (tests/ is on sys.path under pytest)
+
+VISTA = str(Path(sys.executable).parent / "vista")
+KEYS = {"episode_id", "embodiment", "precheck_passed", "reasons", "s_tc", "s_sr", "s_ef", "S", "max_step_pos_m",
+        "max_step_rot_deg", "min_collision_dist_m", "min_collision_pair", "max_track_pos_err_m", "max_track_rot_err_deg",
+        "control_hz", "n_ticks"}
+
+
+def run(*args):
+    return subprocess.run([VISTA, *map(str, args)], capture_output=True, text=True, timeout=600)
+
+
+@pytest.fixture(scope="module")
+def source(tmp_path_factory):
+    root = tmp_path_factory.mktemp("score")
+    assert run("synth", root, "--format", "fastumi_hdf5", "--episodes", "1", "--size", "16", "--waypoints", "1").returncode == 0
+    assert run("synth", root, "--format", "fastumi_hdf5", "--episodes", "1", "--size", "16", "--fault", "time_gap", "--name", "gap").returncode == 0
+    return root
+
+
+def test_score_json_and_diagnostics(source, tmp_path):
+    diag = tmp_path / "diag"
+    proc = run("score", source, "--embodiment", "rm75,r1pro", "--json", "--diagnostics", diag, "--weights", "1,1.5,0.5")
+    assert proc.returncode == 0, proc.stderr
+    rows = json.loads(proc.stdout)
+    assert len(rows) == 4 and all(KEYS <= set(r) for r in rows)
+    bad = [r for r in rows if r["episode_id"] == "gap_0.hdf5"]
+    assert [r["precheck_passed"] for r in bad] == [False, False] and all(r["S"] is None for r in bad)
+    assert bad[0]["reasons"] == ["pose_gap"]
+    good = [r for r in rows if r["precheck_passed"]]
+    assert {r["embodiment"] for r in good} == {"rm75", "r1pro"}
+    for r in good:
+        assert r["control_hz"] == 50.0 and r["n_ticks"] > 50 and 0 <= r["S"] <= 100
+        expected = 100 * (r["s_tc"] / 100) ** 1 * (r["s_sr"] / 100) ** 1.5 * (r["s_ef"] / 100) ** 0.5
+        assert r["S"] == pytest.approx(expected)
+        assert r["S_cross"] == pytest.approx(sum(g["S"] for g in good) / 2)
+        table = pq.read_table(r["diagnostics"])
+        assert table.num_rows == r["n_ticks"]
+        assert {"t_s", "right_desired_x", "right_reached_x", "right_pos_err_m", "min_pair_distance_m"} <= set(table.column_names)
+        assert max(table.column("right_pos_err_m").to_pylist() + table.column("left_pos_err_m").to_pylist()) == pytest.approx(r["max_track_pos_err_m"])
+    png = tmp_path / "plot.png"
+    assert run("plot-replay", good[0]["diagnostics"], "--out", png).returncode == 0 and png.stat().st_size > 10_000
+
+
+def test_score_on_a_user_robot_folder(source, tmp_path):
+    folder = tmp_path / "my_ur5e"
+    folder.mkdir()
+    (folder / "arm.xml").write_text(UR_MJCF)
+    (folder / "embodiment.yaml").write_text(UR_YAML)
+    proc = run("score", source / "episode_0.hdf5", "--embodiment", folder, "--json")
+    assert proc.returncode == 0, proc.stderr
+    (row,) = json.loads(proc.stdout)
+    assert row["embodiment"] == "ur5e_like" and row["precheck_passed"] and row["S"] is not None
+
+
+def test_score_usage_errors(source):
+    assert run("score", source, "--embodiment", "nope").returncode == 2
+    proc = run("score", source, "--embodiment", "rm75", "--weights", "1,1,2")
+    assert proc.returncode == 2 and "sum to 3" in proc.stderr
