@@ -138,14 +138,13 @@ def score_episode(ep: Episode, emb: Embodiment, params: ReplayParams | None = No
     q_hist = np.zeros((T, emb.model.nq)) if p.keep_diagnostics else None
     reached = {a: np.zeros((T, 7)) for a in arms} if p.keep_diagnostics else None
     ik_ok = np.zeros(T, bool)
-    q_cmd = emb.home_qpos.copy()
-    q_prev_cmd = q_cmd.copy()
+    q_cmds = np.zeros((T + 1, emb.model.nq))  # commanded joint targets; row 0 = home
+    q_cmds[0] = emb.home_qpos
     t_ik = t_phys = t_col = 0.0
-    worst = (-1.0, 0, arms[0], q_cmd, q_cmd)
     for k in range(T):
         targets = {a: (traj.arms[a].position[k], traj.arms[a].quat_wxyz[k]) for a in arms}
         s = time.perf_counter()
-        res = ik.solve(targets, q_cmd)
+        res = ik.solve(targets, q_cmds[k])
         t_ik += time.perf_counter() - s
         q_new = res.q
         for a in arms:
@@ -168,16 +167,15 @@ def score_episode(ep: Episode, emb: Embodiment, params: ReplayParams | None = No
         min_dist[k], pair_idx[k] = monitor(sim.model, d)
         t_col += time.perf_counter() - s
         ik_ok[k] = res.converged
-        # worst tracking by the score it causes (position and rotation on their own curves)
-        sp = score_params or ScoreParams()
-        badness = 100.0 - min(float(sp.pos_curve(1000 * pos_err[k].max())), float(sp.rot_curve(rot_err[k].max())))
-        if badness > worst[0]:
-            arm_i = int(np.argmax(np.maximum(pos_err[k] / 0.005, rot_err[k] / 1.0)))
-            worst = (badness, k, arms[arm_i], q_new.copy(), q_prev_cmd.copy())
         if q_hist is not None:
             q_hist[k] = d.qpos
-        q_prev_cmd, q_cmd = q_cmd, q_new
-    kw, tw, arm_w, qw, qpw = worst[1], traj.t_s[worst[1]], worst[2], worst[3], worst[4]
+        q_cmds[k + 1] = q_new
+    # the worst-tracked tick: lowest per-tick fidelity score (position and rotation on their curves)
+    sp = score_params or ScoreParams()
+    per_tick = np.minimum(sp.pos_curve(1000 * pos_err), sp.rot_curve(rot_err))  # (T, arms)
+    kw = int(np.argmin(per_tick.min(axis=1)))
+    arm_w = arms[int(np.argmin(per_tick[kw]))]
+    tw, qw, qpw = traj.t_s[kw], q_cmds[kw + 1], q_cmds[kw]
     # the cause is judged on the state at the worst tick (re-created for the Jacobian)
     dw = mujoco.MjData(emb.model)
     dw.qpos[:] = qw
