@@ -46,7 +46,9 @@ def test_score_json_and_diagnostics(source, tmp_path):
         assert r["S_cross"] == pytest.approx(sum(g["S"] for g in good) / 2)
         table = pq.read_table(r["diagnostics"])
         assert table.num_rows == r["n_ticks"]
-        assert {"t_s", "right_desired_x", "right_reached_x", "right_pos_err_m", "min_pair_distance_m"} <= set(table.column_names)
+        assert {"t_s", "right_desired_x", "right_reached_x", "right_pos_err_m", "min_pair_distance_m", "min_pair",
+                "pos_util_right_joint_1" if r["embodiment"] == "rm75" else "vel_util_right_arm_joint1"} <= set(table.column_names)
+        assert r["sample_hz"] == pytest.approx(30.0)
         assert max(table.column("right_pos_err_m").to_pylist() + table.column("left_pos_err_m").to_pylist()) == pytest.approx(r["max_track_pos_err_m"])
     png = tmp_path / "plot.png"
     assert run("plot-replay", good[0]["diagnostics"], "--out", png).returncode == 0 and png.stat().st_size > 10_000

@@ -79,7 +79,7 @@ def crossing(seconds=3.0, reach=0.45):
     return make_episode({"left": left, "right": right})
 
 
-@pytest.mark.parametrize("name", ["rm75", "r1pro"])
+@pytest.mark.parametrize("name", ["rm75", "acone", "r1pro"])
 def test_hands_through_each_other(embodiments, name):
     ep = crossing()
     e = embodiments[name]

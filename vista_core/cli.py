@@ -193,7 +193,8 @@ def cmd_robots_render(args: argparse.Namespace) -> int:
 
 
 SCORE_KEYS = ("s_tc", "s_sr", "s_ef", "S", "max_step_pos_m", "max_step_rot_deg", "min_collision_dist_m",
-              "min_collision_pair", "max_track_pos_err_m", "max_track_rot_err_deg", "control_hz", "n_ticks")
+              "min_collision_pair", "max_track_pos_err_m", "max_track_rot_err_deg", "control_hz", "n_ticks", "sample_hz",
+              "min_collision_t_s", "max_track_arm", "max_track_t_s")
 
 
 def _parse_weights(text: str | None):

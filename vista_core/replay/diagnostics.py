@@ -3,7 +3,8 @@
 Columns: ``t_s``; per driven arm ``<arm>_desired_{x,y,z,qw,qx,qy,qz}`` and ``<arm>_reached_...``
 (robot frame, m / quaternion wxyz), ``<arm>_pos_err_m``, ``<arm>_rot_err_deg``; per actuated arm
 joint ``pos_util_<joint>`` (|q - mid| / half range, 1 = at a limit) and ``vel_util_<joint>``
-(|qdot| / v_max); ``min_pair_distance_m``; ``ik_converged``. File metadata holds the episode id,
+(|qdot| / v_max); ``min_pair_distance_m`` and ``min_pair`` (the closest bodies, "a|b", empty
+beyond the cutoff); ``ik_converged``. File metadata holds the episode id,
 embodiment, scores and cause.
 """
 
@@ -49,6 +50,7 @@ def diagnostics_table(result, emb) -> "pyarrow.Table":  # noqa: F821
             cols[f"pos_util_{name}"] = np.abs(q[:, qa] - (lo + hi) / 2) / ((hi - lo) / 2)
             cols[f"vel_util_{name}"] = np.abs(qdot[:, qa]) / emb.velocity_limit[da]
     cols["min_pair_distance_m"] = d["min_pair_distance_m"]
+    cols["min_pair"] = pa.array(d["min_pair"].tolist()).dictionary_encode()
     cols["ik_converged"] = d["ik_converged"]
     table = pa.table(cols)
     meta = {"episode_id": result.episode_id, "embodiment": result.embodiment, "arms": arms,

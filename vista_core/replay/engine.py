@@ -189,7 +189,9 @@ def score_episode(ep: Episode, emb: Embodiment, params: ReplayParams | None = No
     pair = emb.pair_names(tuple(emb.collision_pairs[pair_idx[kc]])) if pair_idx[kc] >= 0 else None
     diag = None
     if p.keep_diagnostics:
-        diag = {"t_s": traj.t_s, "min_pair_distance_m": min_dist, "ik_converged": ik_ok, "qpos": q_hist}
+        names = {i: "|".join(emb.pair_names(tuple(emb.collision_pairs[i]))) for i in set(pair_idx.tolist()) if i >= 0}
+        diag = {"t_s": traj.t_s, "min_pair_distance_m": min_dist, "min_pair": np.array([names.get(int(i), "") for i in pair_idx]),
+                "ik_converged": ik_ok, "qpos": q_hist}
         for i, a in enumerate(arms):
             diag[f"{a}_desired"] = np.concatenate([traj.arms[a].position, traj.arms[a].quat_wxyz], axis=1)
             diag[f"{a}_reached"] = reached[a]
