@@ -119,6 +119,11 @@ def cmd_synth(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
+    from vista_core.embodiment import load_robot
+    from vista_core.formats import read_source
+    from vista_core.precheck import precheck
+    from vista_core.replay.engine import score_episode
+    from vista_core.scoring.aggregate import cross_embodiment
     from vista_core.synth.generate import make_mixed_dataset
 
     out = Path(args.out)
@@ -131,9 +136,27 @@ def cmd_demo(args: argparse.Namespace) -> int:
     _print_summary(results)
     report = out / "precheck.json"
     report.write_text(json.dumps([r.to_dict() for r in results], indent=1))
+    passed = {r.episode_id for r in results if r.passed}
+    robots_ = [load_robot(n) for n in ("rm75", "acone", "r1pro")]
+    print(f"\nreplay scoring of the {len(passed)} passing episodes on {', '.join(e.name for e in robots_)}:", file=sys.stderr)
+    rows = []
+    items = [i for i in read_source(episodes) if i.episode_id in passed]
+    for ep in _progress(items, total=len(items), desc="score"):
+        per = {e.name: score_episode(ep, e) for e in robots_}
+        rows.append({"episode_id": ep.episode_id, "S_cross": cross_embodiment({k: v.S for k, v in per.items()}),
+                     **{k: v.to_dict() for k, v in per.items()}})
+    width = max(len(r["episode_id"]) for r in rows) if rows else 10
+    print(f"\n{'episode':<{width}}  {'s_tc':>6}  " + "  ".join(f"{e.name + ' S':>9}" for e in robots_) + f"  {'S_cross':>8}")
+    for r in rows:
+        first = r[robots_[0].name]
+        print(f"{r['episode_id']:<{width}}  {first['s_tc']:6.1f}  " + "  ".join(f"{r[e.name]['S']:9.1f}" for e in robots_)
+              + f"  {r['S_cross']:8.1f}")
+    scores = out / "scores.json"
+    scores.write_text(json.dumps(rows, indent=1))
     faulty = sum(bool(v) for v in plan.expected.values())
     print(f"\nsample episodes: {episodes} ({len(plan.expected)} generated, {faulty} with injected faults)")
     print(f"pre-check results: {report}")
+    print(f"replay scores: {scores}")
     return 0
 
 
@@ -337,7 +360,7 @@ def build_parser() -> argparse.ArgumentParser:
     rr.add_argument("--height", type=int, default=720)
     rr.set_defaults(func=cmd_robots_render)
 
-    de = sub.add_parser("demo", help="the main job on the embedded defaults: sample episodes -> pre-check -> summary")
+    de = sub.add_parser("demo", help="the main job on the embedded defaults: sample episodes -> pre-check -> replay scores")
     de.add_argument("--out", default="vista-out/demo", help="working folder")
     de.add_argument("--seed", type=int, default=0)
     de.set_defaults(func=cmd_demo)
