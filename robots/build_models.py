@@ -116,6 +116,17 @@ def parallel_gripper(prefix: str, stroke_per_finger: float, finger_len: float, t
     return fingers
 
 
+def add_arm_keys(order: list[str], key: dict[str, float], side: str, joints: list[str], values: Sequence[float],
+                 finger_open: float) -> None:
+    """Append one arm's joints (then its two fingers, open) to the keyframe order and values."""
+    for j, v in zip(joints, values):
+        order.append(j)
+        key[j] = float(v)
+    for f in (f"{side}_gripper_finger_a_joint", f"{side}_gripper_finger_b_joint"):
+        order.append(f)
+        key[f] = finger_open
+
+
 def mjcf(name: str, root_bodies: list[Body], keyframe: dict[str, float], joint_order: list[str], comment: str) -> str:
     q = " ".join(f"{keyframe.get(j, 0.0):.6g}" for j in joint_order)
     bodies = "\n".join(b.xml(2) for b in root_bodies)
@@ -251,11 +262,7 @@ def build_rm75(home: dict[str, list[float]] | None = None) -> str:
     plate.children += [left, right]
     order, key = [], {}
     for side in ("left", "right"):
-        for i in range(7):
-            order.append(f"{side}_joint_{i + 1}")
-            key[f"{side}_joint_{i + 1}"] = home[side][i]
-        order += [f"{side}_gripper_finger_a_joint", f"{side}_gripper_finger_b_joint"]
-        key[f"{side}_gripper_finger_a_joint"] = key[f"{side}_gripper_finger_b_joint"] = 0.0425
+        add_arm_keys(order, key, side, [f"{side}_joint_{i + 1}" for i in range(7)], home[side], 0.0425)
     return mjcf("rm75", [plate], key, order,
                 "RealMan dual RM75 (7-DoF, modified DH d=[0.2405,0,0.256,0,0.210,0,0.144], alpha=[0,-pi/2,pi/2,-pi/2,pi/2,-pi/2,pi/2])\n"
                 "with Robotiq 2F-85-like parallel grippers (85 mm stroke, TCP 0.155 m beyond the flange).\n"
@@ -307,11 +314,7 @@ def build_acone() -> str:
     torso.children += [x5_arm("left", (-0.016, 0.25, -0.035)), x5_arm("right", (-0.016, -0.25, -0.035))]
     order, key = [], {}
     for side in ("left", "right"):
-        for i in range(6):
-            order.append(f"{side}_joint{i + 1}")
-            key[order[-1]] = X5_HOME[i]
-        order += [f"{side}_gripper_finger_a_joint", f"{side}_gripper_finger_b_joint"]
-        key[order[-2]] = key[order[-1]] = 0.044
+        add_arm_keys(order, key, side, [f"{side}_joint{i + 1}" for i in range(6)], X5_HOME, 0.044)
     return mjcf("acone", [base], key, order,
                 "ARX AC One: dual ARX X5 6-DoF arms (link offsets of arx5-interface's X5.urdf) on a torso at 0.80 m;\n"
                 "arm bases at (-0.016, +-0.25, -0.035) m from the torso body; parallel grippers 0-0.044 m per finger.")
@@ -400,11 +403,7 @@ def build_r1pro() -> str:
     order = [n for n, *_ in R1_TORSO]
     key = dict(zip(order, R1_HOME_TORSO))
     for side in ("left", "right"):
-        for i in range(7):
-            order.append(f"{side}_arm_joint{i + 1}")
-            key[order[-1]] = R1_HOME_ARM[i]
-        order += [f"{side}_gripper_finger_a_joint", f"{side}_gripper_finger_b_joint"]
-        key[order[-2]] = key[order[-1]] = 0.05
+        add_arm_keys(order, key, side, [f"{side}_arm_joint{i + 1}" for i in range(7)], R1_HOME_ARM, 0.05)
     return mjcf("r1pro", [base], key, order,
                 "Galaxea R1 Pro with the base fixed: 4-DoF torso + two 7-DoF arms (offsets of Galaxea's public URDF,\n"
                 "Apache-2.0), box collision geometry equal to Galaxea's collision boxes, parallel grippers 0-0.05 m per finger.")
