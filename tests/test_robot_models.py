@@ -431,3 +431,41 @@ def test_render_home_png(tmp_path):
 
     img = cv2.imread(str(out))
     assert img.shape == (240, 320, 3) and img.std() > 10  # a scene, not a blank frame
+
+
+URDF = """<robot name="two_link">
+  <link name="base"/>
+  <link name="upper"><collision><origin xyz="0 0 0.15"/><geometry><cylinder radius="0.03" length="0.3"/></geometry></collision>
+    <inertial><mass value="1"/><inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <link name="fore"><collision><origin xyz="0 0 0.125"/><geometry><cylinder radius="0.025" length="0.25"/></geometry></collision>
+    <inertial><mass value="0.5"/><inertia ixx="0.005" iyy="0.005" izz="0.005" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <joint name="shoulder" type="revolute"><parent link="base"/><child link="upper"/><origin xyz="0 0 0.1"/>
+    <axis xyz="0 1 0"/><limit lower="-2" upper="2" velocity="2" effort="20"/></joint>
+  <joint name="elbow" type="revolute"><parent link="upper"/><child link="fore"/><origin xyz="0 0 0.3"/>
+    <axis xyz="0 1 0"/><limit lower="-2.5" upper="2.5" velocity="2" effort="10"/></joint>
+</robot>
+"""
+
+
+def test_user_robot_from_a_urdf(tmp_path):
+    """A URDF has no sites: the spec places the TCP site on a body; FK then follows the URDF."""
+    (tmp_path / "arm.urdf").write_text(URDF)
+    (tmp_path / "embodiment.yaml").write_text("""name: two_link
+model: arm.urdf
+arms:
+  right: {joints: [shoulder, elbow], ee_site: tcp, ee_body: fore, ee_offset_m: [0, 0, 0.25]}
+velocity_limits: {shoulder: 2.0, elbow: 2.0}
+controller:
+  - {joints: [shoulder, elbow], kp: 200, kv: 10, force_limit: 20}
+collision:
+  groups: {arm: [upper, fore]}
+  pairs: [[arm, arm]]
+""")
+    e = load_embodiment(tmp_path)
+    assert e.dof == 2
+    d = e.make_data(np.array([0.0, 0.0]))
+    pos, _ = e.site_pose(d, e.arms["right"].ee_site_id)
+    np.testing.assert_allclose(pos, [0, 0, 0.1 + 0.3 + 0.25], atol=1e-9)
+    d = e.make_data(np.array([np.pi / 2, 0.0]))  # shoulder +90 deg about y: the arm points along +x
+    pos, _ = e.site_pose(d, e.arms["right"].ee_site_id)
+    np.testing.assert_allclose(pos, [0.55, 0, 0.1], atol=1e-9)

@@ -35,8 +35,12 @@ class GripperSpec(BaseModel):
 
 
 class ArmSpec(BaseModel):
+    """One arm. For models without sites (URDF), ``ee_body`` + ``ee_offset_m`` place the site."""
+
     joints: list[str] = Field(min_length=1)
     ee_site: str
+    ee_body: str | None = Field(None, description="add the ee site to this body (URDF models have no sites)")
+    ee_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     flange_site: str | None = None
     gripper: GripperSpec | None = None
 
@@ -417,6 +421,12 @@ def load_embodiment(folder: str | Path) -> Embodiment:
         mspec = mujoco.MjSpec.from_file(str(model_path))
     except Exception as exc:
         raise EmbodimentError(f"{spec.name}: cannot parse {model_path.name}: {exc}") from exc
+    for arm_name, arm in spec.arms.items():
+        if arm.ee_body is not None and mspec.site(arm.ee_site) is None:
+            body = mspec.body(arm.ee_body)
+            if body is None:
+                raise EmbodimentError(f"{spec.name}: arm {arm_name}: no body '{arm.ee_body}' for the ee site")
+            body.add_site(name=arm.ee_site, pos=list(arm.ee_offset_m))
     existing = {a.name for a in mspec.actuators}
     for group in spec.controller:
         for j in group.joints:
