@@ -1,1 +1,1 @@
-"""Placeholder package; see README (filled by later pipeline stages)."""
+"""Prefect flows composing tasks/ (a flow decides what to run; it does no work itself)."""

@@ -1,1 +1,1 @@
-"""Placeholder package; see README (filled by later pipeline stages)."""
+"""Prefect tasks: thin wrappers over vista_core batch-level calls (no policy decisions here)."""

@@ -14,6 +14,9 @@ os.environ.setdefault("HF_LEROBOT_HOME", str(_CACHE / "lerobot"))
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("RAY_TMPDIR", str(_CACHE / "ray"))
 os.environ.setdefault("MPLCONFIGDIR", str(_CACHE / "mpl"))
+os.environ.setdefault("PREFECT_HOME", str(_CACHE / "prefect"))
+os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
+os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"

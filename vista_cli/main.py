@@ -1,4 +1,4 @@
-"""The ``vista`` command: parses arguments and calls the library, nothing else.
+"""The ``vista`` command: parses arguments and calls the library or a flow, nothing else.
 
 Exit codes: 0 when the command ran (episodes may still fail their pre-check), 2 for usage errors
 (one line on stderr), 1 for unexpected internal errors.
@@ -298,6 +298,90 @@ def cmd_plot_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def _scoring(args: argparse.Namespace):
+    return _parse_weights(getattr(args, "weights", None))
+
+
+def cmd_ingest(args: argparse.Namespace) -> int:
+    source = Path(args.source)
+    if not source.exists():
+        raise UsageError(f"no such file or folder: {source}")
+    _check_format(args.format)
+    embs = [e for e in args.embodiment.split(",") if e]
+    for e in embs:
+        _load_robot(e)  # fail fast on an unknown robot, before Prefect and Ray start
+    from flows.ingest import IngestParameters, ingest_and_validate
+
+    params = IngestParameters(source=str(source.resolve()), catalog=str(Path(args.catalog).resolve()), embodiments=embs,
+                              format=args.format, scoring=_scoring(args), batch_size=args.batch_size,
+                              ray_address=args.ray_address, ray_num_cpus=args.ray_num_cpus, diagnostics=args.diagnostics)
+    stats = ingest_and_validate(params)
+    print(json.dumps(stats, indent=1) if args.json else
+          f"catalog {stats['catalog']}: {stats['listed']} episodes listed, {stats['precheck_failed']} failed the pre-check, "
+          f"{stats['replays']} replays run, {stats['skipped_already_scored']} already scored")
+    return 0
+
+
+def cmd_rescore(args: argparse.Namespace) -> int:
+    from vista_core.catalog.store import Catalog, CatalogError
+
+    try:
+        Catalog(args.catalog, create=False)
+    except CatalogError as exc:
+        raise UsageError(str(exc)) from None
+    from flows.rescore import RescoreParameters, rescore
+
+    stats = rescore(RescoreParameters(catalog=str(Path(args.catalog).resolve()), scoring=_scoring(args)))
+    print(json.dumps(stats, indent=1) if args.json else f"re-scored {stats['rescored']} rows as score version {stats['score_version']} (no replay)")
+    return 0
+
+
+def _open_catalog(path: str):
+    from vista_core.catalog.store import Catalog, CatalogError
+
+    try:
+        return Catalog(path, create=False)
+    except CatalogError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def cmd_catalog_summary(args: argparse.Namespace) -> int:
+    from vista_core.catalog.query import summary
+
+    s = summary(_open_catalog(args.catalog))
+    if args.json:
+        print(json.dumps(s, indent=1, default=str))
+        return 0
+    print(f"{s['catalog']}: {s['episodes']} episodes, {s['precheck_passed']} passed the pre-check, {s['precheck_failed']} failed")
+    for code, n in s["reasons"].items():
+        print(f"  {code:<26} {n}")
+    for r in s["scores"]:
+        print(f"  [{r['score_version']}] {r['embodiment']:<8} n={r['n']:<4} S mean {r['mean_S']:.1f}  median {r['median_S']:.1f}  "
+              f"min {r['min_S']:.1f}  max {r['max_S']:.1f}")
+    for r in s["cross"]:
+        print(f"  [{r['score_version']}] S_cross  n={r['n']:<4} mean {r['mean_S_cross']:.1f}  median {r['median_S_cross']:.1f}")
+    return 0
+
+
+def cmd_catalog_query(args: argparse.Namespace) -> int:
+    from vista_core.catalog.query import query
+
+    try:
+        table = query(_open_catalog(args.catalog), args.sql)
+    except UsageError:
+        raise
+    except Exception as exc:
+        raise UsageError(f"query failed: {exc}".splitlines()[0]) from None
+    if args.json:
+        print(json.dumps(table.to_pylist(), indent=1, default=str))
+    else:
+        cols = table.column_names
+        print("\t".join(cols))
+        for row in table.to_pylist():
+            print("\t".join(str(row[c]) for c in cols))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="vista", description="VISTA pipeline: validate UMI demonstrations and build VLA training data.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -343,6 +427,37 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--out", required=True)
     pr.add_argument("--weights")
     pr.set_defaults(func=cmd_plot_replay)
+
+    ig = sub.add_parser("ingest", help="run the ingest_and_validate flow (Prefect + Ray) into a catalog")
+    ig.add_argument("source")
+    ig.add_argument("--catalog", required=True)
+    ig.add_argument("--embodiment", default="rm75,acone,r1pro")
+    ig.add_argument("--format")
+    ig.add_argument("--weights")
+    ig.add_argument("--batch-size", type=int, default=8)
+    ig.add_argument("--ray-address", default="", help="Ray cluster address (default: a local Ray)")
+    ig.add_argument("--ray-num-cpus", type=int)
+    ig.add_argument("--diagnostics", action="store_true")
+    ig.add_argument("--json", action="store_true")
+    ig.set_defaults(func=cmd_ingest)
+
+    rs_ = sub.add_parser("rescore", help="new weights over a catalog from its raw measures (no replay)")
+    rs_.add_argument("catalog")
+    rs_.add_argument("--weights", required=True)
+    rs_.add_argument("--json", action="store_true")
+    rs_.set_defaults(func=cmd_rescore)
+
+    ca = sub.add_parser("catalog", help="inspect a scored catalog (DuckDB)")
+    csub = ca.add_subparsers(dest="catalog_command", required=True)
+    cs = csub.add_parser("summary")
+    cs.add_argument("catalog")
+    cs.add_argument("--json", action="store_true")
+    cs.set_defaults(func=cmd_catalog_summary)
+    cq = csub.add_parser("query", help="SQL over the views episodes, scores, cross_scores")
+    cq.add_argument("catalog")
+    cq.add_argument("sql")
+    cq.add_argument("--json", action="store_true")
+    cq.set_defaults(func=cmd_catalog_query)
 
     rb = sub.add_parser("robots", help="the target robots (embodiments)")
     rsub = rb.add_subparsers(dest="robots_command", required=True)

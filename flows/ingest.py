@@ -1,0 +1,97 @@
+"""``ingest_and_validate``: discover -> pre-check -> continuity -> replay scores -> catalog.
+
+Incremental and idempotent: an episode's row is written only when it is new or changed, and a
+(content hash, embodiment, replay hash) already scored is not replayed. Every batch's rows are a
+catalog part written atomically as soon as the batch finishes, so an interrupted run keeps its
+finished batches and a re-run does only the rest.
+"""
+
+from __future__ import annotations
+
+import uuid
+from typing import Any
+
+from prefect import flow, get_run_logger
+from prefect.runtime import flow_run
+from pydantic import BaseModel, Field
+
+from flows.runners import ray_runner
+from tasks.validation import list_episodes, precheck_batch, score_batch, write_part
+from vista_core import ingest
+from vista_core.catalog.query import connect
+from vista_core.catalog.store import Catalog
+from vista_core.precheck import PrecheckConfig
+from vista_core.replay.engine import ReplayParams
+from vista_core.scoring.aggregate import ScoreParams
+
+
+class IngestParameters(BaseModel):
+    """What a user sets in the Prefect UI (rendered as a form)."""
+
+    source: str = Field(description="folder or file of raw episodes")
+    catalog: str = Field("vista-out/catalog", description="catalog folder (created if missing)")
+    embodiments: list[str] = Field(default_factory=lambda: ["rm75", "acone", "r1pro"])
+    format: str | None = Field(None, description="force a reader (default: auto-detect)")
+    scoring: ScoreParams = Field(default_factory=ScoreParams, description="weights, g curves, collision thresholds")
+    precheck: PrecheckConfig = Field(default_factory=PrecheckConfig)
+    replay: ReplayParams = Field(default_factory=ReplayParams)
+    batch_size: int = Field(8, ge=1, description="episodes per Ray task")
+    ray_address: str = Field("", description="Ray cluster address; empty = a local Ray")
+    ray_num_cpus: int | None = Field(None, description="CPUs for a local Ray (default: all)")
+    diagnostics: bool = Field(False, description="write per-tick Parquet diagnostics next to the catalog")
+
+
+def _chunks(items: list, n: int) -> list[list]:
+    return [items[i:i + n] for i in range(0, len(items), n)]
+
+
+def _known(catalog: Catalog) -> tuple[dict[str, tuple], set[tuple[str, str, str]]]:
+    con = connect(catalog)
+    try:
+        eps = {r[0]: (r[1], r[2], tuple(r[3] or ())) for r in
+               con.execute("SELECT episode_id, content_hash, precheck_passed, reasons FROM episodes").fetchall()}
+        scored = {tuple(r) for r in con.execute("SELECT DISTINCT content_hash, embodiment, replay_hash FROM scores").fetchall()}
+    finally:
+        con.close()
+    return eps, scored
+
+
+@flow(name="ingest-and-validate-run")
+def _ingest(params: IngestParameters, run_id: str) -> dict[str, Any]:
+    log = get_run_logger()
+    catalog = Catalog(params.catalog)
+    refs = list_episodes(params.source, params.format)
+    known_eps, scored = _known(catalog)
+    batches = _chunks(refs, params.batch_size)
+    pre = [precheck_batch.submit(b, params.precheck, run_id, params.scoring) for b in batches]
+    rows = [r for f in pre for r in f.result()]
+    changed = [r for r in rows if known_eps.get(r["episode_id"]) != (r["content_hash"], r["precheck_passed"], tuple(r["reasons"]))]
+    write_part(params.catalog, "episodes", changed, run_id)
+    passed = {r["episode_id"]: r["content_hash"] for r in rows if r["precheck_passed"]}
+    by_id = {ref.episode_id: ref for ref in refs}
+    diag = str(catalog.root / "diagnostics") if params.diagnostics else None
+    futures = []
+    n_todo = 0
+    for emb in params.embodiments:
+        rh = ingest.replay_hash(emb, params.replay)
+        todo = [by_id[e] for e, h in passed.items() if (h, emb, rh) not in scored]
+        n_todo += len(todo)
+        futures += [score_batch.submit(b, emb, params.replay, params.scoring, run_id, diag) for b in _chunks(todo, params.batch_size)]
+    n_scored = 0
+    for f in futures:  # each finished batch becomes a catalog part at once
+        out = f.result()
+        write_part(params.catalog, "scores", out, run_id)
+        n_scored += len(out)
+    stats = {"run_id": run_id, "catalog": str(catalog.root), "listed": len(refs), "episode_rows_written": len(changed),
+             "precheck_passed": len(passed), "precheck_failed": len(rows) - len(passed), "replays": n_scored,
+             "skipped_already_scored": len(passed) * len(params.embodiments) - n_todo}
+    log.info("ingest: %s", stats)
+    return stats
+
+
+@flow(name="ingest_and_validate")
+def ingest_and_validate(params: IngestParameters) -> dict[str, Any]:
+    """Validate raw episodes into the scored catalog (heavy work as Ray tasks)."""
+    run_id = str(flow_run.get_id() or uuid.uuid4())
+    runner = ray_runner(params.ray_address, params.ray_num_cpus)
+    return _ingest.with_options(task_runner=runner)(params, run_id)

@@ -1,0 +1,24 @@
+"""Task runners: a local Ray (embedded default) or a Ray cluster by address."""
+
+from __future__ import annotations
+
+import os
+
+
+def ray_runner(address: str = "", num_cpus: int | None = None):
+    """RayTaskRunner for ``address`` ("" = start a local Ray). Workers get this process's Prefect API
+    URL (so they report to the same server instead of starting their own) and its cache settings."""
+    from prefect.settings import get_current_settings
+    from prefect_ray import RayTaskRunner
+
+    env = {k: v for k, v in os.environ.items() if k.startswith(("PREFECT_", "HF_", "VISTA_", "MUJOCO_"))}
+    api = get_current_settings().api.url
+    if api:
+        env["PREFECT_API_URL"] = str(api)
+    env.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
+    init = {"include_dashboard": False, "runtime_env": {"env_vars": env}, "log_to_driver": False}
+    if address:
+        return RayTaskRunner(address=address, init_kwargs=init)
+    if num_cpus:
+        init["num_cpus"] = num_cpus
+    return RayTaskRunner(init_kwargs=init)

@@ -1,0 +1,40 @@
+"""Tasks of the validation flows: list, pre-check, score, write, re-score."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from prefect import task
+
+from vista_core import ingest
+from vista_core.catalog.store import Catalog
+from vista_core.precheck import PrecheckConfig
+from vista_core.replay.engine import ReplayParams
+from vista_core.scoring.aggregate import ScoreParams
+
+
+@task(name="list-episodes", retries=2, retry_delay_seconds=2)
+def list_episodes(source: str, format: str | None = None) -> list[ingest.EpisodeRef]:
+    return ingest.list_refs(source, format)
+
+
+@task(name="precheck-batch", retries=2, retry_delay_seconds=2)
+def precheck_batch(refs: list[ingest.EpisodeRef], config: PrecheckConfig, run_id: str, score_params: ScoreParams) -> list[dict[str, Any]]:
+    return ingest.precheck_batch(refs, config, run_id, score_params)
+
+
+@task(name="score-batch", retries=2, retry_delay_seconds=2)
+def score_batch(refs: list[ingest.EpisodeRef], embodiment: str, replay: ReplayParams, score_params: ScoreParams,
+                run_id: str, diagnostics_dir: str | None) -> list[dict[str, Any]]:
+    return ingest.score_batch(refs, embodiment, replay, score_params, run_id, diagnostics_dir)
+
+
+@task(name="write-catalog-part", retries=2, retry_delay_seconds=1)
+def write_part(catalog: str, table: str, rows: list[dict[str, Any]], run_id: str) -> str | None:
+    path = Catalog(catalog).append(table, rows, run_id)
+    return str(path) if path else None
+
+
+@task(name="rescore-rows")
+def rescore_rows(rows: list[dict[str, Any]], params: ScoreParams, run_id: str) -> list[dict[str, Any]]:
+    return ingest.rescore_rows(rows, params, run_id)

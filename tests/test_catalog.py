@@ -1,0 +1,63 @@
+"""Catalog storage: atomic parts, latest-row-per-key reads, DuckDB views, schema versioning."""
+
+import json
+from datetime import datetime, timedelta, timezone
+
+import pytest
+
+from vista_core.catalog.query import query, summary
+from vista_core.catalog.store import Catalog, CatalogError
+
+T0 = datetime(2026, 1, 1, tzinfo=timezone.utc)
+
+
+def ep(eid, passed=True, h="h1", t=T0, reasons=()):
+    return {"episode_id": eid, "source": "/x", "format": "fastumi_hdf5", "content_hash": h, "arms": ["right"], "n_samples": 100,
+            "duration_s": 3.3, "precheck_passed": passed, "reasons": list(reasons), "details": [], "run_id": "r", "ingested_at": t}
+
+
+def sc(h, emb, S, sv="v1", t=T0):
+    return {"episode_id": h, "content_hash": h, "embodiment": emb, "replay_hash": "rh", "score_version": sv, "scorer_version": "replay-1",
+            "weights": [1.0, 1.0, 1.0], "max_step_pos_m": 0.01, "max_step_rot_deg": 1.0, "min_collision_dist_m": 0.05,
+            "max_track_pos_err_m": 0.001, "max_track_rot_err_deg": 0.5, "s_tc": 100.0, "s_sr": 100.0, "s_ef": S, "S": S,
+            "min_collision_pair": ["a", "b"], "cause": "x", "control_hz": 50.0, "n_ticks": 10, "diagnostics": None,
+            "run_id": "r", "scored_at": t}
+
+
+def test_empty_catalog_reads_and_summarises(tmp_path):
+    cat = Catalog(tmp_path / "c")
+    assert cat.read("episodes").num_rows == 0
+    s = summary(cat)
+    assert s["episodes"] == 0 and s["scores"] == []
+    assert json.loads((tmp_path / "c" / "catalog.json").read_text())["schema_version"] == 1
+
+
+def test_latest_row_per_key_wins_and_nothing_half_written(tmp_path):
+    cat = Catalog(tmp_path)
+    cat.append("episodes", [ep("a"), ep("b", passed=False, reasons=["pose_gap"])], "run1")
+    cat.append("episodes", [ep("a", h="h2", t=T0 + timedelta(seconds=5))], "run2")  # re-ingest of a changed episode
+    rows = {r["episode_id"]: r for r in cat.read("episodes").to_pylist()}
+    assert len(rows) == 2 and rows["a"]["content_hash"] == "h2"
+    assert not list((tmp_path / "episodes").glob(".*"))  # no temporary files left behind
+    assert cat.append("scores", [], "run3") is None  # nothing to write, nothing written
+
+
+def test_cross_view_and_summary(tmp_path):
+    cat = Catalog(tmp_path)
+    cat.append("episodes", [ep("h1"), ep("h2"), ep("bad", passed=False, reasons=["non_finite"])], "r")
+    cat.append("scores", [sc("h1", "rm75", 90.0), sc("h1", "acone", 60.0), sc("h2", "rm75", 30.0), sc("h2", "acone", 50.0)], "r")
+    cat.append("scores", [sc("h1", "rm75", 80.0, t=T0 + timedelta(seconds=1))], "r2")  # same key again: replaces
+    cross = {r["episode_id"]: r["S_cross"] for r in query(cat, "SELECT episode_id, S_cross FROM cross_scores").to_pylist()}
+    assert cross == {"h1": pytest.approx(70.0), "h2": pytest.approx(40.0)}
+    s = summary(cat)
+    assert s["episodes"] == 3 and s["precheck_failed"] == 1 and s["reasons"] == {"non_finite": 1}
+    assert {r["embodiment"]: r["n"] for r in s["scores"]} == {"acone": 2, "rm75": 2}
+
+
+def test_schema_version_is_checked(tmp_path):
+    Catalog(tmp_path)
+    (tmp_path / "catalog.json").write_text(json.dumps({"schema_version": 99}))
+    with pytest.raises(CatalogError, match="schema 99"):
+        Catalog(tmp_path)
+    with pytest.raises(CatalogError, match="no catalog"):
+        Catalog(tmp_path / "missing", create=False)

@@ -1,0 +1,70 @@
+"""ingest_and_validate and rescore as real Prefect flows on a local Ray (slow: they start both)."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from vista_core.catalog.query import query
+from vista_core.catalog.store import Catalog
+from vista_core.scoring.aggregate import ScoreParams
+from vista_core.synth.generate import SynthConfig, synth_episode, write_episodes
+
+pytestmark = pytest.mark.slow
+VISTA = str(Path(sys.executable).parent / "vista")
+
+
+@pytest.fixture(scope="module")
+def raw(tmp_path_factory):
+    root = tmp_path_factory.mktemp("raw")
+    cfg = SynthConfig(image_size=16, n_waypoints=1)
+    for k in range(3):
+        write_episodes([synth_episode(200 + k, cfg)], "fastumi_hdf5", root, f"episode_{k}", fps=30.0)
+    from vista_core.synth.generate import inject
+
+    bad = inject(synth_episode(299, cfg), "time_gap", "fastumi_hdf5")
+    write_episodes([bad], "fastumi_hdf5", root, "episode_bad", fps=30.0)
+    (root / "episode_9.hdf5").write_bytes(b"\x00garbage" * 100)
+    return root
+
+
+def ingest(raw, catalog, *extra):
+    proc = subprocess.run([VISTA, "ingest", raw, "--catalog", catalog, "--embodiment", "rm75,acone", "--batch-size", "2",
+                           "--ray-num-cpus", "2", "--json", *map(str, extra)], capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads(proc.stdout[proc.stdout.index("{"):])
+
+
+def test_ingest_is_incremental_and_rescore_needs_no_replay(raw, tmp_path):
+    cat_dir = tmp_path / "catalog"
+    first = ingest(raw, cat_dir)
+    assert first["listed"] == 5 and first["precheck_failed"] == 2 and first["replays"] == 6
+    cat = Catalog(cat_dir)
+    eps = {r["episode_id"]: r for r in cat.read("episodes").to_pylist()}
+    assert len(eps) == 5
+    assert eps["episode_bad.hdf5"]["reasons"] == ["pose_gap"] and eps["episode_9.hdf5"]["reasons"] == ["unreadable_file"]
+    scores = cat.read("scores").to_pylist()
+    assert {(r["episode_id"], r["embodiment"]) for r in scores} == {(f"episode_{k}.hdf5", e) for k in range(3) for e in ("rm75", "acone")}
+
+    again = ingest(raw, cat_dir)  # same data, same parameters: nothing to do
+    assert again["replays"] == 0 and again["episode_rows_written"] == 0 and again["skipped_already_scored"] == 6
+    assert len(cat.parts("scores")) == len(list((cat_dir / "scores").glob("part-*.parquet")))
+    assert cat.read("scores").num_rows == 6
+
+    proc = subprocess.run([VISTA, "rescore", cat_dir, "--weights", "0.5,2,0.5", "--json"], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    res = json.loads(proc.stdout[proc.stdout.index("{"):])
+    assert res["rescored"] == 6 and res["replays"] == 0
+    # the re-scored S equals a full re-score (replay) with the new weights into a fresh catalog
+    full = ingest(raw, tmp_path / "full", "--weights", "0.5,2,0.5")
+    assert full["replays"] == 6
+    new = {(r["content_hash"], r["embodiment"]): r["S"] for r in
+           query(cat, f"SELECT * FROM scores WHERE score_version = '{res['score_version']}'").to_pylist()}
+    ref = {(r["content_hash"], r["embodiment"]): r["S"] for r in Catalog(tmp_path / "full").read("scores").to_pylist()}
+    assert new.keys() == ref.keys()
+    for k in ref:
+        assert abs(new[k] - ref[k]) <= 1e-9
+    old = query(cat, f"SELECT count(*) AS n FROM scores WHERE score_version <> '{res['score_version']}'").to_pylist()[0]["n"]
+    assert old == 6  # the earlier score version is kept

@@ -1,0 +1,2 @@
+"""The scored catalog: versioned Parquet tables (episodes, scores), atomic and incremental writes,
+DuckDB queries."""

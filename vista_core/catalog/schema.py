@@ -1,0 +1,46 @@
+"""Catalog schema (version 1).
+
+``episodes`` -- one row per episode (latest ingest wins):
+    episode_id, source, format, content_hash, arms (list), n_samples, duration_s,
+    precheck_passed, reasons (list), details (list), s_tc, max_step_pos_m, max_step_rot_deg,
+    sample_hz, run_id, ingested_at (UTC)
+``scores`` -- one row per (content_hash, embodiment, replay_hash, score_version):
+    episode_id, content_hash, embodiment, replay_hash (embodiment model + replay parameters +
+    scorer version: what a replay depends on), score_version (hash of weights and curves: what
+    re-scoring depends on), scorer_version, weights (list), raw measures (max_step_pos_m,
+    max_step_rot_deg, min_collision_dist_m, max_track_pos_err_m, max_track_rot_err_deg),
+    s_tc, s_sr, s_ef, S, min_collision_pair (list), cause, control_hz, n_ticks, diagnostics
+    (path or null), run_id, scored_at (UTC)
+S_cross is derived at query time (mean S over the embodiments scored under one score_version).
+"""
+
+from __future__ import annotations
+
+import pyarrow as pa
+
+SCHEMA_VERSION = 1
+
+EPISODES = pa.schema([
+    ("episode_id", pa.string()), ("source", pa.string()), ("format", pa.string()), ("content_hash", pa.string()),
+    ("arms", pa.list_(pa.string())), ("n_samples", pa.int64()), ("duration_s", pa.float64()),
+    ("precheck_passed", pa.bool_()), ("reasons", pa.list_(pa.string())), ("details", pa.list_(pa.string())),
+    ("s_tc", pa.float64()), ("max_step_pos_m", pa.float64()), ("max_step_rot_deg", pa.float64()),
+    ("sample_hz", pa.float64()), ("run_id", pa.string()), ("ingested_at", pa.timestamp("us", tz="UTC")),
+])
+
+RAW_MEASURES = ("max_step_pos_m", "max_step_rot_deg", "min_collision_dist_m", "max_track_pos_err_m", "max_track_rot_err_deg")
+
+SCORES = pa.schema([
+    ("episode_id", pa.string()), ("content_hash", pa.string()), ("embodiment", pa.string()),
+    ("replay_hash", pa.string()), ("score_version", pa.string()), ("scorer_version", pa.string()),
+    ("weights", pa.list_(pa.float64())),
+    *[(k, pa.float64()) for k in RAW_MEASURES],
+    ("s_tc", pa.float64()), ("s_sr", pa.float64()), ("s_ef", pa.float64()), ("S", pa.float64()),
+    ("min_collision_pair", pa.list_(pa.string())), ("cause", pa.string()),
+    ("control_hz", pa.float64()), ("n_ticks", pa.int64()), ("diagnostics", pa.string()),
+    ("run_id", pa.string()), ("scored_at", pa.timestamp("us", tz="UTC")),
+])
+
+TABLES = {"episodes": EPISODES, "scores": SCORES}
+#: natural keys: a later row with the same key replaces an earlier one when read
+KEYS = {"episodes": ("episode_id",), "scores": ("content_hash", "embodiment", "replay_hash", "score_version")}

@@ -1,0 +1,134 @@
+"""Batch-level steps of ``ingest_and_validate`` and ``rescore`` (pure: no Prefect, no Ray).
+
+Work is addressed by :class:`EpisodeRef` (container path + format + episode id), small and
+serialisable, so batches can travel to remote workers; each step re-opens its containers once per
+batch. What a replay depends on is hashed into ``replay_hash`` (the embodiment's files, the replay
+parameters, the scorer version); what re-scoring depends on into ``score_version`` (weights and
+curves). A (content_hash, embodiment, replay_hash) already in the catalog is never replayed again.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections import defaultdict
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Iterable
+
+from vista_core.catalog.schema import RAW_MEASURES
+from vista_core.catalog.store import utcnow
+from vista_core.embodiment import load_robot
+from vista_core.episode import Episode, LoadFailure
+from vista_core.formats import FORMATS, ReadOptions, discover, episode_id_for
+from vista_core.formats.base import guarded
+from vista_core.precheck import PrecheckConfig, precheck
+from vista_core.replay.diagnostics import write_diagnostics
+from vista_core.replay.engine import SCORER_VERSION, ReplayParams, score_episode
+from vista_core.scoring.aggregate import RawMeasures, ScoreParams, rescore
+from vista_core.scoring.continuity import continuity_measures, continuity_score
+
+
+@dataclass(frozen=True)
+class EpisodeRef:
+    container: str
+    format: str
+    episode_id: str
+
+
+def _hash(obj: Any) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def list_refs(source: str | Path, format: str | None = None, options: ReadOptions | None = None) -> list[EpisodeRef]:
+    """Every episode under ``source`` (unreadable containers included: their failure is a ref too)."""
+    source = Path(source)
+    base = source if source.is_dir() else source.parent
+    refs = []
+    for path, fmt in discover(source, format):
+        eid = episode_id_for(path, base)
+        for item in guarded(fmt, path, eid, FORMATS[fmt].read(path, eid, options or ReadOptions())):
+            refs.append(EpisodeRef(str(path), fmt, item.episode_id))
+    return refs
+
+
+def load_refs(refs: Iterable[EpisodeRef], options: ReadOptions | None = None):
+    """Yield (ref, Episode | LoadFailure), opening each container once."""
+    by_container: dict[tuple[str, str], list[EpisodeRef]] = defaultdict(list)
+    for r in refs:
+        by_container[(r.container, r.format)].append(r)
+    for (container, fmt), group in by_container.items():
+        wanted = {r.episode_id: r for r in group}
+        path = Path(container)
+        first = group[0].episode_id.split("#")[0]
+        for item in guarded(fmt, path, first, FORMATS[fmt].read(path, first, options or ReadOptions())):
+            ref = wanted.pop(item.episode_id, None)
+            if ref is not None:
+                yield ref, item
+        for ref in wanted.values():  # vanished since it was listed
+            yield ref, LoadFailure(ref.episode_id, container, fmt, "unreadable_file", "episode no longer in its container")
+
+
+def replay_hash(embodiment: str, replay: ReplayParams) -> str:
+    """Hash of what a replay result depends on: the robot's files, replay parameters, scorer."""
+    from vista_core.embodiment import resolve_robot
+
+    folder = resolve_robot(embodiment)
+    files = {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.iterdir()) if p.is_file()}
+    return _hash({"files": files, "replay": replay.model_dump(exclude={"keep_diagnostics"}), "scorer": SCORER_VERSION})
+
+
+def score_version(params: ScoreParams) -> str:
+    return _hash(params.model_dump())
+
+
+def precheck_batch(refs: list[EpisodeRef], config: PrecheckConfig, run_id: str,
+                   score_params: ScoreParams | None = None) -> list[dict[str, Any]]:
+    """Episode-table rows: pre-check result plus s_tc and its raw maxima for passing episodes."""
+    sp = score_params or ScoreParams()
+    rows = []
+    for ref, item in load_refs(refs):
+        r = precheck(item, config)
+        row = {**{k: v for k, v in asdict(r).items() if k in ("episode_id", "source", "format", "content_hash", "arms",
+                                                               "n_samples", "duration_s", "reasons", "details")},
+               "precheck_passed": r.passed, "run_id": run_id, "ingested_at": utcnow()}
+        if r.passed and isinstance(item, Episode):
+            c = continuity_measures(item)
+            row.update(s_tc=continuity_score(c.max_step_pos_m, c.max_step_rot_deg, sp.pos_curve, sp.rot_curve),
+                       max_step_pos_m=c.max_step_pos_m, max_step_rot_deg=c.max_step_rot_deg, sample_hz=c.sample_hz)
+        rows.append(row)
+    return rows
+
+
+def score_batch(refs: list[EpisodeRef], embodiment: str, replay: ReplayParams, score_params: ScoreParams, run_id: str,
+                diagnostics_dir: str | None = None) -> list[dict[str, Any]]:
+    """Score-table rows for ``refs`` (pre-check-passed episodes) on one embodiment."""
+    emb = load_robot(embodiment)
+    rh, sv = replay_hash(embodiment, replay), score_version(score_params)
+    params = replay.model_copy(update={"keep_diagnostics": bool(diagnostics_dir)})
+    rows = []
+    for ref, item in load_refs(refs):
+        if not isinstance(item, Episode):
+            continue
+        res = score_episode(item, emb, params, score_params)
+        diag = str(write_diagnostics(res, emb, Path(diagnostics_dir))) if diagnostics_dir else None
+        rows.append({
+            "episode_id": item.episode_id, "content_hash": item.content_hash(), "embodiment": emb.name,
+            "replay_hash": rh, "score_version": sv, "scorer_version": SCORER_VERSION, "weights": list(score_params.weights),
+            **{k: getattr(res.raw, k) for k in RAW_MEASURES},
+            "s_tc": res.s_tc, "s_sr": res.s_sr, "s_ef": res.s_ef, "S": res.S, "min_collision_pair": res.min_collision_pair,
+            "cause": res.cause, "control_hz": res.control_hz, "n_ticks": res.n_ticks, "diagnostics": diag,
+            "run_id": run_id, "scored_at": utcnow(),
+        })
+    return rows
+
+
+def rescore_rows(rows: Iterable[dict[str, Any]], params: ScoreParams, run_id: str) -> list[dict[str, Any]]:
+    """New score rows from the raw measures of existing ones (no replay)."""
+    sv = score_version(params)
+    out = []
+    for r in rows:
+        s = rescore(RawMeasures(*(r[k] for k in RAW_MEASURES)), params)
+        out.append({**r, "score_version": sv, "weights": list(params.weights), "s_tc": s.s_tc, "s_sr": s.s_sr,
+                    "s_ef": s.s_ef, "S": s.S, "run_id": run_id, "scored_at": utcnow()})
+    return out
