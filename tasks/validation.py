@@ -38,3 +38,25 @@ def write_part(catalog: str, table: str, rows: list[dict[str, Any]], run_id: str
 @task(name="rescore-rows")
 def rescore_rows(rows: list[dict[str, Any]], params: ScoreParams, run_id: str) -> list[dict[str, Any]]:
     return ingest.rescore_rows(rows, params, run_id)
+
+
+@task(name="select-episodes")
+def select_episodes(catalog: str, policy):
+    from vista_core.catalog.select import select
+
+    return select(Catalog(catalog, create=False), policy)
+
+
+@task(name="export-lerobot")
+def export_lerobot(selected, out: str, fps: int, selection: dict[str, Any]) -> str:
+    from vista_core.catalog.export import export_lerobot as _export
+
+    episodes = []
+    refs = [ingest.EpisodeRef(s.source, s.format, s.episode_id) for s in selected]
+    loaded = {ref.episode_id: item for ref, item in ingest.load_refs(refs)}
+    for s in selected:
+        item = loaded[s.episode_id]
+        if not hasattr(item, "arms"):
+            raise RuntimeError(f"{s.episode_id} can no longer be read: {item.detail}")
+        episodes.append(item)
+    return str(_export(episodes, out, fps=fps, selection=selection))

@@ -336,6 +336,24 @@ def cmd_rescore(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_export(args: argparse.Namespace) -> int:
+    _open_catalog(args.catalog)
+    if Path(args.out).exists():
+        raise UsageError(f"{args.out} exists; export into a new folder")
+    from flows.export import ExportParameters, select_and_export
+    from vista_core.catalog.select import SelectionPolicy
+
+    try:
+        policy = SelectionPolicy(policy=args.policy, threshold=args.threshold, embodiment=args.embodiment,
+                                 score_version=args.score_version)
+    except ValueError as exc:
+        raise UsageError(str(exc).splitlines()[-1]) from None
+    stats = select_and_export(ExportParameters(catalog=str(Path(args.catalog).resolve()), out=str(Path(args.out).resolve()),
+                                               selection=policy, fps=args.fps))
+    print(json.dumps(stats, indent=1) if args.json else f"selected {stats['selected']} episodes -> {stats['dataset']}")
+    return 0
+
+
 def _open_catalog(path: str):
     from vista_core.catalog.store import Catalog, CatalogError
 
@@ -446,6 +464,17 @@ def build_parser() -> argparse.ArgumentParser:
     rs_.add_argument("--weights", required=True)
     rs_.add_argument("--json", action="store_true")
     rs_.set_defaults(func=cmd_rescore)
+
+    ex = sub.add_parser("export", help="select episodes by a threshold policy and export them as a LeRobot v3 dataset")
+    ex.add_argument("catalog")
+    ex.add_argument("--out", required=True)
+    ex.add_argument("--policy", choices=("pretrain", "finetune"), default="pretrain")
+    ex.add_argument("--threshold", type=float, help="default 40 on S_cross (pretrain) / 80 on S (finetune)")
+    ex.add_argument("--embodiment", help="target robot (finetune)")
+    ex.add_argument("--score-version")
+    ex.add_argument("--fps", type=int, default=30)
+    ex.add_argument("--json", action="store_true")
+    ex.set_defaults(func=cmd_export)
 
     ca = sub.add_parser("catalog", help="inspect a scored catalog (DuckDB)")
     csub = ca.add_subparsers(dest="catalog_command", required=True)

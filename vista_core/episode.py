@@ -206,3 +206,19 @@ class ArrayFrames:
 
     def describe(self) -> str:
         return self._where
+
+
+class IndexedFrames:
+    """The frames of another source at ``keep`` indices (dropped, reordered or repeated frames)."""
+
+    def __init__(self, base: FrameSource, keep: Sequence[int]):
+        self.base, self.keep = base, [int(i) for i in keep]
+
+    def count(self) -> int:
+        return len(self.keep)
+
+    def read(self, indices: Sequence[int]) -> NDArray[np.uint8]:
+        return self.base.read([self.keep[int(i)] for i in indices])
+
+    def describe(self) -> str:
+        return f"indexed view of {self.base.describe()}"

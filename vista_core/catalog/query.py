@@ -1,4 +1,4 @@
-"""DuckDB over the catalog: views ``episodes``, ``scores`` (latest row per key) and ``cross``
+"""DuckDB over the catalog: views ``episodes``, ``scores``, ``selections`` (latest row per key) and ``cross_scores``
 (S_cross per episode and score version: the mean of S over the embodiments scored)."""
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ def connect(catalog: Catalog):
     con = duckdb.connect()
     con.execute(f"CREATE VIEW episodes AS SELECT * FROM {catalog.sql_source('episodes')}")
     con.execute(f"CREATE VIEW scores AS SELECT * FROM {catalog.sql_source('scores')}")
+    con.execute(f"CREATE VIEW selections AS SELECT * FROM {catalog.sql_source('selections')}")
     con.execute("""CREATE VIEW cross_scores AS
         SELECT content_hash, score_version, any_value(episode_id) AS episode_id, avg("S") AS S_cross,
                count(*) AS n_embodiments, list(embodiment ORDER BY embodiment) AS embodiments

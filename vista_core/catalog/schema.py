@@ -11,6 +11,10 @@
     max_step_rot_deg, min_collision_dist_m, max_track_pos_err_m, max_track_rot_err_deg),
     s_tc, s_sr, s_ef, S, min_collision_pair (list), cause, control_hz, n_ticks, diagnostics
     (path or null), run_id, scored_at (UTC)
+``selections`` -- one row per selected episode of an export:
+    selection_id, policy ("pretrain" | "finetune"), threshold, embodiment (finetune target or
+    null), score_version, episode_id, content_hash, score (S_cross or S), dataset (path),
+    run_id, selected_at (UTC)
 S_cross is derived at query time (mean S over the embodiments scored under one score_version).
 """
 
@@ -41,6 +45,13 @@ SCORES = pa.schema([
     ("run_id", pa.string()), ("scored_at", pa.timestamp("us", tz="UTC")),
 ])
 
-TABLES = {"episodes": EPISODES, "scores": SCORES}
+SELECTIONS = pa.schema([
+    ("selection_id", pa.string()), ("policy", pa.string()), ("threshold", pa.float64()), ("embodiment", pa.string()),
+    ("score_version", pa.string()), ("episode_id", pa.string()), ("content_hash", pa.string()), ("score", pa.float64()),
+    ("dataset", pa.string()), ("run_id", pa.string()), ("selected_at", pa.timestamp("us", tz="UTC")),
+])
+
+TABLES = {"episodes": EPISODES, "scores": SCORES, "selections": SELECTIONS}
 #: natural keys: a later row with the same key replaces an earlier one when read
-KEYS = {"episodes": ("episode_id",), "scores": ("content_hash", "embodiment", "replay_hash", "score_version")}
+KEYS = {"episodes": ("episode_id",), "scores": ("content_hash", "embodiment", "replay_hash", "score_version"),
+        "selections": ("selection_id", "episode_id")}

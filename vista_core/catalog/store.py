@@ -77,7 +77,7 @@ class Catalog:
             return f"(SELECT {cols} WHERE false)"
         files = ", ".join(f"'{p.as_posix()}'" for p in parts)
         keys = ", ".join(f'"{k}"' for k in KEYS[table])
-        stamp = "ingested_at" if table == "episodes" else "scored_at"
+        stamp = {"episodes": "ingested_at", "scores": "scored_at", "selections": "selected_at"}[table]
         return (f"(SELECT * EXCLUDE (_rank, filename) FROM (SELECT *, row_number() OVER (PARTITION BY {keys} "
                 f"ORDER BY \"{stamp}\" DESC, filename DESC) AS _rank FROM read_parquet([{files}], filename=true)) "
                 f"WHERE _rank = 1)")

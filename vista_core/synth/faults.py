@@ -15,25 +15,10 @@ from typing import Callable, Sequence
 import numpy as np
 
 from vista_core.episode import NS_PER_S, ArmTrack, CameraStream, Episode
+from vista_core.episode import IndexedFrames as SubsetFrames
 
 ALL_WRITERS = ("fastumi_hdf5", "fastumi_session", "slam_csv", "umi_zarr", "lerobot_v21", "lerobot_v30")
 TIMED = ("fastumi_hdf5", "fastumi_session", "slam_csv", "lerobot_v21")
-
-
-class SubsetFrames:
-    """The frames of another source at ``keep`` indices (for dropped-frame faults)."""
-
-    def __init__(self, base, keep: Sequence[int]):
-        self.base, self.keep = base, [int(i) for i in keep]
-
-    def count(self) -> int:
-        return len(self.keep)
-
-    def read(self, indices):
-        return self.base.read([self.keep[int(i)] for i in indices])
-
-    def describe(self) -> str:
-        return f"subset of {self.base.describe()}"
 
 
 @dataclass(frozen=True)

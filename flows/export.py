@@ -1,0 +1,41 @@
+"""``select_and_export``: a threshold policy over the catalog -> a LeRobot v3.0 dataset, with the
+selection recorded in the dataset (``meta/vista_selection.json``) and in the catalog."""
+
+from __future__ import annotations
+
+import uuid
+from typing import Any
+
+from prefect import flow, get_run_logger
+from prefect.runtime import flow_run
+from pydantic import BaseModel, Field
+
+from tasks.validation import export_lerobot, select_episodes, write_part
+from vista_core.catalog.select import SelectionPolicy
+from vista_core.catalog.store import utcnow
+
+
+class ExportParameters(BaseModel):
+    catalog: str = Field("vista-out/catalog")
+    out: str = Field(description="new folder for the LeRobot dataset")
+    selection: SelectionPolicy = Field(default_factory=SelectionPolicy)
+    fps: int = Field(30, gt=0, description="frame rate of the exported dataset")
+
+
+@flow(name="select_and_export")
+def select_and_export(params: ExportParameters) -> dict[str, Any]:
+    run_id = str(flow_run.get_id() or uuid.uuid4())
+    selected, sv = select_episodes(params.catalog, params.selection)
+    pol = params.selection
+    record = {"selection_id": run_id, "policy": pol.policy, "threshold": pol.effective_threshold,
+              "embodiment": pol.embodiment, "score_version": sv, "catalog": params.catalog,
+              "episodes": [{"episode_id": s.episode_id, "content_hash": s.content_hash, "score": s.score} for s in selected]}
+    stats = {"run_id": run_id, "selected": len(selected), "score_version": sv, "dataset": None}
+    if selected:
+        stats["dataset"] = export_lerobot(selected, params.out, params.fps, record)
+        write_part(params.catalog, "selections", [
+            {"selection_id": run_id, "policy": pol.policy, "threshold": pol.effective_threshold, "embodiment": pol.embodiment,
+             "score_version": sv, "episode_id": s.episode_id, "content_hash": s.content_hash, "score": s.score,
+             "dataset": stats["dataset"], "run_id": run_id, "selected_at": utcnow()} for s in selected], run_id)
+    get_run_logger().info("export: %s", stats)
+    return stats

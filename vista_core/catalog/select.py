@@ -1,0 +1,75 @@
+"""Threshold policies that pick episodes from the catalog.
+
+- ``pretrain``: lenient, cross-embodiment -- keep episodes whose S_cross (mean S over the scored
+  embodiments) is at least ``threshold`` (default 40), so broadly feasible motions stay in.
+- ``finetune``: strict, one robot -- keep episodes whose S on ``embodiment`` is at least
+  ``threshold`` (default 80).
+Both use one score version (default: the most recent one written).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from pydantic import BaseModel, Field, model_validator
+
+from vista_core.catalog.query import connect
+from vista_core.catalog.store import Catalog
+
+
+class SelectionPolicy(BaseModel):
+    policy: Literal["pretrain", "finetune"] = "pretrain"
+    threshold: float | None = Field(None, ge=0, le=100, description="default 40 (pretrain) / 80 (finetune)")
+    embodiment: str | None = Field(None, description="the target robot (finetune)")
+    score_version: str | None = Field(None, description="default: the latest")
+
+    @model_validator(mode="after")
+    def _target(self) -> "SelectionPolicy":
+        if self.policy == "finetune" and not self.embodiment:
+            raise ValueError("a finetune selection needs the target embodiment")
+        return self
+
+    @property
+    def effective_threshold(self) -> float:
+        return self.threshold if self.threshold is not None else (40.0 if self.policy == "pretrain" else 80.0)
+
+
+@dataclass(frozen=True)
+class Selected:
+    episode_id: str
+    content_hash: str
+    source: str
+    format: str
+    score: float
+
+
+def latest_score_version(catalog: Catalog) -> str | None:
+    con = connect(catalog)
+    try:
+        row = con.execute("SELECT score_version FROM scores ORDER BY scored_at DESC LIMIT 1").fetchone()
+    finally:
+        con.close()
+    return row[0] if row else None
+
+
+def select(catalog: Catalog, policy: SelectionPolicy) -> tuple[list[Selected], str | None]:
+    """Episodes passing the policy (sorted by id) and the score version used."""
+    sv = policy.score_version or latest_score_version(catalog)
+    if sv is None:
+        return [], None
+    con = connect(catalog)
+    try:
+        if policy.policy == "pretrain":
+            sql = """SELECT e.episode_id, e.content_hash, e.source, e.format, c.S_cross FROM cross_scores c
+                     JOIN episodes e USING (content_hash) WHERE c.score_version = ? AND e.precheck_passed AND c.S_cross >= ?
+                     ORDER BY e.episode_id"""
+            rows = con.execute(sql, [sv, policy.effective_threshold]).fetchall()
+        else:
+            sql = """SELECT e.episode_id, e.content_hash, e.source, e.format, s.S FROM scores s
+                     JOIN episodes e USING (content_hash) WHERE s.score_version = ? AND s.embodiment = ? AND e.precheck_passed
+                     AND s.S >= ? ORDER BY e.episode_id"""
+            rows = con.execute(sql, [sv, policy.embodiment, policy.effective_threshold]).fetchall()
+    finally:
+        con.close()
+    return [Selected(*r) for r in rows], sv
