@@ -1,1 +1,1 @@
-"""Placeholder package; see README (filled by later pipeline stages)."""
+"""Prefect deployment definitions: schedules, parameters, work pools."""

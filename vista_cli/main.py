@@ -354,6 +354,18 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_serve(args: argparse.Namespace) -> int:
+    import os
+
+    if not os.environ.get("PREFECT_API_URL"):
+        raise UsageError("set PREFECT_API_URL to a Prefect server (e.g. `prefect server start`, then http://127.0.0.1:4200/api)")
+    from deployments.serve import serve_all
+
+    serve_all(str(Path(args.source).resolve()), str(Path(args.catalog).resolve()),
+              [e for e in args.embodiment.split(",") if e], None if args.no_schedule else args.cron)
+    return 0
+
+
 def _open_catalog(path: str):
     from vista_core.catalog.store import Catalog, CatalogError
 
@@ -475,6 +487,14 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--fps", type=int, default=30)
     ex.add_argument("--json", action="store_true")
     ex.set_defaults(func=cmd_export)
+
+    sv = sub.add_parser("serve", help="serve every flow as a Prefect deployment (nightly ingest; UI-triggered re-runs)")
+    sv.add_argument("--source", required=True, help="the raw-episode folder the nightly ingest reads")
+    sv.add_argument("--catalog", required=True)
+    sv.add_argument("--embodiment", default="rm75,acone,r1pro")
+    sv.add_argument("--cron", default="0 2 * * *")
+    sv.add_argument("--no-schedule", action="store_true")
+    sv.set_defaults(func=cmd_serve)
 
     ca = sub.add_parser("catalog", help="inspect a scored catalog (DuckDB)")
     csub = ca.add_subparsers(dest="catalog_command", required=True)

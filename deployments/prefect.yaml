@@ -1,0 +1,37 @@
+# Deployments for a work pool (`prefect deploy --all` from the repository root), for the scaled-out
+# setup of docker/compose.yaml. The embedded default is `vista serve` (deployments/serve.py).
+name: vista-pipeline
+prefect-version: 3.9.4
+
+pull:
+  - prefect.deployments.steps.set_working_directory:
+      directory: /opt/vista
+
+deployments:
+  - name: nightly
+    entrypoint: flows/ingest.py:ingest_and_validate
+    schedules:
+      - cron: "0 2 * * *"
+        timezone: UTC
+    parameters:
+      params:
+        source: "{{ $VISTA_SOURCE }}"
+        catalog: "{{ $VISTA_CATALOG }}"
+        ray_address: "{{ $VISTA_RAY_ADDRESS }}"
+    work_pool:
+      name: vista
+  - name: on-demand
+    entrypoint: flows/rescore.py:rescore
+    parameters:
+      params:
+        catalog: "{{ $VISTA_CATALOG }}"
+    work_pool:
+      name: vista
+  - name: on-demand
+    entrypoint: flows/export.py:select_and_export
+    parameters:
+      params:
+        catalog: "{{ $VISTA_CATALOG }}"
+        out: "{{ $VISTA_CATALOG }}-export"
+    work_pool:
+      name: vista

@@ -1,0 +1,43 @@
+"""Every flow as a Prefect deployment, served from this process (``vista serve``).
+
+- ``ingest_and_validate/nightly``: cron ``0 2 * * *`` (02:00 UTC) over the configured source; a
+  nightly run scores only what is new (the catalog is incremental).
+- ``rescore/on-demand``, ``select_and_export/on-demand``: no schedule; started from the Prefect UI
+  or API with parameters (a form is rendered from the pydantic parameter models).
+
+``serve`` needs a Prefect API: ``PREFECT_API_URL`` pointing at ``prefect server start`` (SQLite by
+default, PostgreSQL in docker/compose.yaml). For work pools (Kubernetes, Docker, process) use
+``prefect.yaml`` beside this file with ``prefect deploy --all``.
+"""
+
+from __future__ import annotations
+
+from prefect.deployments.runner import EntrypointType
+
+from flows.export import ExportParameters, select_and_export
+from flows.ingest import IngestParameters, ingest_and_validate
+from flows.rescore import RescoreParameters, rescore
+
+NIGHTLY_CRON = "0 2 * * *"
+
+
+def build_deployments(source: str, catalog: str, embodiments: list[str] | None = None, cron: str | None = NIGHTLY_CRON):
+    ingest_params = IngestParameters(source=source, catalog=catalog, **({"embodiments": embodiments} if embodiments else {}))
+    # module entrypoints (flows.ingest:...): Ray workers must import the flow's module by that name
+    mod = {"entrypoint_type": EntrypointType.MODULE_PATH}
+    return [
+        ingest_and_validate.to_deployment(name="nightly", cron=cron, parameters={"params": ingest_params.model_dump(mode="json")},
+                                          description="discover -> pre-check -> replay scores -> catalog, incremental",
+                                          tags=["vista", "validation"], **mod),
+        rescore.to_deployment(name="on-demand", parameters={"params": RescoreParameters(catalog=catalog).model_dump(mode="json")},
+                              description="new weights/curves/thresholds from raw measures, no replay", tags=["vista"], **mod),
+        select_and_export.to_deployment(name="on-demand", parameters={"params": ExportParameters(
+            catalog=catalog, out=f"{catalog.rstrip('/')}-export").model_dump(mode="json")},
+            description="threshold policy -> LeRobot v3 dataset", tags=["vista", "export"], **mod),
+    ]
+
+
+def serve_all(source: str, catalog: str, embodiments: list[str] | None = None, cron: str | None = NIGHTLY_CRON) -> None:
+    from prefect import serve
+
+    serve(*build_deployments(source, catalog, embodiments, cron), print_starting_message=True)

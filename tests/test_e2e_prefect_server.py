@@ -1,0 +1,133 @@
+"""End to end: a real Prefect server (SQLite, temporary PREFECT_HOME, free loopback port), the
+deployments served by `vista serve`, runs triggered through the REST API as the UI does."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+
+from vista_core.catalog.query import query
+from vista_core.catalog.store import Catalog
+from vista_core.synth.generate import SynthConfig, inject, synth_episode, write_episodes
+
+pytestmark = pytest.mark.slow
+BIN = Path(sys.executable).parent
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_for(predicate, timeout: float, what: str, proc=None):
+    end = time.time() + timeout
+    while time.time() < end:
+        if proc is not None and proc.poll() is not None:
+            raise AssertionError(f"{what}: process exited with {proc.returncode}")
+        try:
+            value = predicate()
+            if value:
+                return value
+        except httpx.HTTPError:
+            pass
+        time.sleep(1.0)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def stop(proc):
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(30)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory):
+    root = tmp_path_factory.mktemp("e2e")
+    raw = root / "raw"
+    cfg = SynthConfig(image_size=16, n_waypoints=1)
+    for k in range(2):
+        write_episodes([synth_episode(400 + k, cfg)], "fastumi_hdf5", raw, f"episode_{k}", fps=30.0)
+    write_episodes([inject(synth_episode(499, cfg), "non_finite", "fastumi_hdf5")], "fastumi_hdf5", raw, "episode_bad", fps=30.0)
+    port = free_port()
+    api = f"http://127.0.0.1:{port}/api"
+    env = {**os.environ, "PREFECT_HOME": str(root / "prefect"), "PREFECT_SERVER_ANALYTICS_ENABLED": "false",
+           "PREFECT_API_DATABASE_CONNECTION_URL": f"sqlite+aiosqlite:///{root / 'prefect.db'}", "PREFECT_UI_ENABLED": "false",
+           "PREFECT_LOGGING_LEVEL": "WARNING"}
+    server = subprocess.Popen([str(BIN / "prefect"), "server", "start", "--host", "127.0.0.1", "--port", str(port)], env=env,
+                              stdout=open(root / "server.log", "w"), stderr=subprocess.STDOUT, start_new_session=True)
+    serve = None
+    try:
+        wait_for(lambda: httpx.get(f"{api}/health", timeout=5).status_code == 200, 180, "the Prefect server", server)
+        env_client = {**env, "PREFECT_API_URL": api}
+        serve = subprocess.Popen([str(BIN / "vista"), "serve", "--source", str(raw), "--catalog", str(root / "catalog"),
+                                  "--embodiment", "rm75", "--no-schedule"], env=env_client,
+                                 stdout=open(root / "serve.log", "w"), stderr=subprocess.STDOUT, start_new_session=True)
+
+        def deployments():
+            r = httpx.post(f"{api}/deployments/filter", json={}, timeout=10)
+            names = {(d["name"], d["flow_id"]): d["id"] for d in r.json()}
+            return names if len(names) >= 3 else None
+
+        wait_for(deployments, 180, "the served deployments", serve)
+        yield {"api": api, "root": root, "raw": raw, "catalog": root / "catalog"}
+    finally:
+        if serve is not None:
+            stop(serve)
+        stop(server)
+
+
+def deployment_id(api: str, flow: str, name: str) -> str:
+    r = httpx.get(f"{api}/deployments/name/{flow}/{name}", timeout=10)
+    r.raise_for_status()
+    return r.json()["id"]
+
+
+def run_and_wait(api: str, flow: str, name: str, parameters: dict, timeout: float = 600) -> dict:
+    dep = deployment_id(api, flow, name)
+    r = httpx.post(f"{api}/deployments/{dep}/create_flow_run", json={"parameters": parameters}, timeout=30)
+    r.raise_for_status()
+    run_id = r.json()["id"]
+
+    def finished():
+        fr = httpx.get(f"{api}/flow_runs/{run_id}", timeout=10).json()
+        return fr if fr["state"]["type"] in ("COMPLETED", "FAILED", "CRASHED", "CANCELLED") else None
+
+    fr = wait_for(finished, timeout, f"flow run {flow}/{name}")
+    assert fr["state"]["type"] == "COMPLETED", fr["state"]
+    return fr
+
+
+def test_ui_triggered_runs_through_the_prefect_api(stack):
+    api, cat_dir = stack["api"], stack["catalog"]
+    params = {"params": {"source": str(stack["raw"]), "catalog": str(cat_dir), "embodiments": ["rm75", "acone"],
+                         "batch_size": 2, "ray_num_cpus": 2}}
+    run_and_wait(api, "ingest_and_validate", "nightly", params)
+    cat = Catalog(cat_dir)
+    eps = {r["episode_id"]: r for r in cat.read("episodes").to_pylist()}
+    assert len(eps) == 3 and eps["episode_bad.hdf5"]["reasons"] == ["non_finite"]
+    scores = cat.read("scores").to_pylist()
+    assert {(r["episode_id"], r["embodiment"]) for r in scores} == {(f"episode_{k}.hdf5", e) for k in range(2) for e in ("rm75", "acone")}
+    parts = len(cat.parts("scores"))
+
+    run_and_wait(api, "ingest_and_validate", "nightly", params)  # a re-run of the same deployment: nothing new
+    assert len(cat.parts("scores")) == parts and cat.read("scores").num_rows == 4
+
+    weights = {"params": {"catalog": str(cat_dir), "scoring": {"weights": [0.5, 2.0, 0.5]}}}
+    run_and_wait(api, "rescore", "on-demand", weights)
+    rows = query(cat, "SELECT weights, s_tc, s_sr, s_ef, S FROM scores").to_pylist()
+    new = [r for r in rows if r["weights"] == [0.5, 2.0, 0.5]]
+    assert len(new) == 4 and len(rows) == 8
+    for r in new:
+        assert r["S"] == pytest.approx(100 * (r["s_tc"] / 100) ** 0.5 * (r["s_sr"] / 100) ** 2 * (r["s_ef"] / 100) ** 0.5, abs=1e-9)
