@@ -16,7 +16,7 @@ from prefect.runtime import flow_run
 from pydantic import BaseModel, Field
 
 from flows.runners import ray_runner
-from tasks.validation import list_episodes, precheck_batch, score_batch, write_part
+from tasks.validation import list_episodes, precheck_batch, score_batch, write_part, write_report
 from vista_core import ingest
 from vista_core.catalog.query import connect
 from vista_core.catalog.store import Catalog
@@ -85,6 +85,7 @@ def _ingest(params: IngestParameters, run_id: str) -> dict[str, Any]:
     stats = {"run_id": run_id, "catalog": str(catalog.root), "listed": len(refs), "episode_rows_written": len(changed),
              "precheck_passed": len(passed), "precheck_failed": len(rows) - len(passed), "replays": n_scored,
              "skipped_already_scored": len(passed) * len(params.embodiments) - n_todo}
+    stats["report"] = write_report(params.catalog, params.model_dump(mode="json"), run_id)
     log.info("ingest: %s", stats)
     return stats
 

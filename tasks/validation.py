@@ -60,3 +60,17 @@ def export_lerobot(selected, out: str, fps: int, selection: dict[str, Any]) -> s
             raise RuntimeError(f"{s.episode_id} can no longer be read: {item.detail}")
         episodes.append(item)
     return str(_export(episodes, out, fps=fps, selection=selection))
+
+
+@task(name="write-report")
+def write_report(catalog: str, run: dict[str, Any], run_id: str) -> str:
+    """HTML report next to the catalog + a Prefect markdown artifact with the summary table."""
+    from prefect.artifacts import create_markdown_artifact
+
+    from vista_core.report.html import summary_markdown, write_report as _write
+
+    cat = Catalog(catalog)
+    path = _write(cat, cat.root / "reports" / f"report-{run_id[:8]}.html", run=run)
+    create_markdown_artifact(markdown=summary_markdown(cat, path), key="vista-validation-summary",
+                             description="VISTA validation summary")
+    return str(path)

@@ -61,3 +61,19 @@ def test_schema_version_is_checked(tmp_path):
         Catalog(tmp_path)
     with pytest.raises(CatalogError, match="no catalog"):
         Catalog(tmp_path / "missing", create=False)
+
+
+def test_report_and_markdown(tmp_path):
+    from vista_core.report.html import summary_markdown, write_report
+
+    cat = Catalog(tmp_path / "c")
+    cat.append("episodes", [ep("h1"), ep("h2"), ep("bad", passed=False, reasons=["non_finite"])], "r")
+    cat.append("scores", [sc("h1", "rm75", 90.0), sc("h1", "acone", 60.0), sc("h2", "rm75", 30.0), sc("h2", "acone", 50.0)], "r")
+    cat.append("scores", [sc("h1", "rm75", 20.0, sv="v2", t=T0 + timedelta(seconds=9)),
+                          sc("h1", "acone", 40.0, sv="v2", t=T0 + timedelta(seconds=9))], "r2")
+    out = write_report(cat, tmp_path / "report.html", run={"source": "/raw"})
+    text = out.read_text()
+    assert "Pre-check" in text and "non_finite" in text and "data:image/png;base64," in text and "/raw" in text
+    assert "Worst episodes" in text and "score version <code>v2</code>" in text  # the latest version is reported
+    md = summary_markdown(cat, out)
+    assert "| rm75 | 1 | 20.0 | 20.0 |" in md and "| S_cross | 1 | 30.0 | 30.0 |" in md and str(out) in md

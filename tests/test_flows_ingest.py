@@ -50,6 +50,7 @@ def test_ingest_is_incremental_and_rescore_needs_no_replay(raw, tmp_path):
 
     again = ingest(raw, cat_dir)  # same data, same parameters: nothing to do
     assert again["replays"] == 0 and again["episode_rows_written"] == 0 and again["skipped_already_scored"] == 6
+    assert Path(first["report"]).is_file() and "Score distributions" in Path(again["report"]).read_text()
     assert len(cat.parts("scores")) == len(list((cat_dir / "scores").glob("part-*.parquet")))
     assert cat.read("scores").num_rows == 6
 

@@ -119,44 +119,44 @@ def cmd_synth(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from vista_core.embodiment import load_robot
-    from vista_core.formats import read_source
-    from vista_core.precheck import precheck
-    from vista_core.replay.engine import score_episode
-    from vista_core.scoring.aggregate import cross_embodiment
+    """Sample episodes -> ingest_and_validate (Prefect ephemeral API, local Ray) -> catalog + report."""
+    from flows.ingest import IngestParameters, ingest_and_validate
+    from vista_core.catalog.query import connect
+    from vista_core.catalog.store import Catalog
     from vista_core.synth.generate import make_mixed_dataset
 
-    out = Path(args.out)
+    out = Path(args.out).resolve()
     episodes = out / "episodes"
     if episodes.exists():
-        shutil.rmtree(episodes)  # deterministic: regenerating gives the same episodes
+        shutil.rmtree(episodes)  # deterministic: regenerating gives the same episodes (same content hashes)
     print(f"generating sample episodes in {episodes} ...", file=sys.stderr)
     plan = make_mixed_dataset(episodes, seed=args.seed)
-    results = _run_precheck(episodes, None, None)
-    _print_summary(results)
-    report = out / "precheck.json"
-    report.write_text(json.dumps([r.to_dict() for r in results], indent=1))
-    passed = {r.episode_id for r in results if r.passed}
-    robots_ = [load_robot(n) for n in ("rm75", "acone", "r1pro")]
-    print(f"\nreplay scoring of the {len(passed)} passing episodes on {', '.join(e.name for e in robots_)}:", file=sys.stderr)
-    rows = []
-    items = [i for i in read_source(episodes) if i.episode_id in passed]
-    for ep in _progress(items, total=len(items), desc="score"):
-        per = {e.name: score_episode(ep, e) for e in robots_}
-        rows.append({"episode_id": ep.episode_id, "S_cross": cross_embodiment({k: v.S for k, v in per.items()}),
-                     **{k: v.to_dict() for k, v in per.items()}})
-    width = max(len(r["episode_id"]) for r in rows) if rows else 10
-    print(f"\n{'episode':<{width}}  {'s_tc':>6}  " + "  ".join(f"{e.name + ' S':>9}" for e in robots_) + f"  {'S_cross':>8}")
-    for r in rows:
-        first = r[robots_[0].name]
-        print(f"{r['episode_id']:<{width}}  {first['s_tc']:6.1f}  " + "  ".join(f"{r[e.name]['S']:9.1f}" for e in robots_)
-              + f"  {r['S_cross']:8.1f}")
-    scores = out / "scores.json"
-    scores.write_text(json.dumps(rows, indent=1))
+    print("running ingest_and_validate (Prefect ephemeral API, local Ray) on rm75, acone, r1pro ...", file=sys.stderr)
+    stats = ingest_and_validate(IngestParameters(source=str(episodes), catalog=str(out / "catalog"), batch_size=4))
+    cat = Catalog(out / "catalog")
+    con = connect(cat)
+    try:
+        failed = con.execute("SELECT episode_id, reasons, details FROM episodes WHERE NOT precheck_passed ORDER BY 1").fetchall()
+        sv = con.execute("SELECT score_version FROM scores ORDER BY scored_at DESC LIMIT 1").fetchone()
+        rows = con.execute("""SELECT s.episode_id, any_value(s.s_tc), list(s.embodiment ORDER BY s.embodiment),
+                                     list(s."S" ORDER BY s.embodiment), avg(s."S") FROM scores s WHERE s.score_version = ?
+                              GROUP BY 1 ORDER BY 1""", [sv[0] if sv else ""]).fetchall()
+    finally:
+        con.close()
+    print(f"\npre-check: {stats['listed']} episodes, {stats['precheck_failed']} failed")
+    for eid, reasons, details in failed:
+        print(f"  FAIL {eid:<42} {','.join(reasons)}\n       {details[0] if details else ''}")
+    if rows:
+        names = rows[0][2]
+        width = max(len(r[0]) for r in rows)
+        print(f"\n{'episode':<{width}}  {'s_tc':>6}  " + "  ".join(f"{n + ' S':>9}" for n in names) + f"  {'S_cross':>8}")
+        for eid, tc, embs, Ss, cross in rows:
+            print(f"{eid:<{width}}  {tc:6.1f}  " + "  ".join(f"{v:9.1f}" for v in Ss) + f"  {cross:8.1f}")
     faulty = sum(bool(v) for v in plan.expected.values())
     print(f"\nsample episodes: {episodes} ({len(plan.expected)} generated, {faulty} with injected faults)")
-    print(f"pre-check results: {report}")
-    print(f"replay scores: {scores}")
+    print(f"replays this run: {stats['replays']} (already scored: {stats['skipped_already_scored']})")
+    print(f"catalog: {stats['catalog']}   (vista catalog summary {stats['catalog']})")
+    print(f"report: {stats['report']}")
     return 0
 
 
@@ -524,7 +524,7 @@ def build_parser() -> argparse.ArgumentParser:
     rr.add_argument("--height", type=int, default=720)
     rr.set_defaults(func=cmd_robots_render)
 
-    de = sub.add_parser("demo", help="the main job on the embedded defaults: sample episodes -> pre-check -> replay scores")
+    de = sub.add_parser("demo", help="the main job on the embedded defaults: sample episodes -> ingest_and_validate -> catalog + report")
     de.add_argument("--out", default="vista-out/demo", help="working folder")
     de.add_argument("--seed", type=int, default=0)
     de.set_defaults(func=cmd_demo)

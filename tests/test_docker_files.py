@@ -1,0 +1,37 @@
+"""The scale-out files parse and take their settings from environment variables (no Docker here)."""
+
+import re
+from pathlib import Path
+
+import yaml
+
+DOCKER = Path(__file__).resolve().parents[1] / "docker"
+
+
+def test_compose_services_and_env_configuration():
+    compose = yaml.safe_load((DOCKER / "compose.yaml").read_text())
+    assert set(compose["services"]) == {"postgres", "prefect-server", "ray-head", "ray-worker", "worker"}
+    text = (DOCKER / "compose.yaml").read_text()
+    used = set(re.findall(r"\$\{([A-Z_]+)", text))
+    example = {line.split("=")[0] for line in (DOCKER / ".env.example").read_text().splitlines() if "=" in line and not line.startswith("#")}
+    assert used <= example, used - example  # every setting is documented in the example environment
+    server = compose["services"]["prefect-server"]["environment"]["PREFECT_API_DATABASE_CONNECTION_URL"]
+    assert server.startswith("postgresql+asyncpg://") and "${POSTGRES_PASSWORD}" in server
+    worker = compose["services"]["worker"]["environment"]
+    assert worker["VISTA_RAY_ADDRESS"] == "ray-head:6379" and worker["PREFECT_API_URL"].endswith("/api")
+
+
+def test_dockerfile_installs_from_the_lock():
+    text = (DOCKER / "Dockerfile").read_text()
+    assert "python:3.11" in text and "-c requirements/lock.txt" in text and "ffmpeg" in text
+
+
+def test_prefect_yaml_deployments_point_at_real_flows():
+    import importlib
+
+    spec = yaml.safe_load((DOCKER.parent / "deployments" / "prefect.yaml").read_text())
+    for dep in spec["deployments"]:
+        path, func = dep["entrypoint"].split(":")
+        module = importlib.import_module(path.removesuffix(".py").replace("/", "."))
+        assert callable(getattr(module, func))
+        assert dep["work_pool"]["name"] == "vista"

@@ -1,0 +1,1 @@
+"""Run reports: HTML next to the catalog, markdown for Prefect artifacts."""
