@@ -8,6 +8,7 @@ finished batches and a re-run does only the rest.
 
 from __future__ import annotations
 
+import sys
 import uuid
 from typing import Any
 
@@ -78,6 +79,10 @@ def _ingest(params: IngestParameters, run_id: str) -> dict[str, Any]:
         n_todo += len(todo)
         futures += [score_batch.submit(b, emb, params.replay, params.scoring, run_id, diag) for b in _chunks(todo, params.batch_size)]
     n_scored = 0
+    if sys.stderr.isatty() and futures:  # a progress bar for people at a terminal
+        from tqdm import tqdm
+
+        futures = tqdm(futures, desc="replay batches", unit="batch", file=sys.stderr)
     for f in futures:  # each finished batch becomes a catalog part at once
         out = f.result()
         write_part(params.catalog, "scores", out, run_id)
