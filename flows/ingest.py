@@ -1,9 +1,10 @@
 """``ingest_and_validate``: discover -> pre-check -> continuity -> replay scores -> catalog.
 
 Incremental and idempotent: an episode's row is written only when it is new or changed, and a
-(content hash, embodiment, replay hash) already scored is not replayed. Every batch's rows are a
-catalog part written atomically as soon as the batch finishes, so an interrupted run keeps its
-finished batches and a re-run does only the rest.
+(content hash, embodiment, replay hash) already scored is not replayed. Each scoring task writes
+its batch's rows as one catalog part, atomically, when it finishes, so an interrupted run keeps its
+finished batches and a re-run does only the rest. (The catalog folder must therefore be on storage
+the Ray workers share.)
 """
 
 from __future__ import annotations
@@ -77,16 +78,15 @@ def _ingest(params: IngestParameters, run_id: str) -> dict[str, Any]:
         rh = ingest.replay_hash(emb, params.replay)
         todo = [by_id[e] for e, h in passed.items() if (h, emb, rh) not in scored]
         n_todo += len(todo)
-        futures += [score_batch.submit(b, emb, params.replay, params.scoring, run_id, diag) for b in _chunks(todo, params.batch_size)]
+        futures += [score_batch.submit(b, emb, params.replay, params.scoring, run_id, diag, params.catalog)
+                    for b in _chunks(todo, params.batch_size)]
     n_scored = 0
     if sys.stderr.isatty() and futures:  # a progress bar for people at a terminal
         from tqdm import tqdm
 
         futures = tqdm(futures, desc="replay batches", unit="batch", file=sys.stderr)
-    for f in futures:  # each finished batch becomes a catalog part at once
-        out = f.result()
-        write_part(params.catalog, "scores", out, run_id)
-        n_scored += len(out)
+    for f in futures:  # each batch wrote its own catalog part when it finished
+        n_scored += f.result()
     stats = {"run_id": run_id, "catalog": str(catalog.root), "listed": len(refs), "episode_rows_written": len(changed),
              "precheck_passed": len(passed), "precheck_failed": len(rows) - len(passed), "replays": n_scored,
              "skipped_already_scored": len(passed) * len(params.embodiments) - n_todo}

@@ -25,19 +25,24 @@ def precheck_batch(refs: list[ingest.EpisodeRef], config: PrecheckConfig, run_id
 
 @task(name="score-batch", retries=2, retry_delay_seconds=2)
 def score_batch(refs: list[ingest.EpisodeRef], embodiment: str, replay: ReplayParams, score_params: ScoreParams,
-                run_id: str, diagnostics_dir: str | None) -> list[dict[str, Any]]:
-    return ingest.score_batch(refs, embodiment, replay, score_params, run_id, diagnostics_dir)
+                run_id: str, diagnostics_dir: str | None, catalog: str) -> int:
+    """Score one batch on one embodiment and write its rows as one atomic catalog part (so a
+    finished batch survives whatever happens to the run after it); returns the rows written."""
+    rows = ingest.score_batch(refs, embodiment, replay, score_params, run_id, diagnostics_dir)
+    Catalog(catalog).append("scores", rows, run_id)
+    return len(rows)
 
 
 @task(name="write-catalog-part", retries=2, retry_delay_seconds=1)
-def write_part(catalog: str, table: str, rows: list[dict[str, Any]], run_id: str) -> str | None:
+def write_part(catalog: str, table: str, rows, run_id: str) -> str | None:
+    """``rows``: dicts or an Arrow table in the table's schema."""
     path = Catalog(catalog).append(table, rows, run_id)
     return str(path) if path else None
 
 
-@task(name="rescore-rows")
-def rescore_rows(rows: list[dict[str, Any]], params: ScoreParams, run_id: str) -> list[dict[str, Any]]:
-    return ingest.rescore_rows(rows, params, run_id)
+@task(name="rescore-table")
+def rescore_table(table, params: ScoreParams, run_id: str):
+    return ingest.rescore_table(table, params, run_id)
 
 
 @task(name="select-episodes")

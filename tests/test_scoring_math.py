@@ -108,3 +108,16 @@ def test_rescore_from_raw_measures():
     assert strict.S == pytest.approx(100 * 0.75**0.5 * 0.75**2 * 0.8**0.5)
     g = GCurve(d_min=10, d_max=50, d_scale=100)
     assert rescore(raw, ScoreParams(pos_curve=g)).s_tc == pytest.approx(100 - 40 * 20 / 40)
+
+
+def test_vectorised_rescore_equals_rowwise():
+    from vista_core.scoring.aggregate import rescore_arrays
+
+    rng = np.random.default_rng(0)
+    n = 500
+    cols = [rng.uniform(0, 0.2, n), rng.uniform(0, 40, n), rng.uniform(-0.01, 0.1, n), rng.uniform(0, 0.3, n), rng.uniform(0, 60, n)]
+    p = ScoreParams(weights=(0.5, 2.0, 0.5), collision=CollisionMap(d_col_min=0.01, d_col_max=0.05))
+    vec = rescore_arrays(*cols, p)
+    for i in range(0, n, 7):
+        s = rescore(RawMeasures(*(c[i] for c in cols)), p)
+        assert (vec["s_tc"][i], vec["s_sr"][i], vec["s_ef"][i], vec["S"][i]) == pytest.approx((s.s_tc, s.s_sr, s.s_ef, s.S), abs=1e-12)

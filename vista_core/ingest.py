@@ -123,8 +123,29 @@ def score_batch(refs: list[EpisodeRef], embodiment: str, replay: ReplayParams, s
     return rows
 
 
+def rescore_table(table, params: ScoreParams, run_id: str):
+    """New score rows (a pyarrow Table in the scores schema) from existing rows' raw measures, vectorised."""
+    import pyarrow as pa
+
+    from vista_core.catalog.schema import SCORES
+    from vista_core.scoring.aggregate import rescore_arrays
+
+    cols = {k: table.column(k).to_numpy(zero_copy_only=False) for k in RAW_MEASURES}
+    new = rescore_arrays(*(cols[k] for k in RAW_MEASURES), params)
+    n = table.num_rows
+    out = table.select(SCORES.names)
+    updates = {"score_version": pa.array([score_version(params)] * n, pa.string()),
+               "weights": pa.array([list(params.weights)] * n, pa.list_(pa.float64())),
+               "run_id": pa.array([run_id] * n, pa.string()),
+               "scored_at": pa.array([utcnow()] * n, pa.timestamp("us", tz="UTC")),
+               **{k: pa.array(v, pa.float64()) for k, v in new.items()}}
+    for name, arr in updates.items():
+        out = out.set_column(out.schema.get_field_index(name), name, arr)
+    return out.cast(SCORES)
+
+
 def rescore_rows(rows: Iterable[dict[str, Any]], params: ScoreParams, run_id: str) -> list[dict[str, Any]]:
-    """New score rows from the raw measures of existing ones (no replay)."""
+    """New score rows from the raw measures of existing ones (no replay); row-wise reference."""
     sv = score_version(params)
     out = []
     for r in rows:

@@ -52,13 +52,17 @@ class Catalog:
     def parts(self, table: str) -> list[Path]:
         return sorted((self.root / table).glob("part-*.parquet"))
 
-    def append(self, table: str, rows: Iterable[dict[str, Any]], run_id: str) -> Path | None:
-        """Write ``rows`` as one new part (atomically); returns its path, or None for no rows."""
-        rows = list(rows)
-        if not rows:
-            return None
+    def append(self, table: str, rows: "Iterable[dict[str, Any]] | pa.Table", run_id: str) -> Path | None:
+        """Write ``rows`` (dicts or an Arrow table) as one new part, atomically; returns its path, or
+        None for no rows."""
         schema = TABLES[table]
-        data = pa.Table.from_pylist([{k: r.get(k) for k in schema.names} for r in rows], schema=schema)
+        if isinstance(rows, pa.Table):
+            data = rows.select(schema.names).cast(schema)
+        else:
+            rows = list(rows)
+            data = pa.Table.from_pylist([{k: r.get(k) for k in schema.names} for r in rows], schema=schema)
+        if data.num_rows == 0:
+            return None
         folder = self.root / table
         folder.mkdir(parents=True, exist_ok=True)
         path = folder / f"part-{utcnow().strftime('%Y%m%dT%H%M%S%f')}-{run_id[:8]}-{uuid.uuid4().hex[:8]}.parquet"

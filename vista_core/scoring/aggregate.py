@@ -72,3 +72,16 @@ def cross_embodiment(scores_by_embodiment: dict[str, float]) -> float:
     """S_cross: the mean of S over the embodiments (NaN for none)."""
     vals = list(scores_by_embodiment.values())
     return float(np.mean(vals)) if vals else float("nan")
+
+
+def rescore_arrays(max_step_pos_m, max_step_rot_deg, min_collision_dist_m, max_track_pos_err_m, max_track_rot_err_deg,
+                   params: ScoreParams | None = None) -> dict[str, np.ndarray]:
+    """:func:`rescore` over arrays of raw measures at once (same formulas, vectorised)."""
+    p = params or ScoreParams()
+    f = lambda x: np.asarray(x, dtype=np.float64)  # noqa: E731
+    s_tc = np.minimum(p.pos_curve(1000.0 * f(max_step_pos_m)), p.rot_curve(f(max_step_rot_deg)))
+    s_sr = p.collision(f(min_collision_dist_m))
+    s_ef = np.minimum(p.pos_curve(1000.0 * f(max_track_pos_err_m)), p.rot_curve(f(max_track_rot_err_deg)))
+    w = np.asarray(p.weights, dtype=np.float64)
+    S = 100.0 * np.power(s_tc / 100.0, w[0]) * np.power(s_sr / 100.0, w[1]) * np.power(s_ef / 100.0, w[2])
+    return {"s_tc": s_tc, "s_sr": s_sr, "s_ef": s_ef, "S": S}
