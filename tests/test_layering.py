@@ -1,0 +1,28 @@
+"""Import directions: flows -> tasks -> vista_core; robots -> vista_core; vista_core imports none of
+them, nor Prefect or Ray (checked on the source, so lazy imports inside functions count too)."""
+
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+FORBIDDEN = {"prefect", "prefect_ray", "ray", "flows", "tasks", "robots", "vista_cli"}
+
+
+def imported_roots(path: Path) -> set[str]:
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            out |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            out.add(node.module.split(".")[0])
+    return out
+
+
+def test_vista_core_imports_no_orchestration_or_assets():
+    offenders = {str(p.relative_to(ROOT)): sorted(imported_roots(p) & FORBIDDEN) for p in (ROOT / "vista_core").rglob("*.py")}
+    assert {k: v for k, v in offenders.items() if v} == {}
+
+
+def test_tasks_do_not_import_flows():
+    offenders = {str(p.relative_to(ROOT)): sorted(imported_roots(p) & {"flows", "vista_cli"}) for p in (ROOT / "tasks").rglob("*.py")}
+    assert {k: v for k, v in offenders.items() if v} == {}
