@@ -27,7 +27,7 @@ os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--episodes", type=int, default=200)
-    ap.add_argument("--batch-size", type=int, default=8)
+    ap.add_argument("--batch-size", type=int, default=25)
     ap.add_argument("--robots", default="rm75,acone,r1pro")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="vista-bench-"))

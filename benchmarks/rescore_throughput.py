@@ -80,10 +80,10 @@ def main() -> None:
 
     from flows.rescore import RescoreParameters, rescore
 
-    t6 = time.perf_counter()
-    stats = rescore(RescoreParameters(catalog=str(cat.root), scoring=ScoreParams(weights=(1.5, 1.0, 0.5))))
-    t7 = time.perf_counter()
-    print(f"the rescore flow ({stats['rescored']} rows, Prefect ephemeral API start-up included): {t7 - t6:.2f} s")
+    for label, w in (("cold: Prefect's ephemeral API starts first", (1.5, 1.0, 0.5)), ("warm", (1.0, 1.5, 0.5))):
+        t6 = time.perf_counter()
+        stats = rescore(RescoreParameters(catalog=str(cat.root), scoring=ScoreParams(weights=w)))
+        print(f"the rescore flow, {label}: {stats['rescored']} rows in {time.perf_counter() - t6:.2f} s")
     print(f"target: {args.rows} rows in < 5 s -> {'met' if t3 - t0 < 5 else 'NOT met'} ({t3 - t0:.2f} s for the work)")
 
 

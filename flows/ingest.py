@@ -37,7 +37,7 @@ class IngestParameters(BaseModel):
     scoring: ScoreParams = Field(default_factory=ScoreParams, description="weights, g curves, collision thresholds")
     precheck: PrecheckConfig = Field(default_factory=PrecheckConfig)
     replay: ReplayParams = Field(default_factory=ReplayParams)
-    batch_size: int = Field(8, ge=1, description="episodes per Ray task")
+    batch_size: int = Field(25, ge=1, description="episodes per Ray task (each task costs ~0.35 s of orchestration here)")
     ray_address: str = Field("", description="Ray cluster address; empty = a local Ray")
     ray_num_cpus: int | None = Field(None, description="CPUs for a local Ray (default: all)")
     diagnostics: bool = Field(False, description="write per-tick Parquet diagnostics next to the catalog")

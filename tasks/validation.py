@@ -1,10 +1,15 @@
-"""Tasks of the validation flows: list, pre-check, score, write, re-score."""
+"""Tasks of the validation flows: list, pre-check, score, write, re-score.
+
+Prefect's input-hash caching is off (``NO_CACHE``): the catalog is the cache (what is already
+scored is skipped by content and replay hashes), and hashing large inputs would cost seconds.
+"""
 
 from __future__ import annotations
 
 from typing import Any
 
 from prefect import task
+from prefect.cache_policies import NO_CACHE
 
 from vista_core import ingest
 from vista_core.catalog.store import Catalog
@@ -13,17 +18,17 @@ from vista_core.replay.engine import ReplayParams
 from vista_core.scoring.aggregate import ScoreParams
 
 
-@task(name="list-episodes", retries=2, retry_delay_seconds=2)
+@task(name="list-episodes", cache_policy=NO_CACHE, retries=2, retry_delay_seconds=2)
 def list_episodes(source: str, format: str | None = None) -> list[ingest.EpisodeRef]:
     return ingest.list_refs(source, format)
 
 
-@task(name="precheck-batch", retries=2, retry_delay_seconds=2)
+@task(name="precheck-batch", cache_policy=NO_CACHE, retries=2, retry_delay_seconds=2)
 def precheck_batch(refs: list[ingest.EpisodeRef], config: PrecheckConfig, run_id: str, score_params: ScoreParams) -> list[dict[str, Any]]:
     return ingest.precheck_batch(refs, config, run_id, score_params)
 
 
-@task(name="score-batch", retries=2, retry_delay_seconds=2)
+@task(name="score-batch", cache_policy=NO_CACHE, retries=2, retry_delay_seconds=2)
 def score_batch(refs: list[ingest.EpisodeRef], embodiment: str, replay: ReplayParams, score_params: ScoreParams,
                 run_id: str, diagnostics_dir: str | None, catalog: str) -> int:
     """Score one batch on one embodiment and write its rows as one atomic catalog part (so a
@@ -33,26 +38,26 @@ def score_batch(refs: list[ingest.EpisodeRef], embodiment: str, replay: ReplayPa
     return len(rows)
 
 
-@task(name="write-catalog-part", retries=2, retry_delay_seconds=1)
+@task(name="write-catalog-part", cache_policy=NO_CACHE, retries=2, retry_delay_seconds=1)
 def write_part(catalog: str, table: str, rows, run_id: str) -> str | None:
     """``rows``: dicts or an Arrow table in the table's schema."""
     path = Catalog(catalog).append(table, rows, run_id)
     return str(path) if path else None
 
 
-@task(name="rescore-table")
+@task(name="rescore-table", cache_policy=NO_CACHE)
 def rescore_table(table, params: ScoreParams, run_id: str):
     return ingest.rescore_table(table, params, run_id)
 
 
-@task(name="select-episodes")
+@task(name="select-episodes", cache_policy=NO_CACHE)
 def select_episodes(catalog: str, policy):
     from vista_core.catalog.select import select
 
     return select(Catalog(catalog, create=False), policy)
 
 
-@task(name="export-lerobot")
+@task(name="export-lerobot", cache_policy=NO_CACHE)
 def export_lerobot(selected, out: str, fps: int, selection: dict[str, Any]) -> str:
     from vista_core.catalog.export import export_lerobot as _export
 
@@ -67,7 +72,7 @@ def export_lerobot(selected, out: str, fps: int, selection: dict[str, Any]) -> s
     return str(_export(episodes, out, fps=fps, selection=selection))
 
 
-@task(name="write-report")
+@task(name="write-report", cache_policy=NO_CACHE)
 def write_report(catalog: str, run: dict[str, Any], run_id: str) -> str:
     """HTML report next to the catalog + a Prefect markdown artifact with the summary table."""
     from prefect.artifacts import create_markdown_artifact

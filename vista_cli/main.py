@@ -132,7 +132,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print(f"generating sample episodes in {episodes} ...", file=sys.stderr)
     plan = make_mixed_dataset(episodes, seed=args.seed)
     print("running ingest_and_validate (Prefect ephemeral API, local Ray) on rm75, acone, r1pro ...", file=sys.stderr)
-    stats = ingest_and_validate(IngestParameters(source=str(episodes), catalog=str(out / "catalog"), batch_size=4))
+    stats = ingest_and_validate(IngestParameters(source=str(episodes), catalog=str(out / "catalog"), batch_size=10))
     cat = Catalog(out / "catalog")
     con = connect(cat)
     try:
@@ -464,7 +464,7 @@ def build_parser() -> argparse.ArgumentParser:
     ig.add_argument("--embodiment", default="rm75,acone,r1pro")
     ig.add_argument("--format")
     ig.add_argument("--weights")
-    ig.add_argument("--batch-size", type=int, default=8)
+    ig.add_argument("--batch-size", type=int, default=25)
     ig.add_argument("--ray-address", default="", help="Ray cluster address (default: a local Ray)")
     ig.add_argument("--ray-num-cpus", type=int)
     ig.add_argument("--diagnostics", action="store_true")
