@@ -51,20 +51,15 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="vista-rescore-"))
     os.environ.setdefault("PREFECT_HOME", str(tmp / "prefect"))
     from vista_core import ingest
-    from vista_core.catalog.query import connect
+    from vista_core.catalog.query import latest_replays
     from vista_core.catalog.store import Catalog
     from vista_core.scoring.aggregate import ScoreParams
 
     cat = Catalog(tmp / "catalog")
     cat.append("scores", synthetic_scores(args.rows, np.random.default_rng(0)), "bench")
     params = ScoreParams(weights=(0.5, 2.0, 0.5))
-    sql = """SELECT * EXCLUDE (_r) FROM (SELECT *, row_number() OVER (PARTITION BY content_hash, embodiment, replay_hash
-             ORDER BY scored_at DESC) AS _r FROM scores) WHERE _r = 1"""
-
     t0 = time.perf_counter()
-    con = connect(cat)
-    table = con.sql(sql).to_arrow_table()
-    con.close()
+    table = latest_replays(cat)
     t1 = time.perf_counter()
     new = ingest.rescore_table(table, params, "bench")
     t2 = time.perf_counter()

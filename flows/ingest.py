@@ -20,7 +20,7 @@ from pydantic import BaseModel, Field
 from flows.runners import ray_runner
 from tasks.validation import list_episodes, precheck_batch, score_batch, write_part, write_report
 from vista_core import ingest
-from vista_core.catalog.query import connect
+from vista_core.catalog.query import known_state
 from vista_core.catalog.store import Catalog
 from vista_core.precheck import PrecheckConfig
 from vista_core.replay.engine import ReplayParams
@@ -47,23 +47,12 @@ def _chunks(items: list, n: int) -> list[list]:
     return [items[i:i + n] for i in range(0, len(items), n)]
 
 
-def _known(catalog: Catalog) -> tuple[dict[str, tuple], set[tuple[str, str, str]]]:
-    con = connect(catalog)
-    try:
-        eps = {r[0]: (r[1], r[2], tuple(r[3] or ())) for r in
-               con.execute("SELECT episode_id, content_hash, precheck_passed, reasons FROM episodes").fetchall()}
-        scored = {tuple(r) for r in con.execute("SELECT DISTINCT content_hash, embodiment, replay_hash FROM scores").fetchall()}
-    finally:
-        con.close()
-    return eps, scored
-
-
 @flow(name="ingest-and-validate-run")
 def _ingest(params: IngestParameters, run_id: str) -> dict[str, Any]:
     log = get_run_logger()
     catalog = Catalog(params.catalog)
     refs = list_episodes(params.source, params.format)
-    known_eps, scored = _known(catalog)
+    known_eps, scored = known_state(catalog)
     batches = _chunks(refs, params.batch_size)
     pre = [precheck_batch.submit(b, params.precheck, run_id, params.scoring) for b in batches]
     rows = [r for f in pre for r in f.result()]

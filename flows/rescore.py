@@ -12,7 +12,7 @@ from pydantic import BaseModel, Field
 
 from tasks.validation import rescore_table, write_part
 from vista_core import ingest
-from vista_core.catalog.query import connect
+from vista_core.catalog.query import latest_replays
 from vista_core.catalog.store import Catalog
 from vista_core.scoring.aggregate import ScoreParams
 
@@ -25,14 +25,7 @@ class RescoreParameters(BaseModel):
 @flow(name="rescore")
 def rescore(params: RescoreParameters) -> dict[str, Any]:
     run_id = str(flow_run.get_id() or uuid.uuid4())
-    catalog = Catalog(params.catalog, create=False)
-    con = connect(catalog)
-    try:
-        # one row per replay (the latest of any score version): its raw measures are what we need
-        table = con.sql("""SELECT * EXCLUDE (_r) FROM (SELECT *, row_number() OVER (
-                PARTITION BY content_hash, embodiment, replay_hash ORDER BY scored_at DESC) AS _r FROM scores) WHERE _r = 1""").to_arrow_table()
-    finally:
-        con.close()
+    table = latest_replays(Catalog(params.catalog, create=False))
     new = rescore_table(table, params.scoring, run_id)
     write_part(params.catalog, "scores", new, run_id)
     stats = {"run_id": run_id, "rescored": new.num_rows, "replays": 0, "score_version": ingest.score_version(params.scoring)}

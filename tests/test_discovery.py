@@ -1,6 +1,5 @@
 """Format detection and recursive discovery."""
 
-from pathlib import Path
 
 import pytest
 

@@ -9,7 +9,6 @@ import pytest
 
 from vista_core.catalog.query import query
 from vista_core.catalog.store import Catalog
-from vista_core.scoring.aggregate import ScoreParams
 from vista_core.synth.generate import SynthConfig, synth_episode, write_episodes
 
 pytestmark = pytest.mark.slow

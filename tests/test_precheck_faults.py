@@ -6,7 +6,7 @@ import pytest
 from vista_core.formats import read_source
 from vista_core.precheck import precheck
 from vista_core.synth.faults import FAULTS
-from vista_core.synth.generate import MULTI_EPISODE, SynthConfig, arms_for, damage, inject, synth_episode, write_episodes
+from vista_core.synth.generate import SynthConfig, arms_for, damage, inject, synth_episode, write_episodes
 
 CFG = SynthConfig(image_size=24, n_waypoints=2, fps=30.0)
 PAIRS = [(f.name, w) for f in FAULTS.values() for w in f.writers]

@@ -1,7 +1,6 @@
 """Pre-check gates on hand-built episodes with known answers, plus timestamp properties."""
 
 import numpy as np
-import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 

@@ -2,7 +2,6 @@
 
 import tracemalloc
 
-import numpy as np
 
 from vista_core.formats import read_source
 from vista_core.precheck import PrecheckConfig, precheck

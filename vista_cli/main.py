@@ -122,6 +122,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     """Sample episodes -> ingest_and_validate (Prefect ephemeral API, local Ray) -> catalog + report."""
     from flows.ingest import IngestParameters, ingest_and_validate
     from vista_core.catalog.query import connect
+    from vista_core.catalog.select import latest_score_version
     from vista_core.catalog.store import Catalog
     from vista_core.synth.generate import make_mixed_dataset
 
@@ -137,10 +138,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     con = connect(cat)
     try:
         failed = con.execute("SELECT episode_id, reasons, details FROM episodes WHERE NOT precheck_passed ORDER BY 1").fetchall()
-        sv = con.execute("SELECT score_version FROM scores ORDER BY scored_at DESC LIMIT 1").fetchone()
         rows = con.execute("""SELECT s.episode_id, any_value(s.s_tc), list(s.embodiment ORDER BY s.embodiment),
                                      list(s."S" ORDER BY s.embodiment), avg(s."S") FROM scores s WHERE s.score_version = ?
-                              GROUP BY 1 ORDER BY 1""", [sv[0] if sv else ""]).fetchall()
+                              GROUP BY 1 ORDER BY 1""", [latest_score_version(cat) or ""]).fetchall()
     finally:
         con.close()
     print(f"\npre-check: {stats['listed']} episodes, {stats['precheck_failed']} failed")
@@ -323,12 +323,7 @@ def cmd_ingest(args: argparse.Namespace) -> int:
 
 
 def cmd_rescore(args: argparse.Namespace) -> int:
-    from vista_core.catalog.store import Catalog, CatalogError
-
-    try:
-        Catalog(args.catalog, create=False)
-    except CatalogError as exc:
-        raise UsageError(str(exc)) from None
+    _open_catalog(args.catalog)
     from flows.rescore import RescoreParameters, rescore
 
     stats = rescore(RescoreParameters(catalog=str(Path(args.catalog).resolve()), scoring=_scoring(args)))

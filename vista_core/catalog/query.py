@@ -32,6 +32,30 @@ def query(catalog: Catalog, sql: str):
         con.close()
 
 
+def latest_replays(catalog: Catalog):
+    """One score row per replay (content_hash, embodiment, replay_hash): the most recent of any score
+    version -- its raw measures are what re-scoring needs. A pyarrow Table in the scores schema."""
+    con = connect(catalog)
+    try:
+        return con.sql("""SELECT * EXCLUDE (_r) FROM (SELECT *, row_number() OVER (
+            PARTITION BY content_hash, embodiment, replay_hash ORDER BY scored_at DESC) AS _r FROM scores) WHERE _r = 1""").to_arrow_table()
+    finally:
+        con.close()
+
+
+def known_state(catalog: Catalog) -> tuple[dict[str, tuple], set[tuple[str, str, str]]]:
+    """What an ingest can skip: episode_id -> (content_hash, precheck_passed, reasons), and the set of
+    (content_hash, embodiment, replay_hash) already scored."""
+    con = connect(catalog)
+    try:
+        eps = {r[0]: (r[1], r[2], tuple(r[3] or ())) for r in
+               con.execute("SELECT episode_id, content_hash, precheck_passed, reasons FROM episodes").fetchall()}
+        scored = {tuple(r) for r in con.execute("SELECT DISTINCT content_hash, embodiment, replay_hash FROM scores").fetchall()}
+    finally:
+        con.close()
+    return eps, scored
+
+
 def summary(catalog: Catalog) -> dict[str, Any]:
     """Counts, pre-check reasons, and S / S_cross statistics per score version and embodiment."""
     con = connect(catalog)
