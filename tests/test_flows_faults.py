@@ -99,6 +99,14 @@ def test_killed_run_resumes_to_the_same_catalog(raw, reference, tmp_path):
         time.sleep(0.05)
     os.killpg(proc.pid, signal.SIGKILL)  # the flow process and its Ray workers, mid-run
     proc.wait(60)
+    # a Ray worker that was mid-task when its driver died may still finish and write its part
+    # (workers write their own parts); wait until the catalog stops changing before counting
+    parts, stable_since = None, time.time()
+    while time.time() - stable_since < 5 and time.time() < deadline + 60:
+        now = sorted(p.name for p in (cat_dir / "scores").glob("part-*.parquet"))
+        if now != parts:
+            parts, stable_since = now, time.time()
+        time.sleep(0.2)
     done_before = len(scores_of(Catalog(cat_dir)))
     assert 0 < done_before < N * 2, done_before
     again = run_ingest(raw, cat_dir)

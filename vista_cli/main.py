@@ -407,6 +407,61 @@ def cmd_catalog_query(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_vqa_build(args: argparse.Namespace) -> int:
+    if not Path(args.source).exists():
+        raise UsageError(f"no such file or folder: {args.source}")
+    from flows.vqa import VQAParameters, build_umi_vqa
+    from vista_core.vqa.build import OpenAIParams, VQAConfig
+
+    if args.annotator == "openai" and not args.endpoint:
+        raise UsageError("--annotator openai needs --endpoint URL (an OpenAI-compatible server, e.g. http://localhost:8000/v1)")
+    try:
+        openai = OpenAIParams(**{k: v for k, v in {"endpoint": args.endpoint, "model": args.model, "coords": args.coords,
+                                                   "concurrency": args.concurrency}.items() if v is not None})
+        cfg = VQAConfig(frames_per_view=args.frames, seed=args.seed, max_hamming=args.max_hamming, annotator=args.annotator,
+                        openai=openai, convert_to_fisheye=args.convert_fisheye)
+    except ValueError as exc:
+        raise UsageError(str(exc).splitlines()[-1]) from None
+    if args.supplement and not Path(args.supplement).is_file():
+        raise UsageError(f"no such supplement file: {args.supplement}")
+    m = build_umi_vqa(VQAParameters(source=str(Path(args.source).resolve()), out=str(Path(args.out).resolve()), format=args.format,
+                                    supplement=str(Path(args.supplement).resolve()) if args.supplement else None,
+                                    vqa=cfg, batch_size=args.batch_size, ray_address=args.ray_address, ray_num_cpus=args.ray_num_cpus))
+    if args.json:
+        print(json.dumps({k: v for k, v in m.items() if k != "config"}, indent=1))
+        return 0
+    print(f"{m['n_episodes']} episodes, {m['n_frames_sampled']} frames sampled, {m['n_frames_after_dedup']} after de-duplication "
+          f"(removed: {', '.join(f'{k} {v}' for k, v in m['dedup_removed'].items())})")
+    print(f"{m['n_qa']} QA pairs from {m['n_responses']} replies ({m['annotator']}, {m['model']})")
+    for name, n in m["subsets"].items():
+        print(f"  {name:<24} {n}")
+    if m["dropped"]:
+        print("dropped:")
+        for reason, n in m["dropped"].items():
+            print(f"  {reason:<24} {n} ({m['dropped_units'][reason]})")
+    for f in m["episode_failures"]:
+        print(f"  skipped {f['episode_id']}: {f['reason']}")
+    print(f"shards: {len(m['shards'])} in {args.out}")
+    return 0
+
+
+def cmd_vqa_fisheye(args: argparse.Namespace) -> int:
+    import cv2
+
+    from vista_core.vqa.fisheye import AnalyticFisheye
+
+    img = cv2.imread(args.input, cv2.IMREAD_COLOR)
+    if img is None:
+        raise UsageError(f"cannot read an image from {args.input}")
+    if args.strength <= 0 or args.size < 8:
+        raise UsageError("--strength must be positive and --size at least 8")
+    out = AnalyticFisheye(strength=args.strength, size=args.size).convert(cv2.cvtColor(img, cv2.COLOR_BGR2RGB))
+    if not cv2.imwrite(args.output, cv2.cvtColor(out, cv2.COLOR_RGB2BGR)):
+        raise UsageError(f"cannot write {args.output} (unknown image extension?)")
+    print(args.output)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="vista", description="VISTA pipeline: validate UMI demonstrations and build VLA training data.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -518,6 +573,34 @@ def build_parser() -> argparse.ArgumentParser:
     rr.add_argument("--width", type=int, default=960)
     rr.add_argument("--height", type=int, default=720)
     rr.set_defaults(func=cmd_robots_render)
+
+    vq = sub.add_parser("vqa", help="UMI-VQA: build the fisheye VQA dataset, convert images")
+    vsub = vq.add_subparsers(dest="vqa_cmd", required=True)
+    vb = vsub.add_parser("build", help="run the build_umi_vqa flow (Prefect + Ray): frames -> de-dup -> annotate -> clean -> shards")
+    vb.add_argument("source")
+    vb.add_argument("--out", required=True)
+    vb.add_argument("--annotator", choices=("groundtruth", "openai"), default="groundtruth")
+    vb.add_argument("--endpoint", help="OpenAI-compatible base URL, e.g. http://localhost:8000/v1")
+    vb.add_argument("--model", help="model name at the endpoint")
+    vb.add_argument("--coords", choices=("absolute", "relative1000"), help="the model's coordinate convention (default relative1000)")
+    vb.add_argument("--concurrency", type=int, help="requests in flight at once (default 16)")
+    vb.add_argument("--frames", type=int, default=4, help="frames per wrist view and episode")
+    vb.add_argument("--seed", type=int, default=0)
+    vb.add_argument("--max-hamming", type=int, default=8, help="near-duplicate threshold (bits of 64)")
+    vb.add_argument("--convert-fisheye", action="store_true", help="episode cameras are perspective: convert frames to fisheye")
+    vb.add_argument("--supplement", help="JSONL of perspective images with QA (converted; pixel-coordinate answers dropped)")
+    vb.add_argument("--format")
+    vb.add_argument("--batch-size", type=int, default=25)
+    vb.add_argument("--ray-address", default="")
+    vb.add_argument("--ray-num-cpus", type=int)
+    vb.add_argument("--json", action="store_true")
+    vb.set_defaults(func=cmd_vqa_build)
+    vf = vsub.add_parser("fisheye", help="convert one perspective image with the paper's fisheye mapping")
+    vf.add_argument("input")
+    vf.add_argument("output")
+    vf.add_argument("--strength", type=float, default=1.8)
+    vf.add_argument("--size", type=int, default=224)
+    vf.set_defaults(func=cmd_vqa_fisheye)
 
     de = sub.add_parser("demo", help="the main job on the embedded defaults: sample episodes -> ingest_and_validate -> catalog + report")
     de.add_argument("--out", default="vista-out/demo", help="working folder")

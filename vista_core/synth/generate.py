@@ -20,6 +20,7 @@ from vista_core.formats import fastumi_hdf5, fastumi_session, lerobot, slam_csv,
 from vista_core.synth.faults import EPISODE_FAULTS, FAULTS, FILE_FAULTS
 from vista_core.synth.motion import keyframes_end, random_keyframes, sample_keyframes
 from vista_core.synth.scene import FisheyeCamera, RenderedFrames, Scene
+from vista_core.synth.truth import write_sidecar
 
 WRITERS = ("fastumi_hdf5", "fastumi_session", "slam_csv", "umi_zarr", "lerobot_v21", "lerobot_v30")
 #: formats that hold many episodes in one container
@@ -80,6 +81,12 @@ def write_episodes(episodes: Sequence[Episode], writer: str, out_dir: Path, name
     out_dir.mkdir(parents=True, exist_ok=True)
     if writer not in MULTI_EPISODE and len(episodes) != 1:
         raise ValueError(f"{writer} stores one episode per container")
+    path = _write(episodes, writer, out_dir, name, fps)
+    write_sidecar(path, episodes)  # the scene truth, for the ground-truth VQA annotator
+    return path
+
+
+def _write(episodes: Sequence[Episode], writer: str, out_dir: Path, name: str, fps: float) -> Path:
     ep = episodes[0]
     if writer == "fastumi_hdf5":
         return fastumi_hdf5.write(ep, out_dir / f"{name}.hdf5", fps=fps)

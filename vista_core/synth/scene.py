@@ -63,6 +63,17 @@ class Scene:
             ))
         return Scene(objects=tuple(objs))
 
+    def labels(self, x: NDArray[np.float64], y: NDArray[np.float64]) -> NDArray[np.int16]:
+        """Index into ``objects`` of the object at world points (x, y) on the plane; -1 for none
+        (later objects lie on top of earlier ones, as drawn by :meth:`shade`)."""
+        out = np.full(np.shape(x), -1, np.int16)
+        for k, o in enumerate(self.objects):
+            c, s = np.cos(o.yaw), np.sin(o.yaw)
+            dx, dy = x - o.center_xy[0], y - o.center_xy[1]
+            lx, ly = c * dx + s * dy, -s * dx + c * dy
+            out[(np.abs(lx) <= o.half_xy[0]) & (np.abs(ly) <= o.half_xy[1])] = k
+        return out
+
     def shade(self, x: NDArray[np.float64], y: NDArray[np.float64]) -> NDArray[np.uint8]:
         """RGB of the plane z = 0 at world points (x, y)."""
         cx, cy = self.table_center
@@ -115,16 +126,27 @@ class FisheyeCamera:
         r = self.focal_px * theta
         return np.stack([self.width / 2.0 + r * np.cos(phi), self.height / 2.0 + r * np.sin(phi)], axis=-1)
 
-    def render(self, scene: Scene, position: NDArray[np.float64], quat_xyzw: NDArray[np.float64]) -> NDArray[np.uint8]:
-        """One RGB frame from a camera at ``position`` (m) with orientation ``quat_xyzw``."""
+    def ground_hits(self, position: NDArray[np.float64], quat_xyzw: NDArray[np.float64]):
+        """Where each pixel's ray meets the plane z = 0: ``(hit mask, x, y, world directions, valid)``."""
         rays, valid = self.rays()
         R = quat_to_matrix(quat_xyzw)
         d = rays @ R.T  # world directions
-        img = np.zeros((self.height, self.width, 3), np.uint8)
         down = (d[..., 2] < -1e-6) & valid
         s = -position[2] / np.where(down, d[..., 2], -1.0)
         x = position[0] + s * d[..., 0]
         y = position[1] + s * d[..., 1]
+        return down, x, y, d, valid
+
+    def finger_mask(self) -> NDArray[np.bool_]:
+        """Pixels the gripper fingers cover (bottom corners of the view, as on a UMI wrist camera)."""
+        h, w = self.height, self.width
+        yy, xx = np.mgrid[0:h, 0:w]
+        return (yy > 0.78 * h) & ((xx < 0.22 * w) | (xx > 0.78 * w))
+
+    def render(self, scene: Scene, position: NDArray[np.float64], quat_xyzw: NDArray[np.float64]) -> NDArray[np.uint8]:
+        """One RGB frame from a camera at ``position`` (m) with orientation ``quat_xyzw``."""
+        down, x, y, d, valid = self.ground_hits(position, quat_xyzw)
+        img = np.zeros((self.height, self.width, 3), np.uint8)
         shaded = scene.shade(x, y)
         img[down] = shaded[down]
         up = valid & ~down
@@ -132,12 +154,17 @@ class FisheyeCamera:
         elev = np.clip(d[..., 2], 0.0, 1.0)
         wall = np.stack([150 + 60 * elev, 160 + 60 * elev, 170 + 70 * elev], axis=-1).astype(np.uint8)
         img[up] = wall[up]
-        # the gripper fingers occlude the bottom corners of the view, as on a UMI wrist camera
-        h, w = self.height, self.width
-        yy, xx = np.mgrid[0:h, 0:w]
-        fingers = (yy > 0.78 * h) & ((xx < 0.22 * w) | (xx > 0.78 * w)) & valid
-        img[fingers] = (30, 30, 34)
+        img[self.finger_mask() & valid] = (30, 30, 34)
         return img
+
+    def label_map(self, scene: Scene, position: NDArray[np.float64], quat_xyzw: NDArray[np.float64]) -> NDArray[np.int16]:
+        """Per pixel: index of the scene object seen there, -1 for none, -2 for the fingers."""
+        down, x, y, _, valid = self.ground_hits(position, quat_xyzw)
+        out = np.full((self.height, self.width), -1, np.int16)
+        lab = scene.labels(x, y)
+        out[down] = lab[down]
+        out[self.finger_mask() & valid] = -2
+        return out
 
 
 class RenderedFrames:
