@@ -112,8 +112,14 @@ def truth_for_frame(truth: dict[str, Any], view: str, t_ns: int, tolerance_ns: i
     i = int(np.argmin(np.abs(ts - int(t_ns))))
     if abs(int(ts[i]) - int(t_ns)) > tolerance_ns:
         return None
+    return frame_truth_from_json({"objects": truth["objects"], "camera": truth["camera"],
+                                  "position": cam["position"][i], "quat_xyzw": cam["quat_xyzw"][i]})
+
+
+def frame_truth_from_json(d: dict[str, Any]) -> FrameTruth:
+    """A :class:`FrameTruth` from ``{"objects", "camera", "position", "quat_xyzw"}`` (as stored per frame)."""
     objs = tuple(SceneObject(o["label"], tuple(o["center_xy"]), tuple(o["half_xy"]), float(o["yaw"]), tuple(o["color"]))  # type: ignore[arg-type]
-                 for o in truth["objects"])
-    c = truth["camera"]
+                 for o in d["objects"])
+    c = d["camera"]
     return FrameTruth(Scene(objects=objs), FisheyeCamera(width=int(c["width"]), height=int(c["height"]), fov_deg=float(c["fov_deg"])),
-                      np.asarray(cam["position"][i], dtype=np.float64), np.asarray(cam["quat_xyzw"][i], dtype=np.float64))
+                      np.asarray(d["position"], dtype=np.float64), np.asarray(d["quat_xyzw"], dtype=np.float64))

@@ -266,8 +266,7 @@ def annotate_part(frames_part: str | Path, cfg: VQAConfig, work: str | Path) -> 
     rows: list[dict[str, Any]] = []
     annotator = make_annotator(cfg, work)
     if cfg.annotator == "groundtruth":
-        from vista_core.synth.scene import FisheyeCamera, Scene, SceneObject
-        from vista_core.synth.truth import FrameTruth
+        from vista_core.synth.truth import frame_truth_from_json
 
         for f in frames:
             if not f["truth"]:
@@ -275,12 +274,7 @@ def annotate_part(frames_part: str | Path, cfg: VQAConfig, work: str | Path) -> 
                     rows.append({"image_id": f["image_id"], "subset": s, "reply": None, "status": "no_truth",
                                  "error": "the ground-truth annotator needs a synthetic episode's scene sidecar"})
                 continue
-            t = json.loads(f["truth"])
-            scene = Scene(objects=tuple(SceneObject(o["label"], tuple(o["center_xy"]), tuple(o["half_xy"]), float(o["yaw"]), tuple(o["color"]))
-                                        for o in t["objects"]))
-            c = t["camera"]
-            ft = FrameTruth(scene, FisheyeCamera(width=int(c["width"]), height=int(c["height"]), fov_deg=float(c["fov_deg"])),
-                            np.asarray(t["position"]), np.asarray(t["quat_xyzw"]))
+            ft = frame_truth_from_json(json.loads(f["truth"]))
             for s in cfg.subsets:
                 reply = annotator.annotate(s, ft, f["task"])
                 rows.append({"image_id": f["image_id"], "subset": s, "reply": reply, "status": "ok" if reply is not None else "abstained",
