@@ -35,3 +35,37 @@ deployments:
         out: "{{ $VISTA_CATALOG }}-export"
     work_pool:
       name: vista
+  - name: on-demand
+    entrypoint: flows/vqa.py:build_umi_vqa
+    parameters:
+      params:
+        source: "{{ $VISTA_SOURCE }}"
+        out: "{{ $VISTA_CATALOG }}-umi-vqa"
+        ray_address: "{{ $VISTA_RAY_ADDRESS }}"
+    work_pool:
+      name: vista
+  - name: on-demand
+    entrypoint: flows/train.py:train_stage1
+    parameters:
+      config: "{{ $VISTA_TRAIN_CONFIG }}"
+    work_pool:
+      name: vista
+  - name: on-demand
+    entrypoint: flows/train.py:train_stage2
+    parameters:
+      config: "{{ $VISTA_TRAIN_CONFIG }}"
+    work_pool:
+      name: vista
+  - name: on-demand
+    entrypoint: flows/train.py:finetune
+    parameters:
+      config: "{{ $VISTA_TRAIN_CONFIG }}"
+    work_pool:
+      name: vista
+  - name: on-demand
+    entrypoint: flows/publish.py:publish_checkpoint
+    parameters:
+      registry: "{{ $VISTA_REGISTRY }}"
+      name: vista
+    work_pool:
+      name: vista

@@ -2,8 +2,12 @@
 
 - ``ingest_and_validate/nightly``: cron ``0 2 * * *`` (02:00 UTC) over the configured source; a
   nightly run scores only what is new (the catalog is incremental).
-- ``rescore/on-demand``, ``select_and_export/on-demand``: no schedule; started from the Prefect UI
-  or API with parameters (a form is rendered from the pydantic parameter models).
+- ``rescore/on-demand``, ``select_and_export/on-demand``, ``build_umi_vqa/on-demand``: no
+  schedule; started from the Prefect UI or API with parameters (a form is rendered from the
+  pydantic parameter models).
+- ``train_stage1/on-demand``, ``train_stage2/on-demand``, ``finetune/on-demand``: a training
+  config path plus ``overrides`` (``key=value``) or a ``params`` mapping;
+  ``publish_checkpoint/on-demand``: registry, name, version and the deployment's endpoints.
 
 ``serve`` needs a Prefect API: ``PREFECT_API_URL`` pointing at ``prefect server start`` (SQLite by
 default, PostgreSQL in docker/compose.yaml). For work pools (Kubernetes, Docker, process) use
@@ -16,7 +20,10 @@ from prefect.deployments.runner import EntrypointType
 
 from flows.export import ExportParameters, select_and_export
 from flows.ingest import IngestParameters, ingest_and_validate
+from flows.publish import publish_checkpoint
 from flows.rescore import RescoreParameters, rescore
+from flows.train import finetune, train_stage1, train_stage2
+from flows.vqa import VQAParameters, build_umi_vqa
 
 NIGHTLY_CRON = "0 2 * * *"
 
@@ -34,6 +41,13 @@ def build_deployments(source: str, catalog: str, embodiments: list[str] | None =
         select_and_export.to_deployment(name="on-demand", parameters={"params": ExportParameters(
             catalog=catalog, out=f"{catalog.rstrip('/')}-export").model_dump(mode="json")},
             description="threshold policy -> LeRobot v3 dataset", tags=["vista", "export"], **mod),
+        build_umi_vqa.to_deployment(name="on-demand", parameters={"params": VQAParameters(
+            source=source, out=f"{catalog.rstrip('/')}-umi-vqa").model_dump(mode="json")},
+            description="frames -> de-dup -> VLM annotation -> clean -> UMI-VQA shards", tags=["vista", "vqa"], **mod),
+        *[f.to_deployment(name="on-demand", description=(f.description or "").strip(), tags=["vista", "train"], **mod)
+          for f in (train_stage1, train_stage2, finetune)],
+        publish_checkpoint.to_deployment(name="on-demand", description="mark a registry version published; notify the service",
+                                         tags=["vista", "deploy"], **mod),
     ]
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import sys
 from collections import Counter
@@ -445,6 +446,54 @@ def cmd_vqa_build(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_train(args: argparse.Namespace) -> int:
+    from flows.train import FLOWS
+    from vista_core.learn.config import load_config
+
+    if args.config and not Path(args.config).is_file():
+        raise UsageError(f"no such config file: {args.config}")
+    try:
+        load_config(args.config, args.stage, args.set)  # fail here, with a readable message, not inside the flow
+    except ValueError as exc:
+        raise UsageError(str(exc).splitlines()[-1] if "validation error" in str(exc) else str(exc)) from None
+    summary = FLOWS[args.stage](config=str(Path(args.config).resolve()) if args.config else None, overrides=args.set)
+    if args.json:
+        print(json.dumps(summary, default=str))
+        return 0
+    print(f"{summary['stage']}: {summary['steps']} steps, loss {summary['loss_first']:.4f} -> {summary['loss_last']:.4f}"
+          + (" (re-used the finished run)" if summary.get("reused") else ""))
+    if summary.get("samples_per_s"):
+        print(f"  {summary['samples_per_s']:.1f} samples/s on {summary['device']} x {summary['workers']}")
+    if summary.get("backbone_unchanged") is not None:
+        print(f"  backbone bit-identical after stage 2: {summary['backbone_unchanged']}")
+    print(f"checkpoint v{summary['version']}: {summary['checkpoint']}")
+    return 0
+
+
+def cmd_train_example_data(args: argparse.Namespace) -> int:
+    from vista_core.learn.example_data import make_example_data
+
+    s = make_example_data(args.out, n_episodes=args.episodes, seed=args.seed)
+    if args.json:
+        print(json.dumps(s))
+        return 0
+    print(f"{s['episodes']} episodes ({s['frames']} frames) in {s['lerobot']}; {s['qa_pairs']} QA pairs in {s['vqa']}")
+    print("next: vista train stage1 --config examples/train/tiny.yaml"
+          + ("" if Path(args.out).resolve() == (Path.cwd() / "example-data").resolve()
+             else f" --set data.lerobot={s['lerobot']} --set data.vqa={s['vqa']}"))
+    return 0
+
+
+def cmd_train_publish(args: argparse.Namespace) -> int:
+    from flows.publish import publish_checkpoint
+
+    out = publish_checkpoint(registry=args.registry, name=args.name, version=args.version, connect=args.connect or None,
+                             user=args.user, password=args.password or os.environ.get("VISTA_ZENOH_PASSWORD"))
+    print(json.dumps(out) if args.json else f"published {out['name']} v{out['version']}: {out['path']}"
+          + (" (announced)" if out["announced"] else ""))
+    return 0
+
+
 def cmd_vqa_fisheye(args: argparse.Namespace) -> int:
     import cv2
 
@@ -601,6 +650,32 @@ def build_parser() -> argparse.ArgumentParser:
     vf.add_argument("--strength", type=float, default=1.8)
     vf.add_argument("--size", type=int, default=224)
     vf.set_defaults(func=cmd_vqa_fisheye)
+
+    tr = sub.add_parser("train", help="training: Stage 1 / Stage 2 / fine-tune (Prefect flows), example data, publishing")
+    tsub = tr.add_subparsers(dest="train_cmd", required=True)
+    for stage, text in (("stage1", "autoregressive co-training on UMI-VQA + FAST action tokens"),
+                        ("stage2", "flow-matching action expert on the frozen backbone"),
+                        ("finetune", "the whole model on a strictly validated export")):
+        ts = tsub.add_parser(stage, help=text)
+        ts.add_argument("--config", help="training YAML (e.g. examples/train/tiny.yaml)")
+        ts.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key (repeatable)")
+        ts.add_argument("--json", action="store_true", help="print the summary as one JSON line")
+        ts.set_defaults(func=cmd_train, stage=stage)
+    te = tsub.add_parser("example-data", help="generate the tiny example dataset (LeRobot + UMI-VQA)")
+    te.add_argument("out")
+    te.add_argument("--episodes", type=int, default=4)
+    te.add_argument("--seed", type=int, default=0)
+    te.add_argument("--json", action="store_true")
+    te.set_defaults(func=cmd_train_example_data)
+    tp = tsub.add_parser("publish", help="publish a registry version (publish_checkpoint flow)")
+    tp.add_argument("--registry", required=True)
+    tp.add_argument("--name", required=True)
+    tp.add_argument("--version", type=int)
+    tp.add_argument("--connect", action="append", help="Zenoh endpoint of a running deployment, e.g. tcp/127.0.0.1:7447")
+    tp.add_argument("--user", default="host")
+    tp.add_argument("--password", help="Zenoh password (or $VISTA_ZENOH_PASSWORD)")
+    tp.add_argument("--json", action="store_true")
+    tp.set_defaults(func=cmd_train_publish)
 
     de = sub.add_parser("demo", help="the main job on the embedded defaults: sample episodes -> ingest_and_validate -> catalog + report")
     de.add_argument("--out", default="vista-out/demo", help="working folder")

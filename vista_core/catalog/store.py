@@ -15,15 +15,14 @@ latest one, so re-running is idempotent even if a batch was written twice.
 from __future__ import annotations
 
 import json
-import os
 import uuid
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Iterable
 
 import pyarrow as pa
-import pyarrow.parquet as pq
 
+from vista_core import atomic
 from vista_core.catalog.schema import KEYS, SCHEMA_VERSION, TABLES
 
 
@@ -66,12 +65,7 @@ class Catalog:
         folder = self.root / table
         folder.mkdir(parents=True, exist_ok=True)
         path = folder / f"part-{utcnow().strftime('%Y%m%dT%H%M%S%f')}-{run_id[:8]}-{uuid.uuid4().hex[:8]}.parquet"
-        tmp = folder / f".{path.name}.tmp"
-        pq.write_table(data, tmp)
-        with open(tmp, "rb") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-        return path
+        return atomic.write_parquet(path, data, compression=None, fsync=True)
 
     def sql_source(self, table: str) -> str:
         """A DuckDB relation of the table with one row per natural key (the latest written)."""
@@ -105,6 +99,4 @@ def _duck_type(t: pa.DataType) -> str:
 
 
 def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+    atomic.write_bytes(path, data)

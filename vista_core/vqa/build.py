@@ -28,6 +28,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from pydantic import BaseModel, Field
 
+from vista_core import atomic
 from vista_core.episode import LoadFailure
 from vista_core.ingest import EpisodeRef, load_refs
 from vista_core.synth.truth import load_truth, truth_for_frame
@@ -101,18 +102,12 @@ def decode_image(data: bytes) -> np.ndarray:
 
 
 def _atomic_parquet(rows: list[dict[str, Any]], path: Path, schema: pa.Schema | None = None) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
     table = pa.Table.from_pylist(rows, schema=schema) if rows or schema is not None else pa.table({})
-    pq.write_table(table, tmp, compression="zstd")
-    os.replace(tmp, path)
+    atomic.write_parquet(path, table)
 
 
 def _atomic_json(obj: Any, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(obj, indent=1, sort_keys=True))
-    os.replace(tmp, path)
+    atomic.write_json(path, obj)
 
 
 FRAME_SCHEMA = pa.schema([("image_id", pa.string()), ("episode_id", pa.string()), ("view", pa.string()), ("frame_index", pa.int64()),

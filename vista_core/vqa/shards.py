@@ -22,6 +22,8 @@ from typing import Any, Iterable
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from vista_core import atomic
+
 SHARD_SCHEMA = pa.schema([
     ("qa_id", pa.string()),
     ("image_id", pa.string()),
@@ -46,9 +48,7 @@ SHARD_SCHEMA = pa.schema([
 
 
 def _atomic_write_table(table: pa.Table, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    pq.write_table(table, tmp, compression="zstd")
-    os.replace(tmp, path)
+    atomic.write_parquet(path, table)
 
 
 def write_shards(rows: Iterable[dict[str, Any]], out: str | Path, max_shard_bytes: int = 64 << 20) -> list[dict[str, Any]]:

@@ -1,0 +1,319 @@
+"""Wire protocol: versioned msgpack messages, numpy arrays as raw bytes, validated on receipt.
+
+Every message is a msgpack map ``{"schema": <name>, "v": <version>, ...fields}``. A numpy array is
+a map ``{"nd": <dtype str>, "shape": [...], "data": <raw little-endian bytes>}`` whose dtype must
+be one of :data:`DTYPES`. Nothing is ever unpickled: msgpack yields only maps, lists, numbers,
+strings and bytes, and :func:`decode` checks every field's type, every array's dtype and shape,
+and that floats are finite, raising :class:`ProtocolError` with the reason otherwise.
+
+Key expressions (``<id>`` a robot, satellite or model name: ``[A-Za-z0-9_-]+``):
+
+====================================  ==============================================  ===========
+``vista/robots/<id>/obs``             :class:`Observation` (robot publishes)           put
+``vista/robots/<id>/cmd``             :class:`Command` -> :class:`CommandReply`         query (host only)
+``vista/robots/<id>/chunk``           :class:`ActionChunk` (satellite publishes)       put
+``vista/satellites/<id>/config``      JSON :class:`SatelliteConfig` -> JSON ack        query (host only)
+``vista/health/<kind>/<id>``          :class:`Health` (robots, satellites)             put
+``vista/alive/<kind>/<id>``           liveliness token of each node                    liveliness
+``vista/models/published``            :class:`ModelPublished`                          put
+``vista/host/status``                 JSON status of the whole service                 query
+====================================  ==============================================  ===========
+
+Units: positions in metres, quaternions ``xyzw`` (unit), gripper widths in metres, times in
+integer nanoseconds since the Unix epoch (``time.time_ns()``), step period ``dt_s`` in seconds.
+Poses are in the robot's task frame (the frame its Cartesian interface takes).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import MISSING, asdict, dataclass, field, fields
+from typing import Any, ClassVar
+
+import msgpack
+import numpy as np
+
+PROTOCOL_VERSION = 1
+DTYPES = {"uint8", "float32", "float64", "int64"}
+_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+
+
+class ProtocolError(ValueError):
+    """A message that does not follow the protocol (the text says why)."""
+
+
+def key_obs(robot: str) -> str:
+    return f"vista/robots/{robot}/obs"
+
+
+def key_cmd(robot: str) -> str:
+    return f"vista/robots/{robot}/cmd"
+
+
+def key_chunk(robot: str) -> str:
+    return f"vista/robots/{robot}/chunk"
+
+
+def key_config(satellite: str) -> str:
+    return f"vista/satellites/{satellite}/config"
+
+
+def key_health(kind: str, node: str) -> str:
+    return f"vista/health/{kind}/{node}"
+
+
+def key_alive(kind: str, node: str) -> str:
+    return f"vista/alive/{kind}/{node}"
+
+
+KEY_MODELS = "vista/models/published"
+KEY_STATUS = "vista/host/status"
+
+
+def check_id(value: str, what: str = "id") -> str:
+    if not isinstance(value, str) or not _ID.match(value):
+        raise ProtocolError(f"{what} {value!r} is not a valid identifier ([A-Za-z0-9_-], 1-64 characters)")
+    return value
+
+
+# --- arrays ------------------------------------------------------------------------------------
+def _pack_array(a: np.ndarray) -> dict[str, Any]:
+    a = np.ascontiguousarray(a)
+    if a.dtype.name not in DTYPES:
+        raise ProtocolError(f"dtype {a.dtype} is not allowed on the wire ({', '.join(sorted(DTYPES))})")
+    return {"nd": a.dtype.name, "shape": list(a.shape), "data": a.astype(a.dtype.newbyteorder("<"), copy=False).tobytes()}
+
+
+def _unpack_array(d: Any, name: str) -> np.ndarray:
+    if not isinstance(d, dict) or set(d) != {"nd", "shape", "data"}:
+        raise ProtocolError(f"{name}: expected an array map {{nd, shape, data}}")
+    dtype, shape, data = d["nd"], d["shape"], d["data"]
+    if dtype not in DTYPES:
+        raise ProtocolError(f"{name}: dtype {dtype!r} is not allowed")
+    if not isinstance(shape, list) or not all(isinstance(s, int) and 0 <= s < 1 << 24 for s in shape):
+        raise ProtocolError(f"{name}: bad shape {shape!r}")
+    if not isinstance(data, bytes):
+        raise ProtocolError(f"{name}: array data must be bytes")
+    dt = np.dtype(dtype).newbyteorder("<")
+    n = int(np.prod(shape)) if shape else 1
+    if len(data) != n * dt.itemsize:
+        raise ProtocolError(f"{name}: {len(data)} bytes for shape {shape} of {dtype}")
+    arr = np.frombuffer(data, dtype=dt).reshape(shape).astype(np.dtype(dtype), copy=True)
+    if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
+        raise ProtocolError(f"{name}: non-finite values")
+    return arr
+
+
+# --- messages ----------------------------------------------------------------------------------
+@dataclass
+class Message:
+    SCHEMA: ClassVar[str] = ""
+
+    def validate(self) -> None:  # per-message rules; raises ProtocolError
+        pass
+
+
+@dataclass
+class Observation(Message):
+    """One observation of a robot: a uint8 RGB image (H, W, 3) per camera, the state vector."""
+
+    SCHEMA: ClassVar[str] = "vista.observation"
+    robot_id: str
+    seq: int
+    t_ns: int
+    state: np.ndarray          # (D,) float64: per arm xyz (m), quaternion xyzw, gripper (m)
+    images: dict[str, np.ndarray] = field(default_factory=dict)
+    task: str = ""
+    embodiment: str = ""
+
+    def validate(self) -> None:
+        check_id(self.robot_id, "robot_id")
+        if self.state.ndim != 1 or self.state.dtype.kind != "f":
+            raise ProtocolError("state must be a 1-D float array")
+        for cam, img in self.images.items():
+            if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
+                raise ProtocolError(f"image {cam!r} must be uint8 (H, W, 3)")
+
+
+@dataclass
+class ActionChunk(Message):
+    """H future targets for one robot: per step and arm a pose (xyz + quaternion xyzw) and gripper."""
+
+    SCHEMA: ClassVar[str] = "vista.action_chunk"
+    robot_id: str
+    obs_seq: int
+    t_start_ns: int            # time of step 0 (the observation's timestamp)
+    dt_s: float                # seconds between steps
+    poses: np.ndarray          # (H, A, 7) float64
+    gripper: np.ndarray        # (H, A) float64
+    model_version: str
+    satellite_id: str = ""
+    inference_ms: float = 0.0
+
+    def validate(self) -> None:
+        check_id(self.robot_id, "robot_id")
+        if self.poses.ndim != 3 or self.poses.shape[2] != 7:
+            raise ProtocolError("poses must be (H, A, 7)")
+        if self.gripper.shape != self.poses.shape[:2]:
+            raise ProtocolError("gripper must be (H, A) like poses")
+        if not self.dt_s > 0:
+            raise ProtocolError("dt_s must be positive")
+
+
+@dataclass
+class Command(Message):
+    """One Cartesian target for a robot's queue."""
+
+    SCHEMA: ClassVar[str] = "vista.command"
+    robot_id: str
+    seq: int
+    t_ns: int                  # the control time this target is meant for
+    poses: np.ndarray          # (A, 7) float64 xyz + quaternion xyzw
+    gripper: np.ndarray        # (A,) float64
+    model_version: str = ""
+
+    def validate(self) -> None:
+        check_id(self.robot_id, "robot_id")
+        if self.poses.ndim != 2 or self.poses.shape[1] != 7:
+            raise ProtocolError("poses must be (A, 7)")
+        if self.gripper.shape != (self.poses.shape[0],):
+            raise ProtocolError("gripper must be (A,)")
+        norms = np.linalg.norm(self.poses[:, 3:], axis=1)
+        if np.any(norms < 1e-6):
+            raise ProtocolError("quaternion of zero length")
+
+
+@dataclass
+class CommandReply(Message):
+    SCHEMA: ClassVar[str] = "vista.command_reply"
+    accepted: bool
+    reason: str = ""
+    queue_len: int = 0
+    clamped: bool = False
+
+
+@dataclass
+class Health(Message):
+    SCHEMA: ClassVar[str] = "vista.health"
+    node_id: str
+    kind: str                  # "robot" | "satellite"
+    t_ns: int
+    status: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class ModelPublished(Message):
+    SCHEMA: ClassVar[str] = "vista.model_published"
+    name: str
+    version: int
+    path: str
+    weights_sha256: str = ""
+    stage: str = ""
+
+
+SCHEMAS: dict[str, type[Message]] = {c.SCHEMA: c for c in (Observation, ActionChunk, Command, CommandReply, Health, ModelPublished)}
+_ARRAY_FIELDS = {"state", "poses", "gripper"}
+_TYPES: dict[str, tuple[type, ...]] = {"int": (int,), "str": (str,), "float": (float, int), "bool": (bool,)}
+
+
+def encode(msg: Message) -> bytes:
+    """Message -> msgpack bytes (validated first)."""
+    msg.validate()
+    body: dict[str, Any] = {"schema": msg.SCHEMA, "v": PROTOCOL_VERSION}
+    for f in fields(msg):
+        v = getattr(msg, f.name)
+        if f.name in _ARRAY_FIELDS:
+            v = _pack_array(np.asarray(v))
+        elif f.name == "images":
+            v = {k: _pack_array(np.asarray(im)) for k, im in v.items()}
+        body[f.name] = v
+    return msgpack.packb(body, use_bin_type=True)
+
+
+def decode(data: bytes, expect: type[Message] | None = None, max_bytes: int = 64 << 20) -> Message:
+    """msgpack bytes -> a validated message; :class:`ProtocolError` says what is wrong."""
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise ProtocolError("payload is not bytes")
+    if len(data) > max_bytes:
+        raise ProtocolError(f"message of {len(data)} bytes exceeds {max_bytes}")
+    try:
+        body = msgpack.unpackb(bytes(data), raw=False, strict_map_key=True, max_bin_len=max_bytes)
+    except Exception as exc:  # msgpack raises several types
+        raise ProtocolError(f"not msgpack: {type(exc).__name__}: {exc}") from None
+    if not isinstance(body, dict):
+        raise ProtocolError("message is not a map")
+    schema, version = body.pop("schema", None), body.pop("v", None)
+    cls = SCHEMAS.get(schema) if isinstance(schema, str) else None
+    if cls is None:
+        raise ProtocolError(f"unknown schema {schema!r}")
+    if expect is not None and cls is not expect:
+        raise ProtocolError(f"expected {expect.SCHEMA}, got {schema}")
+    if version != PROTOCOL_VERSION:
+        raise ProtocolError(f"{schema}: protocol version {version!r}, this node speaks {PROTOCOL_VERSION}")
+    names = {f.name: f for f in fields(cls)}
+    unknown = set(body) - set(names)
+    if unknown:
+        raise ProtocolError(f"{schema}: unknown fields {sorted(unknown)}")
+    kwargs: dict[str, Any] = {}
+    for name, f in names.items():
+        if name not in body:
+            if f.default is not MISSING or f.default_factory is not MISSING:
+                continue
+            raise ProtocolError(f"{schema}: missing field {name!r}")
+        v = body[name]
+        if name in _ARRAY_FIELDS:
+            v = _unpack_array(v, name)
+            if v.dtype.kind != "f":
+                raise ProtocolError(f"{schema}: {name} must be a float array")
+        elif name == "images":
+            if not isinstance(v, dict):
+                raise ProtocolError("images must be a map camera -> array")
+            v = {check_id(k, "camera"): _unpack_array(a, f"images[{k}]") for k, a in v.items()}
+        elif name == "status":
+            if not isinstance(v, dict):
+                raise ProtocolError("status must be a map")
+        else:
+            want = _TYPES.get(f.type if isinstance(f.type, str) else getattr(f.type, "__name__", ""), None)
+            if want is not None and (not isinstance(v, want) or (want == (int,) and isinstance(v, bool))):
+                raise ProtocolError(f"{schema}: field {name!r} must be {f.type}, got {type(v).__name__}")
+            if want == (float, int) and not np.isfinite(v):
+                raise ProtocolError(f"{schema}: field {name!r} is not finite")
+        kwargs[name] = v
+    msg = cls(**kwargs)
+    msg.validate()
+    return msg
+
+
+# --- satellite configuration (JSON, as the host sends it) --------------------------------------
+@dataclass
+class SatelliteConfig:
+    """What the host tells a satellite: its robots, their shapes and the model to run."""
+
+    satellite_id: str
+    generation: int
+    robots: list[dict[str, Any]]           # [{"robot_id", "embodiment", "arms", "control_hz", "task"}]
+    model: dict[str, Any]                  # the YAML model config (see :mod:`vista_core.deploy.policies`)
+    max_batch: int = 8
+
+    def to_json(self) -> bytes:
+        return json.dumps(asdict(self)).encode()
+
+    @staticmethod
+    def from_json(data: bytes) -> "SatelliteConfig":
+        try:
+            d = json.loads(bytes(data).decode("utf-8"))
+        except Exception as exc:
+            raise ProtocolError(f"configuration is not JSON: {exc}") from None
+        if not isinstance(d, dict):
+            raise ProtocolError("configuration is not a JSON object")
+        try:
+            cfg = SatelliteConfig(satellite_id=check_id(d["satellite_id"], "satellite_id"), generation=int(d["generation"]),
+                                  robots=list(d["robots"]), model=dict(d["model"]), max_batch=int(d.get("max_batch", 8)))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ProtocolError(f"configuration: {type(exc).__name__}: {exc}") from None
+        for r in cfg.robots:
+            if not isinstance(r, dict):
+                raise ProtocolError("configuration: each robot is an object")
+            check_id(r.get("robot_id", ""), "robot_id")
+        return cfg

@@ -1,0 +1,113 @@
+"""Zenoh sessions of the service: the host's router and the clients that connect to it.
+
+Topology: the host runs a Zenoh **router** listening on the configured endpoints (loopback by
+default); every other node (robot, satellite, the host's own logic, ``vista deploy status``)
+opens a **client** session to it. Multicast and gossip scouting are off, so nodes meet only
+through the configured endpoints.
+
+Security (:class:`Security`):
+
+* **authentication**: user/password (Zenoh ``transport/auth/usrpwd``); the router holds the
+  credentials dictionary (``user:password`` lines) and refuses links that do not present a pair
+  from it. TLS (``tls/...`` endpoints with certificates) can be layered on through
+  ``extra_config``.
+* **access control** (Zenoh ``access_control`` on the router, default allow): every user except
+  ``host_user`` is denied ``query`` and ``put`` on ``vista/robots/*/cmd`` and
+  ``vista/satellites/*/config`` at ingress, so only the host's sessions can command robots or
+  configure satellites; a robot never sees anybody else's command.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+PROTECTED_KEYS = ["vista/robots/*/cmd", "vista/satellites/*/config"]
+
+
+@dataclass
+class Credentials:
+    user: str
+    password: str
+
+
+@dataclass
+class Security:
+    """Users of the service (``users``: user -> password) and which of them is the host."""
+
+    users: dict[str, str] = field(default_factory=dict)
+    host_user: str = "host"
+    dictionary_file: str | None = None  # written by :func:`router_config` when users are given inline
+
+    @property
+    def enabled(self) -> bool:
+        return bool(self.users)
+
+    def credentials(self, user: str) -> Credentials | None:
+        if not self.enabled:
+            return None
+        if user not in self.users:
+            raise KeyError(f"no credentials for user {user!r}")
+        return Credentials(user, self.users[user])
+
+
+def _base(mode: str, scouting: bool = False) -> zenoh.Config:
+    c = zenoh.Config()
+    c.insert_json5("mode", json.dumps(mode))
+    c.insert_json5("scouting/multicast/enabled", json.dumps(scouting))
+    c.insert_json5("scouting/gossip/enabled", "false")
+    return c
+
+
+def router_config(listen: list[str], security: Security, workdir: str | Path, extra: dict[str, Any] | None = None) -> zenoh.Config:
+    c = _base("router")
+    c.insert_json5("listen/endpoints", json.dumps(listen))
+    if security.enabled:
+        path = Path(security.dictionary_file or Path(workdir) / "zenoh-users.txt")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text("".join(f"{u}:{p}\n" for u, p in security.users.items()))
+        path.chmod(0o600)
+        c.insert_json5("transport/auth/usrpwd", json.dumps({"user": security.host_user, "password": security.users[security.host_user],
+                                                            "dictionary_file": str(path)}))
+        others = sorted(u for u in security.users if u != security.host_user)
+        if others:
+            c.insert_json5("access_control", json.dumps({
+                "enabled": True, "default_permission": "allow",
+                "rules": [{"id": "host-only", "messages": ["query", "put"], "flows": ["ingress"], "permission": "deny",
+                           "key_exprs": PROTECTED_KEYS}],
+                "subjects": [{"id": "not-host", "usernames": others}],
+                "policies": [{"rules": ["host-only"], "subjects": ["not-host"]}],
+            }))
+    for k, v in (extra or {}).items():
+        c.insert_json5(k, json.dumps(v))
+    return c
+
+
+def client_config(connect: list[str], creds: Credentials | None, extra: dict[str, Any] | None = None) -> zenoh.Config:
+    c = _base("client")
+    c.insert_json5("connect/endpoints", json.dumps(connect))
+    if creds is not None:
+        c.insert_json5("transport/auth/usrpwd", json.dumps({"user": creds.user, "password": creds.password}))
+    for k, v in (extra or {}).items():
+        c.insert_json5(k, json.dumps(v))
+    return c
+
+
+def open_client(connect: list[str], creds: Credentials | None, extra: dict[str, Any] | None = None) -> zenoh.Session:
+    """A client session to the router (raises ``zenoh.ZError`` when the router refuses the link)."""
+    zenoh.init_log_from_env_or("error")
+    return zenoh.open(client_config(connect, creds, extra))
+
+
+def open_router(listen: list[str], security: Security, workdir: str | Path, extra: dict[str, Any] | None = None) -> zenoh.Session:
+    zenoh.init_log_from_env_or("error")
+    return zenoh.open(router_config(listen, security, workdir, extra))
+
+
+def payload_bytes(p: Any) -> bytes:
+    """A sample's / query's payload as bytes (b"" when absent)."""
+    return bytes(p.to_bytes()) if p is not None else b""
