@@ -494,6 +494,45 @@ def cmd_train_publish(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_deploy(args: argparse.Namespace) -> int:
+    from vista_cli import deploy
+
+    if getattr(args, "config", None) and not Path(args.config).is_file():
+        raise UsageError(f"no such deployment config: {args.config}")
+    if args.deploy_cmd == "up":
+        return deploy.run_host(args.config, verbose=not args.quiet)
+    if args.deploy_cmd == "satellite":
+        return deploy.run_satellite(args.config, args.id, verbose=not args.quiet)
+    if args.deploy_cmd == "robot-sim":
+        return deploy.run_robot_sim(args.config, args.id, verbose=not args.quiet)
+    if args.deploy_cmd == "status":
+        try:
+            st = deploy.fetch_status(args.config, timeout=args.timeout)
+        except TimeoutError as exc:
+            raise UsageError(str(exc)) from None
+        if args.json:
+            print(json.dumps(st, default=str))
+            return 0
+        for rid, r in st["robots"].items():
+            print(f"{rid:<12} {r['embodiment']:<7} on {r['satellite'] or '-':<8} sent {r['commands_sent']:>6}  rejected "
+                  f"{r['commands_rejected']:>4}  late {r['commands_late']:>4}  {r['control_hz']:6.1f} Hz  model {r['model_version']}")
+        for sid, s in st["satellites"].items():
+            print(f"{sid:<12} {'alive' if s['alive'] else 'dead':<6} robots {','.join(s['assigned']) or '-'}  mean batch "
+                  f"{s.get('mean_batch') or 0:.2f}  inference p50 {s.get('inference_ms_p50') or 0:.1f} ms")
+        return 0
+    if args.deploy_cmd == "demo":
+        out = deploy.run_demo(args.seconds, args.config)
+        if args.json:
+            print(json.dumps(out, default=str))
+            return 0
+        print(f"ran {out['seconds']:.1f} s with {len(out['robots'])} robots and {len(out['satellites'])} satellites (logs: {out['logs']})")
+        for rid, r in out["robots"].items():
+            print(f"  {rid:<10} {r['embodiment']:<6} {r['control_hz']:6.1f} Hz  sent {r['commands_sent']:>5}  rejected "
+                  f"{r['commands_rejected']:>3}  late {r['commands_late']:>3}  stale dropped {r['stale_dropped']}  model {r['model_version']}")
+        return 0
+    raise UsageError(f"unknown deploy command {args.deploy_cmd}")
+
+
 def cmd_vqa_fisheye(args: argparse.Namespace) -> int:
     import cv2
 
@@ -676,6 +715,27 @@ def build_parser() -> argparse.ArgumentParser:
     tp.add_argument("--password", help="Zenoh password (or $VISTA_ZENOH_PASSWORD)")
     tp.add_argument("--json", action="store_true")
     tp.set_defaults(func=cmd_train_publish)
+
+    dp = sub.add_parser("deploy", help="the deployment service over Zenoh: host, satellites, simulated robots")
+    dsub = dp.add_subparsers(dest="deploy_cmd", required=True)
+    du = dsub.add_parser("up", help="run the host: router, orchestration, ensembling and routing")
+    du.add_argument("config")
+    ds = dsub.add_parser("satellite", help="run a compute node (idle until the host configures it)")
+    dr = dsub.add_parser("robot-sim", help="run a MuJoCo simulated robot from the config's robots")
+    for x in (ds, dr):
+        x.add_argument("--config", required=True)
+        x.add_argument("--id", required=True)
+    dst = dsub.add_parser("status", help="the host's per-robot and per-satellite statistics")
+    dst.add_argument("--config", required=True)
+    dst.add_argument("--timeout", type=float, default=3.0)
+    dst.add_argument("--json", action="store_true")
+    dd = dsub.add_parser("demo", help="3 simulated robots + 2 satellites + the host on loopback, for N seconds")
+    dd.add_argument("--seconds", type=float, default=10.0)
+    dd.add_argument("--config", help="deployment config (default examples/deploy/demo.yaml)")
+    dd.add_argument("--json", action="store_true")
+    for x in (du, ds, dr, dst, dd):
+        x.add_argument("--quiet", action="store_true")
+        x.set_defaults(func=cmd_deploy)
 
     de = sub.add_parser("demo", help="the main job on the embedded defaults: sample episodes -> ingest_and_validate -> catalog + report")
     de.add_argument("--out", default="vista-out/demo", help="working folder")

@@ -172,6 +172,7 @@ class Command(Message):
     poses: np.ndarray          # (A, 7) float64 xyz + quaternion xyzw
     gripper: np.ndarray        # (A,) float64
     model_version: str = ""
+    source_t_ns: int = 0       # time of the observation behind the newest chunk used (latency)
 
     def validate(self) -> None:
         check_id(self.robot_id, "robot_id")

@@ -1,0 +1,200 @@
+"""``vista deploy``: the processes of the deployment service and the loopback demo.
+
+``up`` runs the host (router + orchestration + ensembling/routing), ``satellite`` a compute node,
+``robot-sim`` a MuJoCo simulated robot, ``status`` asks the host for its snapshot, and ``demo``
+starts three simulated robots (one per embodiment), two satellites and the host as separate
+processes with ``examples/deploy/demo.yaml``, runs for N seconds, prints per-robot statistics
+and stops every process.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parents[1]
+DEMO_CONFIG = REPO / "examples" / "deploy" / "demo.yaml"
+
+
+def _stop_on_signals() -> threading.Event:
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    return stop
+
+
+def _logging(verbose: bool) -> None:
+    logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, stream=sys.stderr,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+
+
+def run_host(config: str, verbose: bool = True) -> int:
+    from vista_core.deploy.config import load_deploy_config
+    from vista_core.deploy.host import Host
+
+    _logging(verbose)
+    cfg = load_deploy_config(config)
+    stop = _stop_on_signals()
+    host = Host(cfg)
+    host.start()
+    print(f"vista deploy: host up on {', '.join(cfg.listen)}: {len(cfg.robots)} robots, {len(cfg.satellites)} satellites", flush=True)
+    stop.wait()
+    host.stop()
+    return 0
+
+
+def run_satellite(config: str, sid: str, verbose: bool = True) -> int:
+    from vista_core.deploy.config import load_deploy_config
+    from vista_core.deploy.satellite import Satellite
+    from vista_core.deploy.session import open_client
+
+    _logging(verbose)
+    cfg = load_deploy_config(config)
+    entry = cfg.satellite(sid)
+    stop = _stop_on_signals()
+    session = open_client(cfg.connect, cfg.credentials(entry.user))
+    sat = Satellite(session, sid, cfg.timing.health_period_s)
+    print(f"vista deploy: satellite {sid} idle, waiting for its configuration", flush=True)
+    sat.run(stop)
+    sat.close()
+    session.close()
+    return 0
+
+
+def run_robot_sim(config: str, rid: str, verbose: bool = True) -> int:
+    from robots.sim_robot import MujocoSimRobot
+    from vista_core.deploy.config import load_deploy_config
+    from vista_core.deploy.robot_node import RobotNode
+    from vista_core.deploy.session import open_client
+
+    _logging(verbose)
+    cfg = load_deploy_config(config)
+    r = cfg.robot(rid)
+    stop = _stop_on_signals()
+    robot = MujocoSimRobot(r.embodiment, r.control_hz, r.image_size)
+    session = open_client(cfg.connect, cfg.credentials(r.user))
+    node = RobotNode(session, robot, rid, control_hz=r.control_hz, obs_hz=r.obs_hz, safety=r.safety or cfg.safety,
+                     stale_s=cfg.timing.stale_s, queue_max=r.queue_max, task=r.task, embodiment=r.embodiment,
+                     health_period_s=cfg.timing.health_period_s)
+    print(f"vista deploy: robot {rid} ({r.embodiment}) at {r.control_hz:g} Hz", flush=True)
+    node.run(stop)
+    node.close()
+    session.close()
+    return 0
+
+
+def fetch_status(config: str, timeout: float = 3.0, user: str | None = None) -> dict[str, Any]:
+    from vista_core.deploy.config import load_deploy_config
+    from vista_core.deploy.host import query_status
+    from vista_core.deploy.session import open_client
+
+    cfg = load_deploy_config(config)
+    session = open_client(cfg.connect, cfg.credentials(user or cfg.security.host_user))
+    try:
+        return query_status(session, timeout)
+    finally:
+        session.close()
+
+
+def robot_summary(status: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    return {rid: {"embodiment": r["embodiment"], "satellite": r["satellite"], "commands_sent": r["commands_sent"],
+                  "commands_rejected": r["commands_rejected"], "commands_late": r["commands_late"], "control_hz": r["control_hz"],
+                  "model_version": r["model_version"], "queue_len_max": r["queue_len_max"],
+                  "executed": r["robot"].get("executed"), "stale_dropped": r["robot"].get("stale_dropped")}
+            for rid, r in status["robots"].items()}
+
+
+class Service:
+    """The processes of a deployment on this machine (host, satellites, simulated robots)."""
+
+    def __init__(self, config: str | Path, logdir: str | Path):
+        from vista_core.deploy.config import load_deploy_config
+
+        self.config = str(config)
+        self.cfg = load_deploy_config(config)
+        self.logdir = Path(logdir)
+        self.logdir.mkdir(parents=True, exist_ok=True)
+        self.procs: dict[str, subprocess.Popen] = {}
+
+    def spawn(self, name: str, *args: str) -> subprocess.Popen:
+        log = open(self.logdir / f"{name}.log", "w")
+        p = subprocess.Popen([sys.executable, "-m", "vista_cli.main", "deploy", *args], stdout=log, stderr=subprocess.STDOUT,
+                             cwd=str(REPO), start_new_session=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        self.procs[name] = p
+        return p
+
+    def start(self) -> None:
+        self.spawn("host", "up", self.config)
+        time.sleep(1.0)  # the router must listen before clients connect
+        for r in self.cfg.robots:
+            self.spawn(f"robot-{r.id}", "robot-sim", "--config", self.config, "--id", r.id)
+        for s in self.cfg.satellites:
+            self.spawn(f"satellite-{s.id}", "satellite", "--config", self.config, "--id", s.id)
+
+    def status(self) -> dict[str, Any]:
+        return fetch_status(self.config)
+
+    def wait_until_serving(self, timeout: float = 90.0) -> dict[str, Any]:
+        deadline = time.time() + timeout
+        last: Exception | None = None
+        while time.time() < deadline:
+            for name, p in self.procs.items():
+                if p.poll() is not None:
+                    raise RuntimeError(f"{name} exited with {p.returncode}; see {self.logdir / (name + '.log')}")
+            try:
+                st = self.status()
+                if all(r["commands_accepted"] > 0 for r in st["robots"].values()):
+                    return st
+            except Exception as exc:  # not up yet
+                last = exc
+            time.sleep(0.5)
+        raise TimeoutError(f"the service did not serve every robot within {timeout:.0f} s ({last})")
+
+    def kill(self, name: str) -> None:
+        p = self.procs[name]
+        os.killpg(p.pid, signal.SIGKILL)
+        p.wait(10)
+
+    def stop(self) -> dict[str, int]:
+        codes = {}
+        for name, p in self.procs.items():
+            if p.poll() is None:
+                try:
+                    os.killpg(p.pid, signal.SIGTERM)
+                except ProcessLookupError:
+                    pass
+        for name, p in self.procs.items():
+            try:
+                codes[name] = p.wait(10)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                codes[name] = p.wait(5)
+        return codes
+
+
+def run_demo(seconds: float, config: str | None = None, logdir: str | None = None) -> dict[str, Any]:
+    svc = Service(config or DEMO_CONFIG, logdir or Path(os.environ.get("TMPDIR", "/tmp")) / f"vista-deploy-demo-{os.getpid()}")
+    svc.start()
+    try:
+        before = svc.wait_until_serving()
+        t0 = time.time()
+        time.sleep(seconds)
+        after = svc.status()
+        window = time.time() - t0
+    finally:
+        codes = svc.stop()
+    robots = robot_summary(after)
+    for rid, r in robots.items():
+        r["control_hz"] = round((after["robots"][rid]["commands_sent"] - before["robots"][rid]["commands_sent"]) / window, 2)
+    return {"seconds": round(window, 2), "robots": robots,
+            "satellites": {s: {"assigned": v.get("assigned"), "mean_batch": v.get("mean_batch"),
+                               "inference_ms_p50": v.get("inference_ms_p50")} for s, v in after["satellites"].items()},
+            "exit_codes": codes, "logs": str(svc.logdir)}

@@ -1,0 +1,144 @@
+"""The deployment YAML: endpoints, users, robots, satellites, model, ensembling, timing, safety.
+
+One file describes the whole service; every process reads it and picks its own part
+(``vista deploy up CONFIG`` the host, ``vista deploy robot-sim --config CONFIG --id R`` a robot,
+``vista deploy satellite --config CONFIG --id S`` a compute node). Passwords may be given inline
+(demo) or, better, through ``password_env`` (the name of an environment variable) per user.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, Field, model_validator
+
+from vista_core.deploy.session import Credentials, Security
+
+
+class UserConfig(BaseModel):
+    password: str | None = None
+    password_env: str | None = None
+
+    def resolve(self, user: str) -> str:
+        if self.password_env:
+            value = os.environ.get(self.password_env)
+            if not value:
+                raise ValueError(f"user {user!r}: environment variable {self.password_env} is not set")
+            return value
+        if self.password is None:
+            raise ValueError(f"user {user!r} has neither password nor password_env")
+        return self.password
+
+
+class SecurityConfig(BaseModel):
+    enabled: bool = True
+    host_user: str = "host"
+    users: dict[str, UserConfig] = Field(default_factory=dict)
+
+    def security(self) -> Security:
+        if not self.enabled:
+            return Security()
+        users = {u: c.resolve(u) for u, c in self.users.items()}
+        if self.host_user not in users:
+            raise ValueError(f"security.users must contain the host user {self.host_user!r}")
+        return Security(users=users, host_user=self.host_user)
+
+
+class SafetyConfig(BaseModel):
+    """Limits every robot node enforces on each queued target (robot task frame, metres / radians)."""
+
+    workspace_min: tuple[float, float, float] = (-1.5, -1.5, 0.0)
+    workspace_max: tuple[float, float, float] = (1.5, 1.5, 2.0)
+    max_step_m: float = Field(0.03, gt=0, description="largest translation between consecutive targets")
+    max_step_rad: float = Field(0.15, gt=0, description="largest rotation between consecutive targets")
+    gripper_min_m: float = 0.0
+    gripper_max_m: float = 0.1
+
+
+class RobotConfig(BaseModel):
+    id: str
+    embodiment: str
+    control_hz: float = Field(20.0, gt=0)
+    obs_hz: float = Field(10.0, gt=0)
+    image_size: int = Field(64, ge=8)
+    task: str = "pick up the cup and place it on the plate"
+    user: str = "robot"
+    queue_max: int = Field(8, ge=1)
+    safety: SafetyConfig | None = None
+
+
+class SatelliteEntry(BaseModel):
+    id: str
+    user: str = "satellite"
+
+
+class EnsembleConfig(BaseModel):
+    mode: Literal["act", "latest"] = "act"
+    m: float = Field(0.01, ge=0, description="ACT weight exp(-m i), i = 0 the oldest chunk")
+
+
+class TimingConfig(BaseModel):
+    health_period_s: float = Field(0.25, gt=0)
+    health_timeout_s: float = Field(1.5, gt=0, description="a satellite silent this long counts as dead")
+    command_timeout_s: float = Field(0.5, gt=0, description="how long the host waits for a robot's reply")
+    lead_s: float = Field(0.05, ge=0, description="a command is meant for now + lead")
+    stale_s: float = Field(0.25, gt=0, description="a robot drops a command older than this at execution")
+    max_chunk_age_s: float = Field(1.0, gt=0, description="chunks older than this no longer drive a robot")
+    queue_target: int = Field(2, ge=1, description="the host skips a tick while a robot's queue is longer")
+    startup_wait_s: float = Field(5.0, ge=0, description="how long the first assignment waits for every configured satellite")
+
+
+class DeployConfig(BaseModel):
+    listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
+    connect: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
+    security: SecurityConfig = Field(default_factory=SecurityConfig)
+    robots: list[RobotConfig]
+    satellites: list[SatelliteEntry]
+    model: dict[str, Any] | str = Field(default_factory=lambda: {"kind": "scripted"},
+                                        description="the satellites' model config (mapping or a YAML path)")
+    ensemble: EnsembleConfig = Field(default_factory=EnsembleConfig)
+    timing: TimingConfig = Field(default_factory=TimingConfig)
+    safety: SafetyConfig = Field(default_factory=SafetyConfig)
+    max_batch: int = Field(8, ge=1)
+    workdir: str = ".vista-deploy"
+
+    @model_validator(mode="after")
+    def _unique(self) -> "DeployConfig":
+        for what, ids in (("robot", [r.id for r in self.robots]), ("satellite", [s.id for s in self.satellites])):
+            if len(set(ids)) != len(ids):
+                raise ValueError(f"{what} ids must be unique: {ids}")
+        return self
+
+    def robot(self, rid: str) -> RobotConfig:
+        for r in self.robots:
+            if r.id == rid:
+                return r
+        raise KeyError(f"no robot {rid!r} in the deployment config (robots: {', '.join(r.id for r in self.robots)})")
+
+    def satellite(self, sid: str) -> SatelliteEntry:
+        for s in self.satellites:
+            if s.id == sid:
+                return s
+        raise KeyError(f"no satellite {sid!r} in the deployment config")
+
+    def policy_config(self, base: Path | None = None) -> dict[str, Any]:
+        if isinstance(self.model, dict):
+            return dict(self.model)
+        p = Path(self.model)
+        if not p.is_absolute() and base is not None:
+            p = base / p
+        return dict(yaml.safe_load(p.read_text()) or {})
+
+    def credentials(self, user: str) -> Credentials | None:
+        return self.security.security().credentials(user) if self.security.enabled else None
+
+
+def load_deploy_config(path: str | Path) -> DeployConfig:
+    raw = yaml.safe_load(Path(path).read_text()) or {}
+    cfg = DeployConfig.model_validate(raw)
+    if isinstance(cfg.model, str):  # a relative model path is relative to the deployment file
+        cfg.model = cfg.policy_config(Path(path).resolve().parent)
+    return cfg

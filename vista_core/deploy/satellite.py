@@ -1,0 +1,178 @@
+"""Satellite: a compute-node daemon that runs the policy for the robots the host assigns it.
+
+Idle until the host queries ``vista/satellites/<id>/config`` with a JSON
+:class:`~vista_core.deploy.protocol.SatelliteConfig`; it then builds the policy from the model
+config (:mod:`vista_core.deploy.policies`), subscribes to its robots' observations and acks
+(``{"ok": true, "generation": g, "model_version": v}``) once ready. Its loop takes the newest
+observation of every assigned robot that has one it has not answered, runs them as one batch
+(at most ``max_batch``), and publishes one :class:`ActionChunk` per robot on
+``vista/robots/<id>/chunk``. A ``vista.model_published`` message for the model it follows makes
+it load the new weights in the background and swap them in between two batches, so robots switch
+model version without the loop stopping. It declares ``vista/alive/satellites/<id>`` and
+publishes :class:`Health` (assigned robots, batch sizes, inference latency, model version).
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import logging
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+from vista_core.deploy import protocol as P
+from vista_core.deploy.policies import DeployPolicy, build_policy
+from vista_core.deploy.session import payload_bytes
+
+log = logging.getLogger("vista.deploy.satellite")
+
+
+class Satellite:
+    def __init__(self, session: Any, satellite_id: str, health_period_s: float = 0.25):
+        self.session, self.id, self.health_period_s = session, P.check_id(satellite_id, "satellite_id"), health_period_s
+        self.lock = threading.Lock()
+        self.config: P.SatelliteConfig | None = None
+        self.policy: DeployPolicy | None = None
+        self.robots: dict[str, dict[str, Any]] = {}
+        self.latest: dict[str, P.Observation] = {}
+        self.answered: dict[str, int] = {}
+        self.subs: dict[str, Any] = {}
+        self.batch_sizes: collections.Counter = collections.Counter()
+        self.latency_ms: collections.deque[float] = collections.deque(maxlen=500)
+        self.chunks_sent = 0
+        self.rejected_obs = 0
+        self.reloads = 0
+        self._pub_health = session.declare_publisher(P.key_health("satellites", self.id))
+        self._pubs: dict[str, Any] = {}
+        self._cfg_q = session.declare_queryable(P.key_config(self.id), self._on_config)
+        self._models = session.declare_subscriber(P.KEY_MODELS, self._on_published)
+        self._token = session.liveliness().declare_token(P.key_alive("satellites", self.id))
+
+    # --- configuration -------------------------------------------------------------------------
+    def _on_config(self, query: Any) -> None:
+        try:
+            cfg = P.SatelliteConfig.from_json(payload_bytes(query.payload))
+            if cfg.satellite_id != self.id:
+                raise P.ProtocolError(f"configuration for {cfg.satellite_id!r} sent to {self.id!r}")
+            same_model = self.config is not None and self.config.model == cfg.model and self.policy is not None
+            policy = self.policy if same_model else build_policy(cfg.model)
+            self._apply(cfg, policy)
+            ack = {"ok": True, "generation": cfg.generation, "model_version": policy.version}
+        except Exception as exc:  # a bad configuration is answered, never fatal
+            log.warning("satellite %s: configuration rejected: %s", self.id, exc)
+            ack = {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
+        query.reply(query.key_expr, json.dumps(ack).encode())
+
+    def _apply(self, cfg: P.SatelliteConfig, policy: DeployPolicy) -> None:
+        wanted = {r["robot_id"]: r for r in cfg.robots}
+        with self.lock:
+            for rid in [r for r in self.subs if r not in wanted]:
+                self.subs.pop(rid).undeclare()
+                self._pubs.pop(rid).undeclare()
+                self.latest.pop(rid, None)
+                self.answered.pop(rid, None)
+            for rid in wanted:
+                if rid not in self.subs:
+                    self._pubs[rid] = self.session.declare_publisher(P.key_chunk(rid))
+                    self.subs[rid] = self.session.declare_subscriber(P.key_obs(rid), self._on_obs)
+            self.robots, self.config, self.policy = wanted, cfg, policy
+
+    def _on_obs(self, sample: Any) -> None:
+        try:
+            obs = P.decode(payload_bytes(sample.payload), P.Observation)
+        except P.ProtocolError as exc:
+            self.rejected_obs += 1
+            log.warning("satellite %s: observation rejected: %s", self.id, exc)
+            return
+        assert isinstance(obs, P.Observation)
+        with self.lock:
+            if obs.robot_id in self.robots:
+                self.latest[obs.robot_id] = obs
+
+    def _on_published(self, sample: Any) -> None:
+        try:
+            msg = P.decode(payload_bytes(sample.payload), P.ModelPublished)
+        except P.ProtocolError as exc:
+            log.warning("satellite %s: model announcement rejected: %s", self.id, exc)
+            return
+        assert isinstance(msg, P.ModelPublished)
+        cfg = self.config
+        if cfg is None or cfg.model.get("kind") != "vista" or not cfg.model.get("follow_published", True):
+            return
+        if cfg.model.get("name") not in (None, msg.name):
+            return
+        threading.Thread(target=self._reload, args=(msg,), daemon=True).start()
+
+    def _reload(self, msg: P.ModelPublished) -> None:
+        cfg = self.config
+        assert cfg is not None
+        model = {**cfg.model, "checkpoint": msg.path, "version": f"{msg.name}@v{msg.version:04d}"}
+        try:
+            policy = build_policy(model)
+        except Exception as exc:
+            log.error("satellite %s: could not load published %s v%d: %s", self.id, msg.name, msg.version, exc)
+            return
+        with self.lock:
+            self.policy = policy
+            self.config = P.SatelliteConfig(cfg.satellite_id, cfg.generation, cfg.robots, model, cfg.max_batch)
+            self.reloads += 1
+        log.info("satellite %s: now serving %s", self.id, policy.version)
+
+    # --- inference loop ------------------------------------------------------------------------
+    def status(self) -> dict[str, Any]:
+        with self.lock:
+            lat = np.array(self.latency_ms) if self.latency_ms else None
+            sizes = dict(self.batch_sizes)
+            return {"robots": sorted(self.robots), "generation": self.config.generation if self.config else None,
+                    "model_version": self.policy.version if self.policy else None, "batch_sizes": {str(k): v for k, v in sizes.items()},
+                    "mean_batch": float(sum(k * v for k, v in sizes.items()) / max(1, sum(sizes.values()))),
+                    "inference_ms_p50": float(np.percentile(lat, 50)) if lat is not None else None,
+                    "inference_ms_p99": float(np.percentile(lat, 99)) if lat is not None else None,
+                    "chunks_sent": self.chunks_sent, "rejected_observations": self.rejected_obs, "reloads": self.reloads}
+
+    def step(self) -> int:
+        """One batch (0 when nothing new arrived); returns its size."""
+        with self.lock:
+            policy, cfg = self.policy, self.config
+            fresh = [o for rid, o in self.latest.items() if self.answered.get(rid, -1) < o.seq]
+            fresh = sorted(fresh, key=lambda o: o.t_ns)[: cfg.max_batch if cfg else 1]
+            for o in fresh:
+                self.answered[o.robot_id] = o.seq
+            rates = {rid: float(r.get("control_hz", 20.0)) for rid, r in self.robots.items()}
+        if not fresh or policy is None:
+            return 0
+        dts = [1.0 / rates.get(o.robot_id, 20.0) for o in fresh]
+        t0 = time.perf_counter()
+        chunks = policy.infer(fresh, dts)
+        ms = (time.perf_counter() - t0) * 1000
+        for o, dt, (poses, grip) in zip(fresh, dts, chunks):
+            msg = P.ActionChunk(o.robot_id, o.seq, o.t_ns, dt, poses, grip, policy.version, self.id, ms)
+            pub = self._pubs.get(o.robot_id)
+            if pub is not None:
+                pub.put(P.encode(msg))
+                self.chunks_sent += 1
+        with self.lock:
+            self.batch_sizes[len(fresh)] += 1
+            self.latency_ms.append(ms)
+        return len(fresh)
+
+    def run(self, stop: threading.Event) -> None:
+        next_health = 0.0
+        while not stop.is_set():
+            n = self.step()
+            now = time.perf_counter()
+            if now >= next_health:
+                self._pub_health.put(P.encode(P.Health(self.id, "satellite", time.time_ns(), self.status())))
+                next_health = now + self.health_period_s
+            if n == 0:
+                stop.wait(0.002)
+
+    def close(self) -> None:
+        for h in [self._cfg_q, self._models, self._token, self._pub_health, *self.subs.values(), *self._pubs.values()]:
+            try:
+                h.undeclare()
+            except Exception:
+                pass
