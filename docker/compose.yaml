@@ -53,5 +53,32 @@ services:
     volumes: ["${VISTA_DATA:-./data}:/data"]
     depends_on: [prefect-server, ray-head]
 
+  # Deployment service (profile "deploy"): the host (Zenoh router) and a GPU satellite. The
+  # deployment YAML (VISTA_DEPLOY_CONFIG, under /data) must listen on tcp/0.0.0.0:7447 and let
+  # nodes connect to tcp/deploy-host:7447; passwords through password_env (VISTA_ZENOH_* below).
+  deploy-host:
+    image: ${VISTA_IMAGE:-vista-pipeline:latest}
+    profiles: [deploy]
+    command: vista deploy up ${VISTA_DEPLOY_CONFIG:-/data/deploy.yaml}
+    environment:
+      VISTA_ZENOH_HOST_PASSWORD: ${VISTA_ZENOH_HOST_PASSWORD:?set VISTA_ZENOH_HOST_PASSWORD}
+      VISTA_ZENOH_ROBOT_PASSWORD: ${VISTA_ZENOH_ROBOT_PASSWORD:?set VISTA_ZENOH_ROBOT_PASSWORD}
+      VISTA_ZENOH_SATELLITE_PASSWORD: ${VISTA_ZENOH_SATELLITE_PASSWORD:?set VISTA_ZENOH_SATELLITE_PASSWORD}
+    ports: ["${VISTA_ZENOH_PORT:-7447}:7447"]
+    volumes: ["${VISTA_DATA:-./data}:/data"]
+
+  satellite:
+    image: ${VISTA_IMAGE:-vista-pipeline:latest}
+    profiles: [deploy]
+    command: vista deploy satellite --config ${VISTA_DEPLOY_CONFIG:-/data/deploy.yaml} --id ${VISTA_SATELLITE_ID:-sat-a}
+    environment:
+      VISTA_ZENOH_SATELLITE_PASSWORD: ${VISTA_ZENOH_SATELLITE_PASSWORD:?set VISTA_ZENOH_SATELLITE_PASSWORD}
+    volumes: ["${VISTA_DATA:-./data}:/data"]
+    deploy:
+      resources:
+        reservations:
+          devices: [{driver: nvidia, count: 1, capabilities: [gpu]}]
+    depends_on: [deploy-host]
+
 volumes:
   pgdata: {}

@@ -10,7 +10,8 @@ DOCKER = Path(__file__).resolve().parents[1] / "docker"
 
 def test_compose_services_and_env_configuration():
     compose = yaml.safe_load((DOCKER / "compose.yaml").read_text())
-    assert set(compose["services"]) == {"postgres", "prefect-server", "ray-head", "ray-worker", "worker"}
+    assert set(compose["services"]) == {"postgres", "prefect-server", "ray-head", "ray-worker", "worker", "deploy-host", "satellite"}
+    assert {n for n, sv in compose["services"].items() if "deploy" in sv.get("profiles", [])} == {"deploy-host", "satellite"}
     text = (DOCKER / "compose.yaml").read_text()
     used = set(re.findall(r"\$\{([A-Z_]+)", text))
     example = {line.split("=")[0] for line in (DOCKER / ".env.example").read_text().splitlines() if "=" in line and not line.startswith("#")}

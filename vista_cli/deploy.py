@@ -9,7 +9,6 @@ and stops every process.
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import signal
@@ -70,16 +69,20 @@ def run_satellite(config: str, sid: str, verbose: bool = True) -> int:
 
 
 def run_robot_sim(config: str, rid: str, verbose: bool = True) -> int:
-    from robots.sim_robot import MujocoSimRobot
     from vista_core.deploy.config import load_deploy_config
-    from vista_core.deploy.robot_node import RobotNode
+    from vista_core.deploy.robot_node import EchoRobot, RobotNode
     from vista_core.deploy.session import open_client
 
     _logging(verbose)
     cfg = load_deploy_config(config)
     r = cfg.robot(rid)
     stop = _stop_on_signals()
-    robot = MujocoSimRobot(r.embodiment, r.control_hz, r.image_size)
+    if r.sim == "echo":
+        robot = EchoRobot(["left", "right"], image_size=r.image_size)
+    else:
+        from robots.sim_robot import MujocoSimRobot
+
+        robot = MujocoSimRobot(r.embodiment, r.control_hz, r.image_size)
     session = open_client(cfg.connect, cfg.credentials(r.user))
     node = RobotNode(session, robot, rid, control_hz=r.control_hz, obs_hz=r.obs_hz, safety=r.safety or cfg.safety,
                      stale_s=cfg.timing.stale_s, queue_max=r.queue_max, task=r.task, embodiment=r.embodiment,

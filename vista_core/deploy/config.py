@@ -61,6 +61,7 @@ class SafetyConfig(BaseModel):
 class RobotConfig(BaseModel):
     id: str
     embodiment: str
+    sim: Literal["mujoco", "echo"] = Field("mujoco", description="robot-sim: MuJoCo physics, or an echo robot (benchmarks)")
     control_hz: float = Field(20.0, gt=0)
     obs_hz: float = Field(10.0, gt=0)
     image_size: int = Field(64, ge=8)

@@ -3,7 +3,9 @@
 ``kind: vista`` — a VISTA checkpoint (:class:`~vista_core.learn.policy.VistaPolicy`):
 ``checkpoint`` a folder, or ``registry`` + ``name`` (+ ``version``: ``published`` (default),
 ``latest`` or N); ``device`` (cpu / cuda), ``num_steps`` (Euler steps, default the model's), and
-``follow_published`` (default true: reload when a new version of ``name`` is published).
+``follow_published`` (default true: reload when a new version of ``name`` is published),
+``chunk_size`` (use the first steps of the model's H) and ``cameras`` (which observation images,
+in the model's order; default: sorted names, ``left_wrist`` then ``right_wrist``).
 The observation's state (per arm xyz, quaternion xyzw, gripper) and its two wrist images go in;
 the chunk's H steps come out as per-arm poses and gripper widths.
 
@@ -78,17 +80,26 @@ class ScriptedPolicy:
 class VistaChunkPolicy:
     """A VISTA checkpoint behind the satellite's policy interface."""
 
-    def __init__(self, checkpoint: str | Path, device: str = "cpu", num_steps: int | None = None, version: str | None = None):
+    def __init__(self, checkpoint: str | Path, device: str = "cpu", num_steps: int | None = None, version: str | None = None,
+                 chunk_size: int | None = None, cameras: list[str] | None = None):
         from vista_core.learn.policy import VistaPolicy
 
         self.policy = VistaPolicy(checkpoint, device=device, num_steps=num_steps)
-        self.chunk_size = self.policy.horizon
+        self.chunk_size = min(chunk_size or self.policy.horizon, self.policy.horizon)
+        self.cameras = cameras
         self.version = version or self.policy.version
         self.checkpoint = str(checkpoint)
 
     def infer(self, observations, dts):
-        obs = [{"images": [o.images[k] for k in sorted(o.images)], "state": o.state, "task": o.task} for o in observations]
-        chunks = self.policy.infer(obs)
+        def images(o):
+            keys = self.cameras or sorted(o.images)
+            missing = [k for k in keys if k not in o.images]
+            if missing:
+                raise ValueError(f"{o.robot_id}: observation has no camera {missing} (has {sorted(o.images)})")
+            return [o.images[k] for k in keys]
+
+        obs = [{"images": images(o), "state": o.state, "task": o.task} for o in observations]
+        chunks = [c[: self.chunk_size] for c in self.policy.infer(obs)]
         out = []
         for c in chunks:
             c = c.reshape(c.shape[0], -1, 8)
@@ -122,5 +133,6 @@ def build_policy(model: dict[str, Any]) -> DeployPolicy:
         return HoldPolicy(h, float(model.get("latency_ms", 0.0)), str(model.get("version", "hold")))
     if kind == "vista":
         path, version = resolve_checkpoint(model)
-        return VistaChunkPolicy(path, device=str(model.get("device", "cpu")), num_steps=model.get("num_steps"), version=version)
+        return VistaChunkPolicy(path, device=str(model.get("device", "cpu")), num_steps=model.get("num_steps"), version=version,
+                                chunk_size=model.get("chunk_size"), cameras=model.get("cameras"))
     raise ValueError(f"unknown policy kind {kind!r} (vista, scripted, hold)")

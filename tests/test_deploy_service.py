@@ -1,0 +1,234 @@
+"""The deployment service as separate processes on loopback: 3 simulated robots (one per
+embodiment), 2 satellites serving tiny VISTA checkpoints, the host. Rates, bounded queues, no stale
+commands; authentication and access control; malformed commands; a published checkpoint switching
+every robot; a killed satellite's robots reassigned (timed)."""
+
+from __future__ import annotations
+
+import logging
+import socket
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from vista_cli.deploy import Service
+from vista_core.deploy import protocol as P
+from vista_core.deploy.config import SafetyConfig
+from vista_core.deploy.robot_node import EchoRobot, RobotNode
+from vista_core.deploy.session import Credentials, open_client, payload_bytes
+
+REPO = Path(__file__).resolve().parents[1]
+RATE = 20.0
+USERS = {"host": "h-secret", "robot": "r-secret", "satellite": "s-secret"}
+
+pytestmark = pytest.mark.slow
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def service(tmp_path_factory):
+    from vista_core.learn.checkpoint import Registry
+    from vista_core.learn.config import load_config
+    from vista_core.learn.example_data import make_example_data
+    from vista_core.learn.trainer import train
+
+    root = tmp_path_factory.mktemp("deploy")
+    data = make_example_data(root / "data")
+    reg = root / "registry"
+    for seed in (0, 1):  # two versions of the same model
+        train(load_config(REPO / "examples" / "train" / "tiny.yaml", "stage2",
+                          [f"data.lerobot={data['lerobot']}", f"registry={reg}", "steps=3", "init_from=null", f"seed={seed}"]))
+    Registry(reg).publish("tiny", 1)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    cfg = {"listen": [endpoint], "connect": [endpoint],
+           "security": {"host_user": "host", "users": {u: {"password": p} for u, p in USERS.items()}},
+           "robots": [{"id": f"{e}-1", "embodiment": e, "control_hz": RATE, "obs_hz": 10} for e in ("rm75", "acone", "r1pro")],
+           "satellites": [{"id": "sat-a"}, {"id": "sat-b"}],
+           "model": {"kind": "vista", "registry": str(reg), "name": "tiny", "version": "published", "device": "cpu"},
+           "timing": {"health_timeout_s": 1.0}, "workdir": str(root / "work")}
+    path = root / "deploy.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    svc = Service(path, root / "logs")
+    svc.start()
+    try:
+        svc.wait_until_serving(120)
+        svc.endpoint, svc.registry = endpoint, reg
+        yield svc
+    finally:
+        codes = svc.stop()
+        print("exit codes", codes)
+
+
+def test_every_robot_is_commanded_at_its_rate_with_bounded_queues(service):
+    s0 = service.status()
+    time.sleep(4.0)
+    s1 = service.status()
+    dt = s1["uptime_s"] - s0["uptime_s"]
+    assert set(s1["robots"]) == {"rm75-1", "acone-1", "r1pro-1"}
+    for rid, r1 in s1["robots"].items():
+        r0 = s0["robots"][rid]
+        sent_hz = (r1["commands_sent"] - r0["commands_sent"]) / dt
+        executed_hz = (r1["robot"]["executed"] - r0["robot"]["executed"]) / dt
+        assert sent_hz > 0.9 * RATE, (rid, sent_hz)
+        assert executed_hz > 0.85 * RATE, (rid, executed_hz)
+        assert r1["robot"]["queue_max"] <= 3 and r1["queue_len_max"] <= 3  # bounded: target 2, + the one in flight
+        assert r1["robot"]["stale_dropped"] == 0 and r1["commands_rejected"] == 0
+        assert r1["model_version"] == "tiny@v0001" and r1["robot"]["model_version"] == "tiny@v0001"
+    assert sorted(len(s["assigned"]) for s in s1["satellites"].values()) == [1, 2]
+
+
+def test_only_the_host_can_command_a_robot_and_malformed_commands_are_rejected(service, caplog):
+    import zenoh
+
+    with pytest.raises(zenoh.ZError):  # no credentials: the router refuses the link
+        open_client([service.endpoint], None)
+    with pytest.raises(zenoh.ZError):  # wrong password
+        open_client([service.endpoint], Credentials("host", "guess"))
+    probe_session = open_client([service.endpoint], Credentials("robot", USERS["robot"]))
+    probe = RobotNode(probe_session, EchoRobot(["left", "right"]), "probe", control_hz=RATE, obs_hz=1, safety=SafetyConfig())
+    intruder = open_client([service.endpoint], Credentials("satellite", USERS["satellite"]))
+    host = open_client([service.endpoint], Credentials("host", USERS["host"]))
+    try:
+        time.sleep(0.5)
+        cmd = P.Command("probe", 1, time.time_ns() + 10**9, probe.current[0] + [0.01, 0, 0, 0, 0, 0, 0], np.full(2, 0.03))
+        replies = list(intruder.get(P.key_cmd("probe"), payload=P.encode(cmd), timeout=1.0))
+        assert [r for r in replies if r.ok is not None] == []
+        assert probe.counters["received"] == 0 and len(probe.queue) == 0  # it never reached the robot
+        # nor can it reconfigure a satellite
+        assert [r for r in intruder.get(P.key_config("sat-a"), payload=b"{}", timeout=1.0) if r.ok is not None] == []
+        # the host user can (positive control)
+        ok = [P.decode(payload_bytes(r.ok.payload)) for r in host.get(P.key_cmd("probe"), payload=P.encode(cmd), timeout=2.0) if r.ok]
+        assert len(ok) == 1 and ok[0].accepted and len(probe.queue) == 1
+        # malformed: rejected with its reason, logged, counted; the queue is unchanged
+        with caplog.at_level(logging.WARNING, logger="vista.deploy.robot"):
+            bad = [P.decode(payload_bytes(r.ok.payload)) for r in host.get(P.key_cmd("probe"), payload=b"\x93garbage", timeout=2.0) if r.ok]
+        assert len(bad) == 1 and not bad[0].accepted and bad[0].reason.startswith("malformed:")
+        assert any("rejected a command: malformed" in rec.getMessage() for rec in caplog.records)
+        assert probe.counters["malformed"] == 1 and len(probe.queue) == 1
+    finally:
+        probe.close()
+        for s in (probe_session, intruder, host):
+            s.close()
+
+
+def test_publishing_a_checkpoint_switches_every_robot_without_stopping(service):
+    from flows.publish import publish_checkpoint
+
+    s0 = service.status()
+    t0 = time.time()
+    out = publish_checkpoint(registry=str(service.registry), name="tiny", version=2, connect=[service.endpoint],
+                             user="host", password=USERS["host"])
+    assert out["announced"] and out["version"] == 2
+    deadline = time.time() + 30
+    while time.time() < deadline:
+        st = service.status()
+        if all(r["robot"].get("model_version") == "tiny@v0002" for r in st["robots"].values()):
+            break
+        time.sleep(0.25)
+    switched_after = time.time() - t0
+    assert all(r["robot"]["model_version"] == "tiny@v0002" for r in st["robots"].values()), st["robots"]
+    dt = st["uptime_s"] - s0["uptime_s"]
+    for rid, r in st["robots"].items():
+        assert (r["commands_sent"] - s0["robots"][rid]["commands_sent"]) / dt > 0.8 * RATE  # the loop never stopped
+        assert r["robot"]["stale_dropped"] == 0
+    assert all(s.get("reloads", 0) >= 1 for s in st["satellites"].values() if s["assigned"])
+    print(f"switched to v2 {switched_after:.2f} s after publish_checkpoint was called")
+
+
+def test_a_hung_satellite_is_caught_by_its_health_timeout(service):
+    import os
+    import signal
+
+    st = service.status()
+    victim = min(st["satellites"], key=lambda s: (len(st["satellites"][s]["assigned"]), s))
+    orphans = st["satellites"][victim]["assigned"]
+    assert orphans
+    pid = service.procs[f"satellite-{victim}"].pid
+    os.kill(pid, signal.SIGSTOP)  # alive to the router (its link stays open), silent to the host
+    t_stop = time.time()
+    try:
+        deadline = t_stop + 15
+        event = None
+        while time.time() < deadline and event is None:
+            st = service.status()
+            hits = [e for e in st["reassignments"] if e["satellite"] == victim and e["reason"].startswith("no health")
+                    and set(e["recovery_s"]) >= set(orphans)]
+            event = hits[-1] if hits else None
+            time.sleep(0.1)
+        assert event is not None, st["reassignments"]
+        detect_s = event["detected_unix"] - t_stop
+        print(f"hung satellite detected after {detect_s:.2f} s; its robots served again {max(event['recovery_s'].values()):.3f} s later")
+        assert 0.7 < detect_s < 2.5  # health_timeout_s = 1.0 after the last health (sent every 0.25 s)
+    finally:
+        os.kill(pid, signal.SIGCONT)
+    deadline = time.time() + 15  # back again: it takes robots over once more (balanced 2 + 1)
+    while time.time() < deadline:
+        st = service.status()
+        if st["satellites"][victim]["alive"] and sorted(len(s["assigned"]) for s in st["satellites"].values()) == [1, 2]:
+            break
+        time.sleep(0.2)
+    assert st["satellites"][victim]["alive"] and sorted(len(s["assigned"]) for s in st["satellites"].values()) == [1, 2]
+    time.sleep(1.0)
+    assert all(r["satellite"] is not None for r in service.status()["robots"].values())
+
+
+def test_a_killed_satellites_robots_are_reassigned(service):
+    st = service.status()
+    victim = max(st["satellites"], key=lambda s: len(st["satellites"][s]["assigned"]))
+    orphans = st["satellites"][victim]["assigned"]
+    survivor = next(s for s in st["satellites"] if s != victim)
+    before = {rid: st["robots"][rid]["commands_sent"] for rid in orphans}
+    service.kill(f"satellite-{victim}")
+    t_kill = time.time()
+    deadline = t_kill + 20
+    event = None
+    while time.time() < deadline:
+        st = service.status()
+        ev = [e for e in st["reassignments"] if e["satellite"] == victim]
+        if ev and set(ev[-1]["recovery_s"]) >= set(orphans):
+            event = ev[-1]
+            break
+        time.sleep(0.1)
+    assert event is not None, st
+    assert set(st["satellites"][survivor]["assigned"]) == set(st["robots"])
+    detect_s = event["detected_unix"] - t_kill
+    recovery = max(event["recovery_s"].values())
+    print(f"satellite death detected after {detect_s:.3f} s ({event['reason']}); first chunk from the survivor "
+          f"{recovery:.3f} s later")
+    assert detect_s < 1.5 and recovery < 2.0
+    time.sleep(2.0)
+    st = service.status()
+    for rid in orphans:
+        assert st["robots"][rid]["commands_sent"] - before[rid] > 0.5 * 2.0 * RATE
+        assert st["robots"][rid]["satellite"] == survivor
+
+
+def test_cli_demo_reports_every_robot_and_stops_cleanly(tmp_path):
+    import json
+    import os
+    import subprocess
+    import sys
+
+    # the shipped example configuration, on a free port so parallel runs do not collide
+    cfg = yaml.safe_load((REPO / "examples" / "deploy" / "demo.yaml").read_text())
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    cfg["listen"], cfg["connect"], cfg["workdir"] = [ep], [ep], str(tmp_path / "work")
+    path = tmp_path / "demo.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    p = subprocess.run([str(Path(sys.executable).parent / "vista"), "deploy", "demo", "--seconds", "3", "--config", str(path), "--json"],
+                       capture_output=True, text=True, timeout=300, env={**os.environ, "TMPDIR": str(tmp_path)})
+    assert p.returncode == 0, p.stderr[-3000:]
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    assert set(out["robots"]) == {"rm75-1", "acone-1", "r1pro-1"}
+    for r in out["robots"].values():
+        assert {"commands_sent", "commands_rejected", "commands_late", "control_hz", "model_version"} <= set(r)
+        assert r["control_hz"] > 0.9 * 20 and r["commands_rejected"] == 0 and r["model_version"] == "scripted"
+    assert set(out["exit_codes"].values()) == {0}  # every process shut down cleanly
