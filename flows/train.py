@@ -21,7 +21,7 @@ from vista_core.learn.config import load_config
 def _run(stage: str, config: str | None, overrides: list[str] | None, params: dict[str, Any] | None) -> dict[str, Any]:
     cfg = load_config(config, stage, overrides, params)
     log = get_run_logger()
-    log.info("%s: %s preset, %d steps, batch %d, run %s", stage, cfg.preset, cfg.steps, cfg.batch_size, cfg.run_id())
+    log.info("%s: %s preset, %d steps, batch %d", stage, cfg.preset, cfg.steps, cfg.batch_size)
     summary = run_training(cfg)
     log.info("%s: loss %.4f -> %.4f, checkpoint %s", stage, summary.get("loss_first") or float("nan"),
              summary.get("loss_last") or float("nan"), summary["checkpoint"])

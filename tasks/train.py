@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 from pathlib import Path
 from typing import Any
 
@@ -61,7 +62,7 @@ def train_with_ray(cfg: TrainConfig) -> dict[str, Any]:
         scaling_config=ScalingConfig(num_workers=cfg.scale.num_workers, use_gpu=cfg.scale.use_gpu,
                                      resources_per_worker={"CPU": cfg.scale.cpus_per_worker}),
         torch_config=TorchConfig(backend="nccl" if cfg.scale.use_gpu else "gloo"),
-        run_config=RunConfig(name=f"{cfg.stage}-{cfg.run_id()}", storage_path=str(storage.resolve())),
+        run_config=RunConfig(name=f"{cfg.stage}-{time.strftime('%Y%m%dT%H%M%S')}", storage_path=str(storage.resolve())),
     )
     try:
         result = trainer.fit()

@@ -104,7 +104,19 @@ def test_only_the_host_can_command_a_robot_and_malformed_commands_are_rejected(s
         assert probe.counters["received"] == 0 and len(probe.queue) == 0  # it never reached the robot
         # nor can it reconfigure a satellite
         assert [r for r in intruder.get(P.key_config("sat-a"), payload=b"{}", timeout=1.0) if r.ok is not None] == []
-        # the host user can (positive control)
+        # a robot user cannot pose as a satellite: its action chunks never reach a subscriber
+        seen: list[str] = []
+        sub = host.declare_subscriber(P.key_chunk("probe"), lambda smp: seen.append(P.decode(payload_bytes(smp.payload)).satellite_id))
+        chunk = P.ActionChunk("probe", 1, time.time_ns(), 0.05, np.tile(probe.current[0], (4, 1, 1)), np.full((4, 2), 0.03), "x")
+        time.sleep(0.3)
+        chunk.satellite_id = "fake"
+        probe_session.put(P.key_chunk("probe"), P.encode(chunk))
+        chunk.satellite_id = "real"
+        intruder.put(P.key_chunk("probe"), P.encode(chunk))  # the satellite user may (positive control)
+        time.sleep(0.5)
+        sub.undeclare()
+        assert seen == ["real"]
+        # the host user can command (positive control)
         ok = [P.decode(payload_bytes(r.ok.payload)) for r in host.get(P.key_cmd("probe"), payload=P.encode(cmd), timeout=2.0) if r.ok]
         assert len(ok) == 1 and ok[0].accepted and len(probe.queue) == 1
         # malformed: rejected with its reason, logged, counted; the queue is unchanged
@@ -210,25 +222,3 @@ def test_a_killed_satellites_robots_are_reassigned(service):
         assert st["robots"][rid]["commands_sent"] - before[rid] > 0.5 * 2.0 * RATE
         assert st["robots"][rid]["satellite"] == survivor
 
-
-def test_cli_demo_reports_every_robot_and_stops_cleanly(tmp_path):
-    import json
-    import os
-    import subprocess
-    import sys
-
-    # the shipped example configuration, on a free port so parallel runs do not collide
-    cfg = yaml.safe_load((REPO / "examples" / "deploy" / "demo.yaml").read_text())
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    cfg["listen"], cfg["connect"], cfg["workdir"] = [ep], [ep], str(tmp_path / "work")
-    path = tmp_path / "demo.yaml"
-    path.write_text(yaml.safe_dump(cfg))
-    p = subprocess.run([str(Path(sys.executable).parent / "vista"), "deploy", "demo", "--seconds", "3", "--config", str(path), "--json"],
-                       capture_output=True, text=True, timeout=300, env={**os.environ, "TMPDIR": str(tmp_path)})
-    assert p.returncode == 0, p.stderr[-3000:]
-    out = json.loads(p.stdout.strip().splitlines()[-1])
-    assert set(out["robots"]) == {"rm75-1", "acone-1", "r1pro-1"}
-    for r in out["robots"].values():
-        assert {"commands_sent", "commands_rejected", "commands_late", "control_hz", "model_version"} <= set(r)
-        assert r["control_hz"] > 0.9 * 20 and r["commands_rejected"] == 0 and r["model_version"] == "scripted"
-    assert set(out["exit_codes"].values()) == {0}  # every process shut down cleanly

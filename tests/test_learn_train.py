@@ -69,6 +69,16 @@ def test_both_stages_overfit_and_stage2_freezes_the_backbone(data, tmp_path):
     again = train(cfg_for(data, reg, "stage2", "steps=250"))
     assert again["reused"] is True and again["version"] == 2
 
+    # a longer stage 1 continues its run (a new version); stage 2 from it is then a new run, not a re-use
+    s1b = train(cfg_for(data, reg, "stage1", "steps=260"))
+    assert s1b["resumed_from"].endswith("step-00000250") and s1b["steps_this_run"] == 10 and s1b["version"] == 3
+    s2b = train(cfg_for(data, reg, "stage2", "steps=250"))
+    assert s2b["reused"] is False and s2b["run_id"] != s2["run_id"] and s2b["version"] == 4
+    w2 = load_file(str(Path(s2b["checkpoint"]) / "model.safetensors"))
+
+    # fine-tune wants a strict per-robot export unless told otherwise
+    with pytest.raises(ValueError, match="strictly validated export"):
+        train(cfg_for(data, reg, "finetune", "steps=20", "data.require_strict=true"))
     # fine-tune: every parameter may move
     ft = train(cfg_for(data, reg, "finetune", "steps=20"))
     w3 = load_file(str(Path(ft["checkpoint"]) / "model.safetensors"))
@@ -91,7 +101,9 @@ def test_resume_gives_the_uninterrupted_losses(data, tmp_path):
     with pytest.raises(Interrupt):
         train(cfg_for(data, tmp_path / "b", "stage1", *over), on_log=stop_at_8)
     cfg = cfg_for(data, tmp_path / "b", "stage1", *over)
-    points = Registry(tmp_path / "b").step_checkpoints("tiny", cfg.run_id())
+    from vista_core.learn.trainer import input_fingerprints
+
+    points = Registry(tmp_path / "b").step_checkpoints("tiny", cfg.run_id(input_fingerprints(cfg, Registry(tmp_path / "b"))))
     assert [p.name for p in points] == ["step-00000005"]
     resumed: list[float] = []
     out = train(cfg, on_log=lambda m: resumed.append(m["loss"]))

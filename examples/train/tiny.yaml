@@ -29,6 +29,8 @@ stage2:
 finetune:
   steps: 100
   init_from: latest:stage2
+  data:
+    require_strict: false   # the example episodes are synthetic, not a strict per-robot export
   optim:
     lr: 3.0e-4
     warmup_steps: 10

@@ -133,6 +133,17 @@ class DeployConfig(BaseModel):
             p = base / p
         return dict(yaml.safe_load(p.read_text()) or {})
 
+    def security_model(self) -> Security:
+        """Users, passwords and roles (robot / satellite users from the robots and satellites)."""
+        sec = self.security.security()
+        if sec.enabled:
+            sec.robot_users = {r.user for r in self.robots}
+            sec.satellite_users = {s.user for s in self.satellites}
+            unknown = (sec.robot_users | sec.satellite_users) - set(sec.users)
+            if unknown:
+                raise ValueError(f"robots/satellites use users without credentials: {sorted(unknown)}")
+        return sec
+
     def credentials(self, user: str) -> Credentials | None:
         return self.security.security().credentials(user) if self.security.enabled else None
 

@@ -61,7 +61,7 @@ class RobotLink:
 class Host:
     def __init__(self, cfg: DeployConfig, workdir: str | Path | None = None, router: bool = True):
         self.cfg = cfg
-        security = cfg.security.security()
+        security = cfg.security_model()
         self.workdir = Path(workdir or cfg.workdir)
         self.router = open_router(cfg.listen, security, self.workdir) if router else None
         self.session = open_client(cfg.connect, security.credentials(security.host_user))

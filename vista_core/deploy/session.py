@@ -11,10 +11,12 @@ Security (:class:`Security`):
   credentials dictionary (``user:password`` lines) and refuses links that do not present a pair
   from it. TLS (``tls/...`` endpoints with certificates) can be layered on through
   ``extra_config``.
-* **access control** (Zenoh ``access_control`` on the router, default allow): every user except
-  ``host_user`` is denied ``query`` and ``put`` on ``vista/robots/*/cmd`` and
-  ``vista/satellites/*/config`` at ingress, so only the host's sessions can command robots or
-  configure satellites; a robot never sees anybody else's command.
+* **access control** (Zenoh ``access_control`` on the router, default allow, rules at ingress):
+  only ``host_user`` may ``query``/``put`` on ``vista/robots/*/cmd`` and
+  ``vista/satellites/*/config`` (so only the host commands robots or configures satellites: a
+  robot never sees anybody else's command) and ``put`` on ``vista/models/published``; only the
+  satellite users (and the host) may ``put`` action chunks, only the robot users (and the host)
+  observations. A user with no role may read but publish none of these.
 """
 
 from __future__ import annotations
@@ -26,7 +28,8 @@ from typing import Any
 
 import zenoh
 
-PROTECTED_KEYS = ["vista/robots/*/cmd", "vista/satellites/*/config"]
+HOST_ONLY = [("host-only-query", ["query", "put"], ["vista/robots/*/cmd", "vista/satellites/*/config"]),
+             ("host-only-put", ["put"], ["vista/models/published"])]
 
 
 @dataclass
@@ -41,7 +44,29 @@ class Security:
 
     users: dict[str, str] = field(default_factory=dict)
     host_user: str = "host"
+    robot_users: set[str] = field(default_factory=set)
+    satellite_users: set[str] = field(default_factory=set)
     dictionary_file: str | None = None  # written by :func:`router_config` when users are given inline
+
+    def acl(self) -> dict[str, Any] | None:
+        """The router's ``access_control`` section (None when every user is the host)."""
+        everyone = set(self.users)
+        rules, subjects, policies = [], [], []
+
+        def deny(rule_id: str, messages: list[str], keys: list[str], allowed: set[str]) -> None:
+            banned = sorted(everyone - allowed - {self.host_user})
+            if banned:
+                rules.append({"id": rule_id, "messages": messages, "flows": ["ingress"], "permission": "deny", "key_exprs": keys})
+                subjects.append({"id": f"{rule_id}-subjects", "usernames": banned})
+                policies.append({"rules": [rule_id], "subjects": [f"{rule_id}-subjects"]})
+
+        for rule_id, messages, keys in HOST_ONLY:
+            deny(rule_id, messages, keys, set())
+        deny("chunks-from-satellites", ["put"], ["vista/robots/*/chunk"], self.satellite_users)
+        deny("observations-from-robots", ["put"], ["vista/robots/*/obs"], self.robot_users)
+        if not rules:
+            return None
+        return {"enabled": True, "default_permission": "allow", "rules": rules, "subjects": subjects, "policies": policies}
 
     @property
     def enabled(self) -> bool:
@@ -73,15 +98,9 @@ def router_config(listen: list[str], security: Security, workdir: str | Path, ex
         path.chmod(0o600)
         c.insert_json5("transport/auth/usrpwd", json.dumps({"user": security.host_user, "password": security.users[security.host_user],
                                                             "dictionary_file": str(path)}))
-        others = sorted(u for u in security.users if u != security.host_user)
-        if others:
-            c.insert_json5("access_control", json.dumps({
-                "enabled": True, "default_permission": "allow",
-                "rules": [{"id": "host-only", "messages": ["query", "put"], "flows": ["ingress"], "permission": "deny",
-                           "key_exprs": PROTECTED_KEYS}],
-                "subjects": [{"id": "not-host", "usernames": others}],
-                "policies": [{"rules": ["host-only"], "subjects": ["not-host"]}],
-            }))
+        acl = security.acl()
+        if acl is not None:
+            c.insert_json5("access_control", json.dumps(acl))
     for k, v in (extra or {}).items():
         c.insert_json5(k, json.dumps(v))
     return c

@@ -28,6 +28,7 @@ class DataConfig(BaseModel):
     action_ratio: float = Field(0.5, ge=0, le=1, description="share of action samples in a Stage 1 batch")
     cache_samples: bool = Field(False, description="keep decoded samples in memory (small datasets)")
     fit_chunks: int = Field(20_000, ge=1, description="chunks sampled to fit the FAST tokenizer and statistics")
+    require_strict: bool = Field(True, description="fine-tune only on an export made with the strict per-robot policy")
 
 
 class OptimConfig(BaseModel):
@@ -71,12 +72,16 @@ class TrainConfig(BaseModel):
     finetune_token_weight: float = Field(1.0, ge=0, description="fine-tune: weight of the FAST token loss next to the flow loss")
     verify_frozen: bool = Field(True, description="stage 2: hash the backbone before and after and fail if it changed")
 
-    def run_id(self) -> str:
-        """Identity of the run: everything but how long it runs, how often it saves and how it is spread."""
+    def run_id(self, inputs: dict[str, Any] | None = None) -> str:
+        """Identity of the run: the config without how long it runs, how often it saves, where the
+        registry is and how it is spread, plus ``inputs`` (fingerprints of the data and the
+        initial weights, so a changed dataset or a new ``latest:stage1`` is a new run)."""
         d = json.loads(self.model_dump_json())
-        for k in ("steps", "checkpoint_every", "keep_checkpoints", "log_every", "scale", "device", "verify_frozen"):
+        for k in ("steps", "checkpoint_every", "keep_checkpoints", "log_every", "scale", "device", "verify_frozen", "registry"):
             d.pop(k, None)
-        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:12]
+        d["data"].pop("cache_samples", None)
+        d["inputs"] = inputs or {}
+        return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:12]
 
 
 def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:

@@ -6,7 +6,8 @@ initialised the model is wrapped in ``DistributedDataParallel`` and rank ``r`` o
 slots ``r, r + W, …`` of each global batch, so W workers with a global batch B compute the same
 update as one process with batch B.
 
-Run identity and resumption: a run is identified by :meth:`TrainConfig.run_id`; its resume points
+Run identity and resumption: a run is identified by :meth:`TrainConfig.run_id` over its config and
+the fingerprints of what it reads (:func:`input_fingerprints`); its resume points
 are ``REGISTRY/<name>/runs/<run_id>/step-NNNNNNNN``. Starting a run whose resume points exist
 continues from the newest one (model, optimizer, step; the data order and the flow noise are pure
 functions of (seed, step)); starting a run whose final version is already registered returns that
@@ -18,6 +19,8 @@ cosine decay to ``lr * min_lr_ratio`` at step K - 1.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 import shutil
 import time
@@ -118,8 +121,45 @@ def build(cfg: TrainConfig, registry: Registry) -> tuple[VistaModel, Preprocesso
             init = {"weights": cfg.weights, **{k: len(v) for k, v in report.items()}}
         actions = ActionSource(cfg.data.lerobot, model_cfg.horizon, cache=cfg.data.cache_samples)
         pre = fit_preprocessor(cfg, model_cfg, actions)
+    if cfg.stage == "finetune" and cfg.data.require_strict:
+        policy = (actions.selection or {}).get("policy")
+        if policy != "finetune":
+            raise ValueError(f"{cfg.data.lerobot}: fine-tuning wants a strictly validated export (selection policy "
+                             f"'finetune', found {policy!r}); export one with `vista export CATALOG --out DIR --policy finetune "
+                             "--embodiment ROBOT --threshold T`, or set data.require_strict: false")
     vqa = VQASource(cfg.data.vqa) if cfg.stage == "stage1" and cfg.data.vqa else None
     return model, pre, actions, vqa, init
+
+
+def _tree_fingerprint(root: Path, patterns: tuple[str, ...], texts: tuple[str, ...]) -> str | None:
+    """sha256 over the named small files' bytes and the (path, size) of the bulk files."""
+    if not root.exists():
+        return None
+    h = hashlib.sha256()
+    for t in texts:
+        f = root / t
+        if f.is_file():
+            h.update(t.encode() + f.read_bytes())
+    for pat in patterns:
+        for f in sorted(root.rglob(pat)):
+            h.update(f"{f.relative_to(root)}:{f.stat().st_size}".encode())
+    return h.hexdigest()[:16]
+
+
+def input_fingerprints(cfg: TrainConfig, registry: Registry) -> dict[str, Any]:
+    """What the run reads besides its config: the datasets, the initial checkpoint, pretrained weights."""
+    out: dict[str, Any] = {}
+    if cfg.data.lerobot:
+        out["lerobot"] = _tree_fingerprint(Path(cfg.data.lerobot), ("*.parquet", "*.mp4"),
+                                           ("meta/info.json", "meta/vista_selection.json"))
+    if cfg.data.vqa and cfg.stage == "stage1":
+        out["vqa"] = _tree_fingerprint(Path(cfg.data.vqa), (), ("manifest.json",))
+    if cfg.init_from:
+        src = registry.resolve(cfg.init_from, cfg.name)
+        out["init"] = json.loads((src / "checkpoint.json").read_text()).get("weights_sha256")
+    if cfg.weights:
+        out["weights"] = _tree_fingerprint(Path(cfg.weights), ("*.safetensors",), ("config.json",))
+    return out
 
 
 def train(cfg: TrainConfig, *, device: torch.device | None = None,
@@ -127,7 +167,7 @@ def train(cfg: TrainConfig, *, device: torch.device | None = None,
     """Run (or resume, or return the finished) training of ``cfg``; the summary on rank 0, None elsewhere."""
     ctx = current_context(cfg.device, device)
     registry = Registry(cfg.registry)
-    run_id = cfg.run_id()
+    run_id = cfg.run_id(input_fingerprints(cfg, registry))
     done = registry.find(cfg.name, run_id=run_id, step=cfg.steps)
     if done is not None:
         return {**done.get("summary", {}), "checkpoint": done["path"], "version": done["version"], "reused": True} if ctx.is_main else None
@@ -148,8 +188,6 @@ def train(cfg: TrainConfig, *, device: torch.device | None = None,
         load_model(model, str(last / "model.safetensors"), strict=True)
         model.to(ctx.device)
         load_optimizer(opt, last)
-        import json
-
         meta = json.loads((last / "checkpoint.json").read_text())
         start, history, resumed_from = int(meta["step"]), list(meta.get("history", [])), str(last)
         if before is not None:  # the frozen backbone is the one of init_from, which the resume point holds too

@@ -1,0 +1,45 @@
+"""`vista deploy demo` with the shipped example configuration: every robot reported, clean shutdown.
+
+In its own module so that no other service (the module fixture of test_deploy_service) shares
+the two CPU cores with it while it measures rates."""
+
+from __future__ import annotations
+
+import socket
+from pathlib import Path
+
+import pytest
+import yaml
+
+REPO = Path(__file__).resolve().parents[1]
+
+pytestmark = pytest.mark.slow
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_cli_demo_reports_every_robot_and_stops_cleanly(tmp_path):
+    import json
+    import os
+    import subprocess
+    import sys
+
+    # the shipped example configuration, on a free port so parallel runs do not collide
+    cfg = yaml.safe_load((REPO / "examples" / "deploy" / "demo.yaml").read_text())
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    cfg["listen"], cfg["connect"], cfg["workdir"] = [ep], [ep], str(tmp_path / "work")
+    path = tmp_path / "demo.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    p = subprocess.run([str(Path(sys.executable).parent / "vista"), "deploy", "demo", "--seconds", "3", "--config", str(path), "--json"],
+                       capture_output=True, text=True, timeout=300, env={**os.environ, "TMPDIR": str(tmp_path)})
+    assert p.returncode == 0, p.stderr[-3000:]
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    assert set(out["robots"]) == {"rm75-1", "acone-1", "r1pro-1"}
+    for r in out["robots"].values():
+        assert {"commands_sent", "commands_rejected", "commands_late", "control_hz", "model_version"} <= set(r)
+        assert r["control_hz"] > 0.9 * 20 and r["commands_rejected"] == 0 and r["model_version"] == "scripted"
+    assert set(out["exit_codes"].values()) == {0}  # every process shut down cleanly
