@@ -111,7 +111,8 @@ def robot_summary(status: dict[str, Any]) -> dict[str, dict[str, Any]]:
     return {rid: {"embodiment": r["embodiment"], "satellite": r["satellite"], "commands_sent": r["commands_sent"],
                   "commands_rejected": r["commands_rejected"], "commands_late": r["commands_late"], "control_hz": r["control_hz"],
                   "model_version": r["model_version"], "queue_len_max": r["queue_len_max"],
-                  "executed": r["robot"].get("executed"), "stale_dropped": r["robot"].get("stale_dropped")}
+                  "executed": r["robot"].get("executed"), "stale_dropped": r["robot"].get("stale_dropped"),
+                  "max_executed_lateness_ms": r["robot"].get("max_executed_lateness_ms")}
             for rid, r in status["robots"].items()}
 
 

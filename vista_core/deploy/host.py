@@ -37,6 +37,7 @@ from vista_core.deploy.ensemble import Chunk, TemporalEnsembler
 from vista_core.deploy.session import open_client, open_router, payload_bytes
 
 log = logging.getLogger("vista.deploy.host")
+CONFIG_RETRY_S = 5.0  # a satellite that refused its configuration is asked again after this
 
 
 class RobotLink:
@@ -75,6 +76,7 @@ class Host:
         self.generation = 0
         self.reassignments: list[dict[str, Any]] = []
         self.config_errors: list[str] = []
+        self._retry_at: dict[str, float] = {}
         self._stop = threading.Event()
         self._dispatch = threading.Event()
         self._subs = [
@@ -174,7 +176,8 @@ class Host:
             # satellites that gain robots first: a moved robot is served by its new satellite before
             # the old one lets it go
             for sid in sorted(changed, key=lambda s: len(self.assignment.get(s, [])) - len(changed[s])):
-                self._configure(sid, changed[sid])
+                if now >= self._retry_at.get(sid, 0.0):
+                    self._configure(sid, changed[sid])
 
     def _configure(self, sid: str, rids: list[str]) -> None:
         with self.lock:
@@ -187,11 +190,14 @@ class Host:
         for reply in self.session.get(P.key_config(sid), payload=cfg.to_json(), timeout=60.0):
             if reply.ok is not None:
                 ack = json.loads(payload_bytes(reply.ok.payload))
+                break  # one satellite answers: do not wait for the query's finalization
         if not ack or not ack.get("ok"):
             msg = f"satellite {sid}: configuration not acknowledged ({ack.get('error') if ack else 'no reply'})"
-            log.error("host: %s", msg)
+            log.error("host: %s; retrying in %.0f s", msg, CONFIG_RETRY_S)
             self.config_errors.append(msg)
+            self._retry_at[sid] = time.monotonic() + CONFIG_RETRY_S
             return
+        self._retry_at.pop(sid, None)
         with self.lock:
             if sid not in self.alive:
                 return
@@ -251,6 +257,7 @@ class Host:
                 for r in self.session.get(P.key_cmd(rid), payload=P.encode(cmd), timeout=t.command_timeout_s):
                     if r.ok is not None:
                         reply = r.ok
+                        break  # the robot's one reply: the command is in its queue
                 link.counters["sent"] += 1
                 link.send_times.append(time.perf_counter())
                 if reply is None:
@@ -332,7 +339,7 @@ class Host:
 def query_status(session: Any, timeout: float = 3.0) -> dict[str, Any]:
     for reply in session.get(P.KEY_STATUS, timeout=timeout):
         if reply.ok is not None:
-            return json.loads(payload_bytes(reply.ok.payload))
+            return json.loads(payload_bytes(reply.ok.payload))  # returning drops the rest
     raise TimeoutError("no host answered vista/host/status (is `vista deploy up` running?)")
 
 

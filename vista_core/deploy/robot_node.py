@@ -93,7 +93,8 @@ class RobotNode:
         self.current = (reading.poses.copy(), reading.gripper.copy())
         self.last_queued = self.current
         self.counters: dict[str, Any] = {"received": 0, "accepted": 0, "rejected": 0, "malformed": 0, "clamped": 0,
-                                         "executed": 0, "stale_dropped": 0, "underruns": 0, "queue_max": 0, "observations": 0}
+                                         "executed": 0, "stale_dropped": 0, "underruns": 0, "queue_max": 0, "observations": 0,
+                                         "max_executed_lateness_ms": 0.0}
         self.reject_reasons: collections.Counter = collections.Counter()
         self.latency_ms: collections.deque[float] = collections.deque(maxlen=2000)
         self._last_source = 0
@@ -158,6 +159,8 @@ class RobotNode:
                 if cmd.t_ns < now_ns - self.stale_ns:
                     self.counters["stale_dropped"] += 1
                     continue
+                late_ms = (now_ns - cmd.t_ns) / 1e6
+                self.counters["max_executed_lateness_ms"] = max(self.counters["max_executed_lateness_ms"], late_ms)
                 return cmd
             if not self.queue:
                 self.last_queued = self.current

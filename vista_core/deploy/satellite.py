@@ -2,8 +2,8 @@
 
 Idle until the host queries ``vista/satellites/<id>/config`` with a JSON
 :class:`~vista_core.deploy.protocol.SatelliteConfig`; it then builds the policy from the model
-config (:mod:`vista_core.deploy.policies`), subscribes to its robots' observations and acks
-(``{"ok": true, "generation": g, "model_version": v}``) once ready. Its loop takes the newest
+config (:mod:`vista_core.deploy.policies`) in a worker thread, subscribes to its robots'
+observations and acks (``{"ok": true, "generation": g, "model_version": v}``) once ready. Its loop takes the newest
 observation of every assigned robot that has one it has not answered, runs them as one batch
 (at most ``max_batch``), and publishes one :class:`ActionChunk` per robot on
 ``vista/robots/<id>/chunk``. A ``vista.model_published`` message for the model it follows makes
@@ -17,6 +17,7 @@ from __future__ import annotations
 import collections
 import json
 import logging
+import queue
 import threading
 import time
 from typing import Any
@@ -47,12 +48,29 @@ class Satellite:
         self.reloads = 0
         self._pub_health = session.declare_publisher(P.key_health("satellites", self.id))
         self._pubs: dict[str, Any] = {}
+        self._config_queue: queue.Queue = queue.Queue()
+        threading.Thread(target=self._config_worker, name=f"config-{self.id}", daemon=True).start()
         self._cfg_q = session.declare_queryable(P.key_config(self.id), self._on_config)
         self._models = session.declare_subscriber(P.KEY_MODELS, self._on_published)
         self._token = session.liveliness().declare_token(P.key_alive("satellites", self.id))
 
     # --- configuration -------------------------------------------------------------------------
     def _on_config(self, query: Any) -> None:
+        """Zenoh thread: hand the query to the configuration worker (building a policy can take
+        long — imports, weights — and must not hold up Zenoh's threads); it replies when done."""
+        self._config_queue.put(query)
+
+    def _config_worker(self) -> None:
+        while True:
+            query = self._config_queue.get()
+            if query is None:
+                return
+            try:
+                self._configure(query)
+            finally:
+                query.drop()  # finalize now: nothing (a logged exception, say) may keep the host waiting
+
+    def _configure(self, query: Any) -> None:
         try:
             cfg = P.SatelliteConfig.from_json(payload_bytes(query.payload))
             if cfg.satellite_id != self.id:
@@ -62,8 +80,8 @@ class Satellite:
             self._apply(cfg, policy)
             ack = {"ok": True, "generation": cfg.generation, "model_version": policy.version}
         except Exception as exc:  # a bad configuration is answered, never fatal
-            log.warning("satellite %s: configuration rejected: %s", self.id, exc)
             ack = {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
+            log.warning("satellite %s: configuration rejected: %s", self.id, ack["error"])
         query.reply(query.key_expr, json.dumps(ack).encode())
 
     def _apply(self, cfg: P.SatelliteConfig, policy: DeployPolicy) -> None:
@@ -171,6 +189,7 @@ class Satellite:
                 stop.wait(0.002)
 
     def close(self) -> None:
+        self._config_queue.put(None)
         for h in [self._cfg_q, self._models, self._token, self._pub_health, *self.subs.values(), *self._pubs.values()]:
             try:
                 h.undeclare()
