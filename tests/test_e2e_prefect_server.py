@@ -14,12 +14,14 @@ from pathlib import Path
 import httpx
 import pytest
 
+from deployments.serve import build_deployments
 from vista_core.catalog.query import query
 from vista_core.catalog.store import Catalog
 from vista_core.synth.generate import SynthConfig, inject, synth_episode, write_episodes
 
 pytestmark = pytest.mark.slow
 BIN = Path(sys.executable).parent
+SERVED = len(build_deployments("/src", "/catalog"))  # what `vista serve` registers
 
 
 def free_port() -> int:
@@ -78,7 +80,7 @@ def stack(tmp_path_factory):
         def deployments():
             r = httpx.post(f"{api}/deployments/filter", json={}, timeout=10)
             names = {(d["name"], d["flow_id"]): d["id"] for d in r.json()}
-            return names if len(names) >= 3 else None
+            return names if len(names) >= SERVED else None
 
         wait_for(deployments, 180, "the served deployments", serve)
         yield {"api": api, "root": root, "raw": raw, "catalog": root / "catalog"}
@@ -96,7 +98,11 @@ def deployment_id(api: str, flow: str, name: str) -> str:
 
 def run_and_wait(api: str, flow: str, name: str, parameters: dict, timeout: float = 600) -> dict:
     dep = deployment_id(api, flow, name)
-    r = httpx.post(f"{api}/deployments/{dep}/create_flow_run", json={"parameters": parameters}, timeout=30)
+    for attempt in range(30):  # a busy SQLite server answers 503 for a moment: retry, as Prefect's own client does
+        r = httpx.post(f"{api}/deployments/{dep}/create_flow_run", json={"parameters": parameters}, timeout=30)
+        if r.status_code != 503:
+            break
+        time.sleep(2.0)
     r.raise_for_status()
     run_id = r.json()["id"]
 
