@@ -109,6 +109,12 @@ def test_resume_gives_the_uninterrupted_losses(data, tmp_path):
     out = train(cfg, on_log=lambda m: resumed.append(m["loss"]))
     assert out["resumed_from"].endswith("step-00000005") and out["steps_this_run"] == 7
     assert resumed == full[5:]  # bit for bit: same weights, optimizer state, batches and draws
+    # a shorter run of the same config starts from the newest resume point not past its end
+    over_11 = tuple(o if o != "steps=12" else "steps=11" for o in over)
+    short: list[float] = []
+    out11 = train(cfg_for(data, tmp_path / "b", "stage1", *over_11), on_log=lambda m: short.append(m["loss"]))
+    assert out11["resumed_from"].endswith("step-00000010") and out11["steps_this_run"] == 1
+    assert short == full[10:11]
 
 
 def test_policy_output_respects_normalization(data, tmp_path):

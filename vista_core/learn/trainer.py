@@ -31,7 +31,7 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
-from vista_core.learn.checkpoint import Registry, load_checkpoint, load_optimizer, save_checkpoint
+from vista_core.learn.checkpoint import Registry, load_checkpoint, load_optimizer, load_preprocessor, save_checkpoint
 from vista_core.learn.config import OptimConfig, TrainConfig
 from vista_core.learn.data import ActionSource, MixtureSampler, Preprocessor, VQASource, delta_mask_for
 from vista_core.learn.fast import FastTokenizer
@@ -180,7 +180,8 @@ def train(cfg: TrainConfig, *, device: torch.device | None = None,
     opt = torch.optim.AdamW(trainable, lr=cfg.optim.lr, betas=cfg.optim.betas, eps=cfg.optim.eps, weight_decay=cfg.optim.weight_decay)
 
     start, history, resumed_from = 0, [], None
-    points = registry.step_checkpoints(cfg.name, run_id)
+    # resume points at or before the requested length (a shorter re-run starts from an earlier one)
+    points = [p for p in registry.step_checkpoints(cfg.name, run_id) if int(p.name.split("-")[1]) <= cfg.steps]
     if points:
         from safetensors.torch import load_model
 
@@ -188,6 +189,7 @@ def train(cfg: TrainConfig, *, device: torch.device | None = None,
         load_model(model, str(last / "model.safetensors"), strict=True)
         model.to(ctx.device)
         load_optimizer(opt, last)
+        pre = load_preprocessor(last, model.cfg)  # the tokenizer and statistics the run started with
         meta = json.loads((last / "checkpoint.json").read_text())
         start, history, resumed_from = int(meta["step"]), list(meta.get("history", [])), str(last)
         if before is not None:  # the frozen backbone is the one of init_from, which the resume point holds too
