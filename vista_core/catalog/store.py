@@ -44,7 +44,7 @@ class Catalog:
                 raise CatalogError(f"{self.root}: catalog schema {version}, this version reads {SCHEMA_VERSION}")
         elif create:
             self.root.mkdir(parents=True, exist_ok=True)
-            _atomic_write_bytes(meta, json.dumps({"schema_version": SCHEMA_VERSION}).encode())
+            atomic.write_bytes(meta, json.dumps({"schema_version": SCHEMA_VERSION}).encode())
         else:
             raise CatalogError(f"no catalog at {self.root}")
 
@@ -97,6 +97,3 @@ def _duck_type(t: pa.DataType) -> str:
         return _duck_type(t.value_type) + "[]"
     return {"string": "VARCHAR", "int64": "BIGINT", "double": "DOUBLE", "bool": "BOOLEAN"}.get(str(t), "TIMESTAMPTZ")
 
-
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    atomic.write_bytes(path, data)

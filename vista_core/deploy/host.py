@@ -29,7 +29,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 
 from vista_core.deploy import protocol as P
 from vista_core.deploy.config import DeployConfig
@@ -101,12 +100,9 @@ class Host:
         self._dispatch.set()
 
     def _on_health(self, sample: Any) -> None:
-        try:
-            h = P.decode(payload_bytes(sample.payload), P.Health)
-        except P.ProtocolError as exc:
-            log.warning("host: health message rejected: %s", exc)
+        h = P.decode_or_log(payload_bytes(sample.payload), P.Health, log, "host: health message")
+        if h is None:
             return
-        assert isinstance(h, P.Health)
         with self.lock:
             if h.kind == "satellite":
                 if h.node_id in self.tokens:
@@ -212,12 +208,9 @@ class Host:
 
     # --- chunks and commands -------------------------------------------------------------------
     def _on_chunk(self, sample: Any) -> None:
-        try:
-            ch = P.decode(payload_bytes(sample.payload), P.ActionChunk)
-        except P.ProtocolError as exc:
-            log.warning("host: chunk rejected: %s", exc)
+        ch = P.decode_or_log(payload_bytes(sample.payload), P.ActionChunk, log, "host: chunk")
+        if ch is None:
             return
-        assert isinstance(ch, P.ActionChunk)
         link = self.links.get(ch.robot_id)
         if link is None:
             return
@@ -342,6 +335,3 @@ def query_status(session: Any, timeout: float = 3.0) -> dict[str, Any]:
             return json.loads(payload_bytes(reply.ok.payload))  # returning drops the rest
     raise TimeoutError("no host answered vista/host/status (is `vista deploy up` running?)")
 
-
-def percentile(values: list[float], q: float) -> float | None:
-    return float(np.percentile(values, q)) if values else None

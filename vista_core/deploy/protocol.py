@@ -27,9 +27,10 @@ Poses are in the robot's task frame (the frame its Cartesian interface takes).
 from __future__ import annotations
 
 import json
+import logging
 import re
 from dataclasses import MISSING, asdict, dataclass, field, fields
-from typing import Any, ClassVar
+from typing import Any, ClassVar, TypeVar
 
 import msgpack
 import numpy as np
@@ -283,6 +284,20 @@ def decode(data: bytes, expect: type[Message] | None = None, max_bytes: int = 64
         kwargs[name] = v
     msg = cls(**kwargs)
     msg.validate()
+    return msg
+
+
+M = TypeVar("M", bound=Message)
+
+
+def decode_or_log(data: bytes, expect: type[M], logger: logging.Logger, what: str) -> M | None:
+    """:func:`decode` for subscriber callbacks: the message, or None after logging why it was rejected."""
+    try:
+        msg = decode(data, expect)
+    except ProtocolError as exc:
+        logger.warning("%s rejected: %s", what, exc)
+        return None
+    assert isinstance(msg, expect)
     return msg
 
 

@@ -99,24 +99,18 @@ class Satellite:
             self.robots, self.config, self.policy = wanted, cfg, policy
 
     def _on_obs(self, sample: Any) -> None:
-        try:
-            obs = P.decode(payload_bytes(sample.payload), P.Observation)
-        except P.ProtocolError as exc:
+        obs = P.decode_or_log(payload_bytes(sample.payload), P.Observation, log, f"satellite {self.id}: observation")
+        if obs is None:
             self.rejected_obs += 1
-            log.warning("satellite %s: observation rejected: %s", self.id, exc)
             return
-        assert isinstance(obs, P.Observation)
         with self.lock:
             if obs.robot_id in self.robots:
                 self.latest[obs.robot_id] = obs
 
     def _on_published(self, sample: Any) -> None:
-        try:
-            msg = P.decode(payload_bytes(sample.payload), P.ModelPublished)
-        except P.ProtocolError as exc:
-            log.warning("satellite %s: model announcement rejected: %s", self.id, exc)
+        msg = P.decode_or_log(payload_bytes(sample.payload), P.ModelPublished, log, f"satellite {self.id}: model announcement")
+        if msg is None:
             return
-        assert isinstance(msg, P.ModelPublished)
         cfg = self.config
         if cfg is None or cfg.model.get("kind") != "vista" or not cfg.model.get("follow_published", True):
             return

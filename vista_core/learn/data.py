@@ -20,7 +20,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -162,12 +162,6 @@ class Preprocessor:
         vocab = self.model.text.vocab_size
         ids = FastTokenizer.to_backbone_ids(self.fast.encode(delta_chunk), vocab, self.model.fast_skip)
         return ids + [self.text.eos_id]
-
-    def decode_fast(self, backbone_ids: Sequence[int]) -> np.ndarray:
-        """Backbone-vocabulary ids (as generated) -> delta chunk (H, Da) in robot units (pad fallback)."""
-        vocab, skip = self.model.text.vocab_size, self.model.fast_skip
-        ids = FastTokenizer.from_backbone_ids(backbone_ids, vocab, skip)
-        return self.fast.decode([i for i in ids if 0 <= i < self.fast.vocab_size], on_error="pad")
 
     def _fit_text(self, prompt: list[int], target: list[int]) -> tuple[list[int], list[int]]:
         room = self.model.max_text_tokens

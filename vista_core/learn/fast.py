@@ -20,7 +20,7 @@ Token ids ``0..vocab_size-1`` map into the *tail* of the backbone's vocabulary:
 
 Malformed sequences (as an autoregressive model can emit): an id outside the vocabulary raises
 :class:`MalformedTokens`; a wrong number of coefficients raises in ``on_error="raise"`` mode, or,
-with ``on_error="pad"`` (the documented fallback used at inference), is truncated / zero-padded:
+with ``on_error="pad"`` (the documented fallback for autoregressively generated tokens), is truncated / zero-padded:
 missing coefficients are the highest frequencies, so the fallback loses detail, not the trajectory.
 """
 

@@ -106,10 +106,6 @@ def _atomic_parquet(rows: list[dict[str, Any]], path: Path, schema: pa.Schema | 
     atomic.write_parquet(path, table)
 
 
-def _atomic_json(obj: Any, path: Path) -> None:
-    atomic.write_json(path, obj)
-
-
 FRAME_SCHEMA = pa.schema([("image_id", pa.string()), ("episode_id", pa.string()), ("view", pa.string()), ("frame_index", pa.int64()),
                           ("t_ns", pa.int64()), ("source", pa.string()), ("format", pa.string()), ("task", pa.string()),
                           ("width", pa.int32()), ("height", pa.int32()), ("image", pa.binary()), ("sharpness", pa.float64()),
@@ -163,7 +159,7 @@ def prepare_frames(refs: list[EpisodeRef], cfg: VQAConfig, work: str | Path) -> 
     summary = {"batch": key, "n_episodes": n_episodes, "n_frames_sampled": n_sampled, "n_frames_after_dedup": len(rows),
                "dedup_removed": {r: removed.get(r, 0) for r in DEDUP_REASONS}, "failures": failures}
     _atomic_parquet(rows, part, FRAME_SCHEMA)
-    _atomic_json(summary, summary_path)
+    atomic.write_json(summary_path, summary)
     return summary
 
 
@@ -218,7 +214,7 @@ def prepare_supplement(items: list[dict[str, Any]], cfg: VQAConfig, work: str | 
                      "answer": it["answer"], "source": it["source"], "image_path": p})
     summary = {"batch": key, "n_items": len(items), "n_images": sum(1 for v in converted.values() if v), "failures": failures}
     _atomic_parquet(rows, part, SUPPLEMENT_SCHEMA)
-    _atomic_json(summary, summary_path)
+    atomic.write_json(summary_path, summary)
     return summary
 
 

@@ -47,10 +47,6 @@ SHARD_SCHEMA = pa.schema([
 ])
 
 
-def _atomic_write_table(table: pa.Table, path: Path) -> None:
-    atomic.write_parquet(path, table)
-
-
 def write_shards(rows: Iterable[dict[str, Any]], out: str | Path, max_shard_bytes: int = 64 << 20) -> list[dict[str, Any]]:
     """Write ``rows`` (already grouped by image) into size-bounded shards; returns
     ``[{"path", "rows", "bytes"}]`` with paths relative to ``out``."""
@@ -72,7 +68,7 @@ def write_shards(rows: Iterable[dict[str, Any]], out: str | Path, max_shard_byte
     for k, g in enumerate(groups or [[]]):
         name = f"shard-{k:05d}-of-{n:05d}.parquet"
         table = pa.Table.from_pylist(g, schema=SHARD_SCHEMA)
-        _atomic_write_table(table, out / name)
+        atomic.write_parquet(out / name, table)
         written.append({"path": name, "rows": len(g), "bytes": (out / name).stat().st_size})
     return written
 

@@ -68,27 +68,6 @@ class VistaModel(nn.Module):
         per_sample = torch.zeros(n, device=h.device).scatter_add(0, o, nll) / torch.bincount(o, minlength=n).float()
         return per_sample.mean()
 
-    @torch.no_grad()
-    def generate_tokens(self, batch: Batch, max_new: int, eos_id: int) -> list[list[int]]:
-        """Greedy decoding after each prompt (no cache; for evaluation and FAST-only inference)."""
-        out: list[list[int]] = [[] for _ in range(len(batch))]
-        done = [False] * len(batch)
-        for _ in range(max_new):
-            seqs = [torch.cat([p, torch.tensor(o, dtype=p.dtype, device=p.device)]) for p, o in zip(batch.prompt, out)]
-            emb, mask, _ = self.backbone.embed_sequence(batch.images, batch.image_mask, seqs)
-            h = self.backbone.hidden(emb, mask).last_hidden_state
-            last = mask.sum(1) - 1
-            nxt = self.backbone.language_model.lm_head(h[torch.arange(len(batch)), last]).argmax(-1)
-            for i, tok in enumerate(nxt.tolist()):
-                if not done[i]:
-                    if tok == eos_id:
-                        done[i] = True
-                    else:
-                        out[i].append(tok)
-            if all(done):
-                break
-        return out
-
     # --- flow objective ----------------------------------------------------------------------
     def prefix_kv(self, batch: Batch) -> tuple[list[tuple[torch.Tensor, torch.Tensor]], torch.Tensor]:
         """Per-layer (keys, values) of the prefix (images + prompt) and its mask (B, L)."""
