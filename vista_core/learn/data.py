@@ -91,7 +91,10 @@ class ActionSource:
         starts = np.arange(len(ep))
         if max_chunks is not None and len(starts) > max_chunks:
             starts = np.sort(np.random.default_rng(seed).choice(starts, max_chunks, replace=False))
-        ends = np.array([np.flatnonzero(ep == e).max() for e in ep])
+        episodes, which = np.unique(ep, return_inverse=True)
+        last = np.zeros(len(episodes), dtype=np.int64)
+        np.maximum.at(last, which, np.arange(len(ep)))  # last row of each episode, in one pass
+        ends = last[which]
         idx = np.minimum(starts[:, None] + np.arange(self.horizon)[None, :], ends[starts][:, None])
         return to_delta(ac[idx], st[starts], delta_mask), st
 

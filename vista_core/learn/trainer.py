@@ -98,8 +98,10 @@ def fit_preprocessor(cfg: TrainConfig, model_cfg: ModelConfig, actions: ActionSo
                         camera_keys=actions.camera_keys)
 
 
-def build(cfg: TrainConfig, registry: Registry) -> tuple[VistaModel, Preprocessor, ActionSource, VQASource | None, dict[str, Any]]:
-    """Model, preprocessor and data sources for ``cfg`` (from ``init_from`` or fresh)."""
+def build(cfg: TrainConfig, registry: Registry, resume_from: Path | None = None
+          ) -> tuple[VistaModel, Preprocessor, ActionSource, VQASource | None, dict[str, Any]]:
+    """Model, preprocessor and data sources for ``cfg`` (from ``init_from`` or fresh). A fresh run
+    fits its tokenizer and statistics, unless it resumes: then they are the resume point's."""
     if cfg.data.lerobot is None:
         raise ValueError("data.lerobot is required: the LeRobot dataset to train on")
     init: dict[str, Any] = {}
@@ -114,13 +116,15 @@ def build(cfg: TrainConfig, registry: Registry) -> tuple[VistaModel, Preprocesso
         model_cfg = model_config_for(cfg)
         torch.manual_seed(cfg.seed)
         model = VistaModel(model_cfg)
-        if cfg.weights:
+        if cfg.weights and resume_from is None:  # a resumed run gets its weights from the resume point
             from vista_core.learn.model.weights import load_pretrained
 
             report = load_pretrained(model, cfg.weights)
             init = {"weights": cfg.weights, **{k: len(v) for k, v in report.items()}}
+        elif cfg.weights:
+            init = {"weights": cfg.weights}
         actions = ActionSource(cfg.data.lerobot, model_cfg.horizon, cache=cfg.data.cache_samples)
-        pre = fit_preprocessor(cfg, model_cfg, actions)
+        pre = load_preprocessor(resume_from, model_cfg) if resume_from else fit_preprocessor(cfg, model_cfg, actions)
     if cfg.stage == "finetune" and cfg.data.require_strict:
         policy = (actions.selection or {}).get("policy")
         if policy != "finetune":
@@ -172,7 +176,9 @@ def train(cfg: TrainConfig, *, device: torch.device | None = None,
     if done is not None:
         return {**done.get("summary", {}), "checkpoint": done["path"], "version": done["version"], "reused": True} if ctx.is_main else None
 
-    model, pre, actions, vqa, init = build(cfg, registry)
+    # resume points at or before the requested length (a shorter re-run starts from an earlier one)
+    points = [p for p in registry.step_checkpoints(cfg.name, run_id) if int(p.name.split("-")[1]) <= cfg.steps]
+    model, pre, actions, vqa, init = build(cfg, registry, points[-1] if points else None)
     objective = OBJECTIVE[cfg.stage]
     trainable = set_trainable(model, cfg.stage)
     before = fingerprint(model.backbone) if cfg.stage == "stage2" and cfg.verify_frozen else None
@@ -180,8 +186,6 @@ def train(cfg: TrainConfig, *, device: torch.device | None = None,
     opt = torch.optim.AdamW(trainable, lr=cfg.optim.lr, betas=cfg.optim.betas, eps=cfg.optim.eps, weight_decay=cfg.optim.weight_decay)
 
     start, history, resumed_from = 0, [], None
-    # resume points at or before the requested length (a shorter re-run starts from an earlier one)
-    points = [p for p in registry.step_checkpoints(cfg.name, run_id) if int(p.name.split("-")[1]) <= cfg.steps]
     if points:
         from safetensors.torch import load_model
 
@@ -189,7 +193,6 @@ def train(cfg: TrainConfig, *, device: torch.device | None = None,
         load_model(model, str(last / "model.safetensors"), strict=True)
         model.to(ctx.device)
         load_optimizer(opt, last)
-        pre = load_preprocessor(last, model.cfg)  # the tokenizer and statistics the run started with
         meta = json.loads((last / "checkpoint.json").read_text())
         start, history, resumed_from = int(meta["step"]), list(meta.get("history", [])), str(last)
         if before is not None:  # the frozen backbone is the one of init_from, which the resume point holds too
