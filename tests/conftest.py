@@ -26,6 +26,19 @@ SHARED = REPO.parent / "shared"
 def repo_root() -> Path:
     return REPO
 
+
+@pytest.fixture(scope="session")
+def free_port():
+    """A function returning a loopback TCP port that is free right now (servers, Zenoh routers)."""
+    import socket
+
+    def pick() -> int:
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            return s.getsockname()[1]
+
+    return pick
+
 # property tests draw the same examples on every run (reproducible CI), many of them
 from hypothesis import settings as _hsettings
 

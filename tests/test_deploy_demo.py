@@ -5,7 +5,6 @@ the two CPU cores with it while it measures rates."""
 
 from __future__ import annotations
 
-import socket
 from pathlib import Path
 
 import pytest
@@ -16,13 +15,7 @@ REPO = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.slow
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def test_cli_demo_reports_every_robot_and_stops_cleanly(tmp_path):
+def test_cli_demo_reports_every_robot_and_stops_cleanly(tmp_path, free_port):
     import json
     import os
     import subprocess

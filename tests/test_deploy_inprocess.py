@@ -3,7 +3,6 @@ answered with its reason, recorded, retried later (not in a tight loop), and nev
 
 from __future__ import annotations
 
-import socket
 import threading
 import time
 
@@ -14,13 +13,7 @@ from vista_core.deploy.satellite import Satellite
 from vista_core.deploy.session import open_client
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def test_a_refused_configuration_is_recorded_and_retried_later(tmp_path):
+def test_a_refused_configuration_is_recorded_and_retried_later(tmp_path, free_port):
     ep = f"tcp/127.0.0.1:{free_port()}"
     users = {"host": "h", "robot": "r", "satellite": "s"}
     cfg = DeployConfig.model_validate({

@@ -6,7 +6,6 @@ every robot; a killed satellite's robots reassigned (timed)."""
 from __future__ import annotations
 
 import logging
-import socket
 import time
 from pathlib import Path
 
@@ -27,14 +26,8 @@ USERS = {"host": "h-secret", "robot": "r-secret", "satellite": "s-secret"}
 pytestmark = pytest.mark.slow
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
-def service(tmp_path_factory):
+def service(tmp_path_factory, free_port):
     from vista_core.learn.checkpoint import Registry
     from vista_core.learn.config import load_config
     from vista_core.learn.example_data import make_example_data

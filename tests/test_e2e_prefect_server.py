@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -22,12 +21,6 @@ from vista_core.synth.generate import SynthConfig, inject, synth_episode, write_
 pytestmark = pytest.mark.slow
 BIN = Path(sys.executable).parent
 SERVED = len(build_deployments("/src", "/catalog"))  # what `vista serve` registers
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def wait_for(predicate, timeout: float, what: str, proc=None):
@@ -55,7 +48,7 @@ def stop(proc):
 
 
 @pytest.fixture(scope="module")
-def stack(tmp_path_factory):
+def stack(tmp_path_factory, free_port):
     root = tmp_path_factory.mktemp("e2e")
     raw = root / "raw"
     cfg = SynthConfig(image_size=16, n_waypoints=1)
