@@ -39,7 +39,8 @@ def synthetic_scores(n: int, rng) -> pa.Table:
         "min_collision_dist_m": rng.uniform(-0.01, 0.1, n), "max_track_pos_err_m": rng.uniform(0, 0.2, n),
         "max_track_rot_err_deg": rng.uniform(0, 40, n), "s_tc": np.zeros(n), "s_sr": np.zeros(n), "s_ef": np.zeros(n),
         "S": np.zeros(n), "min_collision_pair": [["a", "b"]] * n, "cause": ["x"] * n, "control_hz": np.full(n, 50.0),
-        "n_ticks": np.full(n, 500), "diagnostics": [None] * n, "run_id": ["bench"] * n, "scored_at": [now] * n,
+        "n_ticks": np.full(n, 500), "diagnostics": [None] * n, "error": [None] * n, "run_id": ["bench"] * n,
+        "scored_at": [now] * n,
     }
     return pa.table(cols).cast(SCORES)
 

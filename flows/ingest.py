@@ -22,6 +22,7 @@ from tasks.validation import list_episodes, precheck_batch, score_batch, write_p
 from vista_core import ingest
 from vista_core.catalog.query import known_state
 from vista_core.catalog.store import Catalog
+from vista_core.formats import ReadOptions
 from vista_core.precheck import PrecheckConfig
 from vista_core.replay.engine import ReplayParams
 from vista_core.scoring.aggregate import ScoreParams
@@ -34,6 +35,9 @@ class IngestParameters(BaseModel):
     catalog: str = Field("vista-out/catalog", description="catalog folder (created if missing)")
     embodiments: list[str] = Field(default_factory=lambda: ["rm75", "acone", "r1pro"])
     format: str | None = Field(None, description="force a reader (default: auto-detect)")
+    fps: float | None = Field(None, gt=0, description="sample rate (Hz) for files that store no timestamps")
+    state_layout: str | None = Field(None, description="LeRobot observation.state layout (default: from names, else width)")
+    lock_wait_s: float = Field(3600.0, ge=0, description="how long to wait for another run writing the same catalog (s)")
     scoring: ScoreParams = Field(default_factory=ScoreParams, description="weights, g curves, collision thresholds")
     precheck: PrecheckConfig = Field(default_factory=PrecheckConfig)
     replay: ReplayParams = Field(default_factory=ReplayParams)
@@ -51,10 +55,24 @@ def _chunks(items: list, n: int) -> list[list]:
 def _ingest(params: IngestParameters, run_id: str) -> dict[str, Any]:
     log = get_run_logger()
     catalog = Catalog(params.catalog)
-    refs = list_episodes(params.source, params.format)
+    opts = ReadOptions(fps=params.fps, state_layout=params.state_layout)
+
+    def waiting(holder: dict[str, Any]) -> None:
+        msg = (f"catalog {catalog.root} is being written by {holder.get('owner')} (pid {holder.get('pid')} on "
+               f"{holder.get('host')}); waiting up to {params.lock_wait_s:.0f} s")
+        log.warning(msg)
+        if sys.stderr.isatty():
+            print(msg, file=sys.stderr)
+
+    with catalog.lock(f"ingest run {run_id}", wait_s=params.lock_wait_s, on_wait=waiting):
+        return _ingest_locked(params, run_id, catalog, opts, log)
+
+
+def _ingest_locked(params: IngestParameters, run_id: str, catalog: Catalog, opts: ReadOptions, log) -> dict[str, Any]:
+    refs = list_episodes(params.source, params.format, opts)
     known_eps, scored = known_state(catalog)
     batches = _chunks(refs, params.batch_size)
-    pre = [precheck_batch.submit(b, params.precheck, run_id, params.scoring) for b in batches]
+    pre = [precheck_batch.submit(b, params.precheck, run_id, params.scoring, opts) for b in batches]
     rows = [r for f in pre for r in f.result()]
     changed = [r for r in rows if known_eps.get(r["episode_id"]) != (r["content_hash"], r["precheck_passed"], tuple(r["reasons"]))]
     write_part(params.catalog, "episodes", changed, run_id)
@@ -67,7 +85,7 @@ def _ingest(params: IngestParameters, run_id: str) -> dict[str, Any]:
         rh = ingest.replay_hash(emb, params.replay)
         todo = [by_id[e] for e, h in passed.items() if (h, emb, rh) not in scored]
         n_todo += len(todo)
-        futures += [score_batch.submit(b, emb, params.replay, params.scoring, run_id, diag, params.catalog)
+        futures += [score_batch.submit(b, emb, params.replay, params.scoring, run_id, diag, params.catalog, opts)
                     for b in _chunks(todo, params.batch_size)]
     n_scored = 0
     if sys.stderr.isatty() and futures:  # a progress bar for people at a terminal

@@ -13,27 +13,29 @@ from prefect.cache_policies import NO_CACHE
 
 from vista_core import ingest
 from vista_core.catalog.store import Catalog
+from vista_core.formats import ReadOptions
 from vista_core.precheck import PrecheckConfig
 from vista_core.replay.engine import ReplayParams
 from vista_core.scoring.aggregate import ScoreParams
 
 
 @task(name="list-episodes", cache_policy=NO_CACHE, retries=2, retry_delay_seconds=2)
-def list_episodes(source: str, format: str | None = None) -> list[ingest.EpisodeRef]:
-    return ingest.list_refs(source, format)
+def list_episodes(source: str, format: str | None = None, options: ReadOptions | None = None) -> list[ingest.EpisodeRef]:
+    return ingest.list_refs(source, format, options)
 
 
 @task(name="precheck-batch", cache_policy=NO_CACHE, retries=2, retry_delay_seconds=2)
-def precheck_batch(refs: list[ingest.EpisodeRef], config: PrecheckConfig, run_id: str, score_params: ScoreParams) -> list[dict[str, Any]]:
-    return ingest.precheck_batch(refs, config, run_id, score_params)
+def precheck_batch(refs: list[ingest.EpisodeRef], config: PrecheckConfig, run_id: str, score_params: ScoreParams,
+                   options: ReadOptions | None = None) -> list[dict[str, Any]]:
+    return ingest.precheck_batch(refs, config, run_id, score_params, options)
 
 
 @task(name="score-batch", cache_policy=NO_CACHE, retries=2, retry_delay_seconds=2)
 def score_batch(refs: list[ingest.EpisodeRef], embodiment: str, replay: ReplayParams, score_params: ScoreParams,
-                run_id: str, diagnostics_dir: str | None, catalog: str) -> int:
+                run_id: str, diagnostics_dir: str | None, catalog: str, options: ReadOptions | None = None) -> int:
     """Score one batch on one embodiment and write its rows as one atomic catalog part (so a
     finished batch survives whatever happens to the run after it); returns the rows written."""
-    rows = ingest.score_batch(refs, embodiment, replay, score_params, run_id, diagnostics_dir)
+    rows = ingest.score_batch(refs, embodiment, replay, score_params, run_id, diagnostics_dir, options)
     Catalog(catalog).append("scores", rows, run_id)
     return len(rows)
 
@@ -58,18 +60,23 @@ def select_episodes(catalog: str, policy):
 
 
 @task(name="export-lerobot", cache_policy=NO_CACHE)
-def export_lerobot(selected, out: str, fps: int, selection: dict[str, Any]) -> str:
+def export_lerobot(selected, out: str, fps: int, selection: dict[str, Any]) -> dict[str, Any]:
+    """Export the selected episodes; one that can no longer be read or written is skipped with its
+    reason and the rest are exported. Returns ``{"dataset", "written", "skipped"}``."""
     from vista_core.catalog.export import export_lerobot as _export
 
-    episodes = []
-    refs = [ingest.EpisodeRef(s.source, s.format, s.episode_id) for s in selected]
-    loaded = {ref.episode_id: item for ref, item in ingest.load_refs(refs)}
+    res = _export(_selected_episodes(selected), out, fps=fps, selection=selection)
+    return {"dataset": str(res.dataset) if res.dataset else None, "written": res.written, "skipped": res.skipped}
+
+
+def _selected_episodes(selected):
+    """The selected episodes, each read with the reader settings it was ingested with."""
+    by_opts: dict[str | None, list] = {}
     for s in selected:
-        item = loaded[s.episode_id]
-        if not hasattr(item, "arms"):
-            raise RuntimeError(f"{s.episode_id} can no longer be read: {item.detail}")
-        episodes.append(item)
-    return str(_export(episodes, out, fps=fps, selection=selection))
+        by_opts.setdefault(s.read_options, []).append(ingest.EpisodeRef(s.source, s.format, s.episode_id))
+    for opts, refs in by_opts.items():
+        for _, item in ingest.load_refs(refs, ingest.options_from_json(opts)):
+            yield item
 
 
 @task(name="write-report", cache_policy=NO_CACHE)

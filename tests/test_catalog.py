@@ -13,7 +13,9 @@ T0 = datetime(2026, 1, 1, tzinfo=timezone.utc)
 
 def ep(eid, passed=True, h="h1", t=T0, reasons=()):
     return {"episode_id": eid, "source": "/x", "format": "fastumi_hdf5", "content_hash": h, "arms": ["right"], "n_samples": 100,
-            "duration_s": 3.3, "precheck_passed": passed, "reasons": list(reasons), "details": [], "run_id": "r", "ingested_at": t}
+            "duration_s": 3.3, "precheck_passed": passed, "reasons": list(reasons), "details": [], "notes": [], "read_options": None,
+            "s_tc": 100.0 if passed else None, "max_step_pos_m": 0.001 if passed else None, "max_step_rot_deg": 0.1 if passed else None,
+            "sample_hz": 30.0 if passed else None, "run_id": "r", "ingested_at": t}
 
 
 def sc(h, emb, S, sv="v1", t=T0):
@@ -21,7 +23,7 @@ def sc(h, emb, S, sv="v1", t=T0):
             "weights": [1.0, 1.0, 1.0], "max_step_pos_m": 0.01, "max_step_rot_deg": 1.0, "min_collision_dist_m": 0.05,
             "max_track_pos_err_m": 0.001, "max_track_rot_err_deg": 0.5, "s_tc": 100.0, "s_sr": 100.0, "s_ef": S, "S": S,
             "min_collision_pair": ["a", "b"], "cause": "x", "control_hz": 50.0, "n_ticks": 10, "diagnostics": None,
-            "run_id": "r", "scored_at": t}
+            "error": None, "run_id": "r", "scored_at": t}
 
 
 def test_empty_catalog_reads_and_summarises(tmp_path):
@@ -29,7 +31,7 @@ def test_empty_catalog_reads_and_summarises(tmp_path):
     assert cat.read("episodes").num_rows == 0
     s = summary(cat)
     assert s["episodes"] == 0 and s["scores"] == []
-    assert json.loads((tmp_path / "c" / "catalog.json").read_text())["schema_version"] == 1
+    assert json.loads((tmp_path / "c" / "catalog.json").read_text())["schema_version"] == 2
 
 
 def test_latest_row_per_key_wins_and_nothing_half_written(tmp_path):

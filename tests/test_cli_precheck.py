@@ -68,8 +68,9 @@ def test_format_override_reads_an_oddly_named_file(tmp_path):
     assert proc.returncode == 0, proc.stderr
     (h5,) = (tmp_path / "raw").glob("*.hdf5")
     odd = h5.rename(h5.with_suffix(".dat"))
-    auto = json.loads(run("precheck", odd, "--json").stdout)
-    assert auto == []  # nothing detected by name
+    auto = run("precheck", odd, "--json")  # nothing detected by name: a usage error, not "0 episodes"
+    assert auto.returncode == 2 and auto.stdout == "" and auto.stderr.strip().count("\n") == 0
+    assert "no supported episode format" in auto.stderr and "--format" in auto.stderr and "fastumi_hdf5" in auto.stderr
     forced = json.loads(run("precheck", odd, "--format", "fastumi_hdf5", "--json").stdout)
     assert len(forced) == 1 and forced[0]["passed"], forced
 

@@ -12,7 +12,9 @@ from vista_core.synth.generate import SynthConfig, arms_for, synth_episode, writ
 CASES = [
     ("fastumi_hdf5", 1e-12, 1, 0.0),          # float64, lossless gzip images
     ("fastumi_session", 1e-8, 1, 6.0),        # text with 9 significant digits, h264 video
-    ("slam_csv", 1e-8, 1, 6.0),
+    ("slam_csv", 1e-8, 1_000, 6.0),          # ORB-SLAM3 writes times with 6 decimals, poses with 9
+    ("fastumi_hdf5_hands", 1e-12, 1, 6.0),   # float64 state, JPEG frames, no timestamps (uniform at fps)
+    ("lerobot_umi", 2e-7, 3_000, 6.0),       # a UMI community port: axis-angle state, camera{j}_rgb
     ("umi_zarr", 2e-7, 1, 6.0),               # float32 arrays, JPEG-XL images; uniform times
     ("lerobot_v21", 2e-7, 3_000, 6.0),        # float32 state and float32 seconds
     ("lerobot_v30", 2e-7, 3_000, 14.0),      # lerobot encodes at crf 30: lossier on 32 px images
@@ -29,7 +31,7 @@ def _read_all(path):
 
 @pytest.mark.parametrize("writer,tol,tol_ns,img_tol", CASES, ids=[c[0] for c in CASES])
 def test_round_trip(tmp_path, writer, tol, tol_ns, img_tol):
-    n_eps = 2 if writer in ("umi_zarr", "lerobot_v21", "lerobot_v30") else 1
+    n_eps = 2 if writer in ("umi_zarr", "lerobot_v21", "lerobot_v30", "lerobot_umi") else 1
     cfg = SynthConfig(**{**CFG.__dict__, "arms": arms_for(writer, True)})
     originals = [synth_episode(100 + k, cfg) for k in range(n_eps)]
     path = write_episodes(originals, writer, tmp_path, "rt", fps=cfg.fps)
@@ -40,7 +42,7 @@ def test_round_trip(tmp_path, writer, tol, tol_ns, img_tol):
         for name in orig.arm_names:
             a, b = orig.arms[name], ep.arms[name]
             assert b.n_samples == a.n_samples
-            np.testing.assert_allclose(b.t_ns, a.t_ns, atol=tol_ns, rtol=0)
+            np.testing.assert_allclose(b.t_ns - b.t_ns[0], a.t_ns - a.t_ns[0], atol=tol_ns, rtol=0)
             np.testing.assert_allclose(b.position, a.position, atol=tol, rtol=0)
             # orientation: the same rotation (q and -q agree), to float32 precision
             assert np.degrees(quat_angle_between(a.quat_xyzw, b.quat_xyzw)).max() < 1e-3
@@ -57,7 +59,7 @@ def test_round_trip(tmp_path, writer, tol, tol_ns, img_tol):
             idx = [0, n // 2, n - 1]
             diff = np.abs(rc.frames.read(idx).astype(float) - cam.frames.read(idx).astype(float)).mean()
             assert diff <= img_tol, f"{key}: mean abs pixel error {diff:.2f}"
-        if writer not in ("slam_csv",):
+        if writer not in ("slam_csv", "fastumi_hdf5_hands"):  # neither file holds the task text
             assert ep.task == orig.task
 
 
@@ -99,7 +101,7 @@ def test_session_any_arm_folder_names_and_units(tmp_path):
     (got,) = _read_all(p)
     assert got.metadata["arm_folders"] == {"left": "left_arm_A", "right": "RightHand"}
     # the clamp file holds millimetres, the episode metres
-    text = (p / "left_arm_A/Clamp_Data/clamp_data_tum.txt").read_text().splitlines()[1]
+    text = (p / "left_arm_A/Clamp_Data/clamp_data_tum.txt").read_text().splitlines()[0]  # no header, as recorded
     assert abs(float(text.split()[1]) / 1000 - ep.arms["left"].gripper_width[0]) < 1e-9
 
 

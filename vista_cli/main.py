@@ -7,13 +7,15 @@ Exit codes: 0 when the command ran (episodes may still fail their pre-check), 2 
 from __future__ import annotations
 
 import argparse
-import json
+import math
 import os
 import shutil
 import sys
 from collections import Counter
 from pathlib import Path
 from typing import Sequence
+
+from vista_cli.output import clean, dumps
 
 
 class UsageError(Exception):
@@ -36,25 +38,74 @@ def _check_format(name: str | None) -> None:
         raise UsageError(f"unknown format '{name}' (known: {', '.join(FORMATS)})")
 
 
-def _run_precheck(source: Path, fmt: str | None, fps: float | None, task: str = ""):
-    from vista_core.formats import ReadOptions, read_source
-    from vista_core.precheck import precheck
+def number(kind: type = float, *, positive: bool = False, minimum: float | None = None, maximum: float | None = None):
+    """An argparse type: a finite number (``kind``), optionally > 0 or within [minimum, maximum]."""
+
+    def parse(text: str):
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {'an integer' if kind is int else 'a number'}") from None
+        if isinstance(v, float) and not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
+        if positive and not v > 0:
+            raise argparse.ArgumentTypeError(f"{text!r} must be greater than 0")
+        if minimum is not None and v < minimum:
+            raise argparse.ArgumentTypeError(f"{text!r} must be at least {minimum:g}")
+        if maximum is not None and v > maximum:
+            raise argparse.ArgumentTypeError(f"{text!r} must be at most {maximum:g}")
+        return v
+
+    parse.__name__ = kind.__name__  # argparse names the type in its messages
+    return parse
+
+
+def _read_options(args: argparse.Namespace, task: str = ""):
+    """The reader settings the command line gave (``--fps``, ``--state-layout``, ``--task``)."""
+    from vista_core.formats import ReadOptions
+    from vista_core.formats.lerobot import STATE_LAYOUTS
+
+    layout = getattr(args, "state_layout", None)
+    if layout is not None and layout not in STATE_LAYOUTS:
+        raise UsageError(f"unknown --state-layout '{layout}' (known: {', '.join(STATE_LAYOUTS)})")
+    try:
+        return ReadOptions(fps=getattr(args, "fps", None), task=task or getattr(args, "task", "") or "", state_layout=layout)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _check_source(source: Path, fmt: str | None) -> None:
+    """A source the user named must exist and hold something a reader recognises."""
+    from vista_core.formats import NothingRecognised, check_recognised
 
     if not source.exists():
-        raise UsageError(f"no such file or folder: {source}")
+        raise UsageError(f"no such file or folder: {clean(source)}")
     _check_format(fmt)
-    return [precheck(item) for item in _progress(read_source(source, fmt, ReadOptions(fps=fps, task=task)), desc="pre-check")]
+    try:
+        check_recognised(source, fmt)
+    except NothingRecognised as exc:
+        raise UsageError(clean(exc)) from None
+
+
+def _run_precheck(source: Path, fmt: str | None, options):
+    from vista_core.formats import read_source
+    from vista_core.precheck import precheck
+
+    _check_source(source, fmt)
+    return [precheck(item) for item in _progress(read_source(source, fmt, options), desc="pre-check")]
 
 
 def _print_summary(results, out=sys.stdout) -> None:
     n_fail = sum(not r.passed for r in results)
-    width = max([len(r.episode_id) for r in results] + [10])
+    width = max([len(clean(r.episode_id)) for r in results] + [10])
     for r in results:
         status = "ok  " if r.passed else "FAIL"
-        print(f"{status} {r.episode_id:<{width}}  {r.format:<16} {r.n_samples:>6} samples {r.duration_s:>7.2f}s  "
+        print(f"{status} {clean(r.episode_id):<{width}}  {r.format:<16} {r.n_samples:>6} samples {r.duration_s:>7.2f}s  "
               f"{','.join(r.reasons)}", file=out)
         for d in r.details:
-            print(f"       {d}", file=out)
+            print(f"       {clean(d)}", file=out)
+        for note in r.notes:
+            print(f"       note: {clean(note)}", file=out)
     counts = Counter(code for r in results for code in r.reasons)
     print(f"\n{len(results)} episodes: {len(results) - n_fail} passed, {n_fail} failed", file=out)
     for code, k in counts.most_common():
@@ -62,10 +113,9 @@ def _print_summary(results, out=sys.stdout) -> None:
 
 
 def cmd_precheck(args: argparse.Namespace) -> int:
-    results = _run_precheck(Path(args.source), args.format, args.fps, args.task)
+    results = _run_precheck(Path(args.source), args.format, _read_options(args))
     if args.json:
-        json.dump([r.to_dict() for r in results], sys.stdout, indent=1)
-        sys.stdout.write("\n")
+        print(dumps([r.to_dict() for r in results]))
     else:
         _print_summary(results)
     return 0
@@ -91,8 +141,6 @@ def cmd_synth(args: argparse.Namespace) -> int:
         raise UsageError(f"unknown writer '{args.format}' (known: {', '.join(WRITERS)})")
     if args.fault and args.fault not in FAULTS:
         raise UsageError(f"unknown fault '{args.fault}' (known: {', '.join(FAULTS)})")
-    if args.episodes < 1:
-        raise UsageError("--episodes must be at least 1")
     cfg = SynthConfig(arms=arms_for(args.format, args.arms == 2), fps=args.fps, image_size=args.size, n_waypoints=args.waypoints)
     out = Path(args.out)
     eps = []
@@ -122,7 +170,7 @@ def cmd_synth(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     """Sample episodes -> ingest_and_validate (Prefect ephemeral API, local Ray) -> catalog + report."""
     from flows.ingest import IngestParameters, ingest_and_validate
-    from vista_core.catalog.query import connect
+    from vista_core.catalog.query import using
     from vista_core.catalog.select import latest_score_version
     from vista_core.catalog.store import Catalog
     from vista_core.synth.generate import make_mixed_dataset
@@ -136,14 +184,12 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print("running ingest_and_validate (Prefect ephemeral API, local Ray) on rm75, acone, r1pro ...", file=sys.stderr)
     stats = ingest_and_validate(IngestParameters(source=str(episodes), catalog=str(out / "catalog"), batch_size=10))
     cat = Catalog(out / "catalog")
-    con = connect(cat)
-    try:
-        failed = con.execute("SELECT episode_id, reasons, details FROM episodes WHERE NOT precheck_passed ORDER BY 1").fetchall()
-        rows = con.execute("""SELECT s.episode_id, any_value(s.s_tc), list(s.embodiment ORDER BY s.embodiment),
-                                     list(s."S" ORDER BY s.embodiment), avg(s."S") FROM scores s WHERE s.score_version = ?
-                              GROUP BY 1 ORDER BY 1""", [latest_score_version(cat) or ""]).fetchall()
-    finally:
-        con.close()
+    sv = latest_score_version(cat) or ""
+    failed, rows = using(cat, lambda con: (
+        con.execute("SELECT episode_id, reasons, details FROM episodes WHERE NOT precheck_passed ORDER BY 1").fetchall(),
+        con.execute("""SELECT s.episode_id, any_value(s.s_tc), list(s.embodiment ORDER BY s.embodiment),
+                              list(s."S" ORDER BY s.embodiment), avg(s."S") FROM scores s WHERE s.score_version = ?
+                       GROUP BY 1 ORDER BY 1""", [sv]).fetchall()))
     print(f"\npre-check: {stats['listed']} episodes, {stats['precheck_failed']} failed")
     for eid, reasons, details in failed:
         print(f"  FAIL {eid:<42} {','.join(reasons)}\n       {details[0] if details else ''}")
@@ -152,13 +198,18 @@ def cmd_demo(args: argparse.Namespace) -> int:
         width = max(len(r[0]) for r in rows)
         print(f"\n{'episode':<{width}}  {'s_tc':>6}  " + "  ".join(f"{n + ' S':>9}" for n in names) + f"  {'S_cross':>8}")
         for eid, tc, embs, Ss, cross in rows:
-            print(f"{eid:<{width}}  {tc:6.1f}  " + "  ".join(f"{v:9.1f}" for v in Ss) + f"  {cross:8.1f}")
+            print(f"{clean(eid):<{width}}  {tc:6.1f}  " + "  ".join(_num(v, 9) for v in Ss) + f"  {_num(cross, 8)}")
     faulty = sum(bool(v) for v in plan.expected.values())
     print(f"\nsample episodes: {episodes} ({len(plan.expected)} generated, {faulty} with injected faults)")
     print(f"replays this run: {stats['replays']} (already scored: {stats['skipped_already_scored']})")
     print(f"catalog: {stats['catalog']}   (vista catalog summary {stats['catalog']})")
     print(f"report: {stats['report']}")
     return 0
+
+
+def _num(v, width: int, digits: int = 1) -> str:
+    """A score right-aligned in ``width``, or "-" where there is none."""
+    return f"{v:{width}.{digits}f}" if v is not None else f"{'-':>{width}}"
 
 
 def _load_robot(name: str):
@@ -179,7 +230,7 @@ def cmd_robots_list(args: argparse.Namespace) -> int:
         rows.append({"name": name, "description": e.spec.description, "dof": e.dof, "arms": list(e.arms),
                      "n_collision_pairs": len(e.collision_pairs), "root": str(e.root)})
     if args.json:
-        print(json.dumps(rows, indent=1))
+        print(dumps(rows))
     else:
         for r in rows:
             print(f"{r['name']:<8} {r['dof']:>3} dof  arms={','.join(r['arms']):<11} {r['description']}")
@@ -189,7 +240,7 @@ def cmd_robots_list(args: argparse.Namespace) -> int:
 def cmd_robots_show(args: argparse.Namespace) -> int:
     d = _load_robot(args.robot).describe()
     if args.json:
-        print(json.dumps(d, indent=1))
+        print(dumps(d))
         return 0
     print(f"{d['name']}: {d['description']}\n  folder: {d['root']}\n  {d['dof']} actuated joints, "
           f"{d['n_collision_pairs']} self-collision geom pairs; at home the closest pair is "
@@ -222,21 +273,26 @@ SCORE_KEYS = ("s_tc", "s_sr", "s_ef", "S", "max_step_pos_m", "max_step_rot_deg",
 
 
 def _parse_weights(text: str | None):
+    """``--weights w1,w2,w3``: w1 weighs continuity s_tc, w2 self-collision s_sr, w3 execution
+    fidelity s_ef; each finite and >= 0, summing to 3."""
     from vista_core.scoring.aggregate import ScoreParams
 
     if not text:
         return ScoreParams()
+    parts = [x.strip() for x in text.split(",")]
+    if len(parts) != 3:
+        raise UsageError(f"--weights needs three numbers w1,w2,w3 (s_tc, s_sr, s_ef), got {clean(text)!r}")
     try:
-        w = tuple(float(x) for x in text.split(","))
-        if len(w) != 3:
-            raise ValueError("three weights expected")
-        return ScoreParams(weights=w)
-    except Exception as exc:
-        raise UsageError(f"--weights: {exc}") from None
+        w = tuple(float(x) for x in parts)
+    except ValueError:
+        raise UsageError(f"--weights: {clean(text)!r} is not three numbers") from None
+    if not all(math.isfinite(x) and x >= 0 for x in w) or abs(sum(w) - 3.0) > 1e-9:
+        raise UsageError(f"--weights must be three finite numbers >= 0 that sum to 3 (s_tc, s_sr, s_ef), got {clean(text)!r}")
+    return ScoreParams(weights=w)
 
 
 def cmd_score(args: argparse.Namespace) -> int:
-    from vista_core.formats import ReadOptions, read_source
+    from vista_core.formats import read_source
     from vista_core.precheck import precheck
     from vista_core.replay.diagnostics import write_diagnostics
     from vista_core.replay.engine import ReplayParams, score_episode
@@ -244,9 +300,8 @@ def cmd_score(args: argparse.Namespace) -> int:
     from vista_core.scoring.aggregate import cross_embodiment
 
     source = Path(args.source)
-    if not source.exists():
-        raise UsageError(f"no such file or folder: {source}")
-    _check_format(args.format)
+    _check_source(source, args.format)
+    options = _read_options(args)
     params = _parse_weights(args.weights)
     embs = [_load_robot(n) for n in args.embodiment.split(",") if n]
     if not embs:
@@ -254,7 +309,7 @@ def cmd_score(args: argparse.Namespace) -> int:
     replay = ReplayParams(control_hz=args.control_hz, keep_diagnostics=bool(args.diagnostics),
                           ik=IKParams(collision_avoidance=not args.no_collision_avoidance))
     rows = []
-    for item in _progress(read_source(source, args.format, ReadOptions(fps=args.fps)), desc="score"):
+    for item in _progress(read_source(source, args.format, options), desc="score"):
         pre = precheck(item)
         ep_rows = []
         for emb in embs:
@@ -278,13 +333,13 @@ def cmd_score(args: argparse.Namespace) -> int:
             r["S_cross"] = s_cross
         rows += ep_rows
     if args.json:
-        print(json.dumps(rows, indent=1))
+        print(dumps(rows))
     else:
         for r in rows:
             if r["S"] is None:
-                print(f"{r['episode_id']:<40} {r['embodiment']:<7} not scored: {','.join(r['reasons']) or r.get('error')}")
+                print(f"{clean(r['episode_id']):<40} {r['embodiment']:<7} not scored: {','.join(r['reasons']) or clean(r.get('error'))}")
             else:
-                print(f"{r['episode_id']:<40} {r['embodiment']:<7} s_tc {r['s_tc']:6.2f}  s_sr {r['s_sr']:6.2f}  "
+                print(f"{clean(r['episode_id']):<40} {r['embodiment']:<7} s_tc {r['s_tc']:6.2f}  s_sr {r['s_sr']:6.2f}  "
                       f"s_ef {r['s_ef']:6.2f}  S {r['S']:6.2f}  ({r['cause']})")
     return 0
 
@@ -305,19 +360,25 @@ def _scoring(args: argparse.Namespace):
 
 def cmd_ingest(args: argparse.Namespace) -> int:
     source = Path(args.source)
-    if not source.exists():
-        raise UsageError(f"no such file or folder: {source}")
-    _check_format(args.format)
+    _check_source(source, args.format)
     embs = [e for e in args.embodiment.split(",") if e]
     for e in embs:
         _load_robot(e)  # fail fast on an unknown robot, before Prefect and Ray start
+    opts = _read_options(args)
+    scoring = _scoring(args)
+    _open_catalog(args.catalog, create=True)
     from flows.ingest import IngestParameters, ingest_and_validate
+    from vista_core.catalog.store import CatalogLocked
 
     params = IngestParameters(source=str(source.resolve()), catalog=str(Path(args.catalog).resolve()), embodiments=embs,
-                              format=args.format, scoring=_scoring(args), batch_size=args.batch_size,
-                              ray_address=args.ray_address, ray_num_cpus=args.ray_num_cpus, diagnostics=args.diagnostics)
-    stats = ingest_and_validate(params)
-    print(json.dumps(stats, indent=1) if args.json else
+                              format=args.format, fps=opts.fps, state_layout=opts.state_layout, scoring=scoring,
+                              batch_size=args.batch_size, ray_address=args.ray_address, ray_num_cpus=args.ray_num_cpus,
+                              diagnostics=args.diagnostics, lock_wait_s=args.wait_lock)
+    try:
+        stats = ingest_and_validate(params)
+    except CatalogLocked as exc:
+        raise UsageError(f"{exc}; try again later or pass --wait-lock SECONDS") from None
+    print(dumps(stats) if args.json else
           f"catalog {stats['catalog']}: {stats['listed']} episodes listed, {stats['precheck_failed']} failed the pre-check, "
           f"{stats['replays']} replays run, {stats['skipped_already_scored']} already scored")
     return 0
@@ -328,7 +389,7 @@ def cmd_rescore(args: argparse.Namespace) -> int:
     from flows.rescore import RescoreParameters, rescore
 
     stats = rescore(RescoreParameters(catalog=str(Path(args.catalog).resolve()), scoring=_scoring(args)))
-    print(json.dumps(stats, indent=1) if args.json else f"re-scored {stats['rescored']} rows as score version {stats['score_version']} (no replay)")
+    print(dumps(stats) if args.json else f"re-scored {stats['rescored']} rows as score version {stats['score_version']} (no replay)")
     return 0
 
 
@@ -346,7 +407,12 @@ def cmd_export(args: argparse.Namespace) -> int:
         raise UsageError(str(exc).splitlines()[-1]) from None
     stats = select_and_export(ExportParameters(catalog=str(Path(args.catalog).resolve()), out=str(Path(args.out).resolve()),
                                                selection=policy, fps=args.fps))
-    print(json.dumps(stats, indent=1) if args.json else f"selected {stats['selected']} episodes -> {stats['dataset']}")
+    if args.json:
+        print(dumps(stats))
+        return 0
+    print(f"selected {stats['selected']} episodes, exported {stats['exported']} -> {clean(stats['dataset'])}")
+    for eid, why in stats["skipped"].items():
+        print(f"  skipped {clean(eid)}: {clean(why)}")
     return 0
 
 
@@ -362,13 +428,16 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return 0
 
 
-def _open_catalog(path: str):
+def _open_catalog(path: str, create: bool = False):
     from vista_core.catalog.store import Catalog, CatalogError
 
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise UsageError(f"{clean(path)} is a file, not a catalog folder")
     try:
-        return Catalog(path, create=False)
-    except CatalogError as exc:
-        raise UsageError(str(exc)) from None
+        return Catalog(path, create=create)
+    except (CatalogError, OSError) as exc:
+        raise UsageError(clean(exc)) from None
 
 
 def cmd_catalog_summary(args: argparse.Namespace) -> int:
@@ -376,35 +445,50 @@ def cmd_catalog_summary(args: argparse.Namespace) -> int:
 
     s = summary(_open_catalog(args.catalog))
     if args.json:
-        print(json.dumps(s, indent=1, default=str))
+        print(dumps(s))
         return 0
-    print(f"{s['catalog']}: {s['episodes']} episodes, {s['precheck_passed']} passed the pre-check, {s['precheck_failed']} failed")
+    print(f"{clean(s['catalog'])}: {s['episodes']} episodes, {s['precheck_passed']} passed the pre-check, {s['precheck_failed']} failed")
     for code, n in s["reasons"].items():
         print(f"  {code:<26} {n}")
     for r in s["scores"]:
+        if not r["n"]:
+            continue
         print(f"  [{r['score_version']}] {r['embodiment']:<8} n={r['n']:<4} S mean {r['mean_S']:.1f}  median {r['median_S']:.1f}  "
               f"min {r['min_S']:.1f}  max {r['max_S']:.1f}")
     for r in s["cross"]:
-        print(f"  [{r['score_version']}] S_cross  n={r['n']:<4} mean {r['mean_S_cross']:.1f}  median {r['median_S_cross']:.1f}")
+        if r["n"]:
+            print(f"  [{r['score_version']}] S_cross  n={r['n']:<4} mean {r['mean_S_cross']:.1f}  median {r['median_S_cross']:.1f}")
+    if s["replay_errors"]:
+        print(f"  replays that could not run: {len(s['replay_errors'])}")
+        for r in s["replay_errors"][:10]:
+            print(f"    {clean(r['episode_id'])} on {r['embodiment']}: {clean(r['error'])}")
+    if s["quarantined"]:
+        print(f"  quarantined parts: {len(s['quarantined'])} (their rows are scored again by the next ingest)")
+        for q in s["quarantined"]:
+            print(f"    {q['table']}/{clean(q['part'])}: {clean(q['reason'])}")
     return 0
 
 
 def cmd_catalog_query(args: argparse.Namespace) -> int:
-    from vista_core.catalog.query import query
+    from vista_core.catalog.query import QueryRefused, query
 
+    cat = _open_catalog(args.catalog)
     try:
-        table = query(_open_catalog(args.catalog), args.sql)
-    except UsageError:
-        raise
+        table = query(cat, args.sql)
+    except QueryRefused as exc:
+        raise UsageError(f"query refused: {exc}") from None
     except Exception as exc:
-        raise UsageError(f"query failed: {exc}".splitlines()[0]) from None
+        text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        if "disabled by configuration" in text or "Permission Error" in text:
+            raise UsageError(f"query refused: it reads only the catalog's views ({clean(text)})") from None
+        raise UsageError(f"query failed: {clean(text)}") from None
     if args.json:
-        print(json.dumps(table.to_pylist(), indent=1, default=str))
+        print(dumps(table.to_pylist()))
     else:
         cols = table.column_names
-        print("\t".join(cols))
+        print("\t".join(clean(c) for c in cols))
         for row in table.to_pylist():
-            print("\t".join(str(row[c]) for c in cols))
+            print("\t".join(clean(row[c]) for c in cols))
     return 0
 
 
@@ -429,7 +513,7 @@ def cmd_vqa_build(args: argparse.Namespace) -> int:
                                     supplement=str(Path(args.supplement).resolve()) if args.supplement else None,
                                     vqa=cfg, batch_size=args.batch_size, ray_address=args.ray_address, ray_num_cpus=args.ray_num_cpus))
     if args.json:
-        print(json.dumps({k: v for k, v in m.items() if k != "config"}, indent=1))
+        print(dumps({k: v for k, v in m.items() if k != "config"}))
         return 0
     print(f"{m['n_episodes']} episodes, {m['n_frames_sampled']} frames sampled, {m['n_frames_after_dedup']} after de-duplication "
           f"(removed: {', '.join(f'{k} {v}' for k, v in m['dedup_removed'].items())})")
@@ -458,7 +542,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise UsageError(str(exc).splitlines()[-1] if "validation error" in str(exc) else str(exc)) from None
     summary = FLOWS[args.stage](config=str(Path(args.config).resolve()) if args.config else None, overrides=args.set)
     if args.json:
-        print(json.dumps(summary, default=str))
+        print(dumps(summary, indent=None))
         return 0
     print(f"{summary['stage']}: {summary['steps']} steps, loss {summary['loss_first']:.4f} -> {summary['loss_last']:.4f}"
           + (" (re-used the finished run)" if summary.get("reused") else ""))
@@ -475,7 +559,7 @@ def cmd_train_example_data(args: argparse.Namespace) -> int:
 
     s = make_example_data(args.out, n_episodes=args.episodes, seed=args.seed)
     if args.json:
-        print(json.dumps(s))
+        print(dumps(s, indent=None))
         return 0
     print(f"{s['episodes']} episodes ({s['frames']} frames) in {s['lerobot']}; {s['qa_pairs']} QA pairs in {s['vqa']}")
     print("next: vista train stage1 --config examples/train/tiny.yaml"
@@ -489,7 +573,7 @@ def cmd_train_publish(args: argparse.Namespace) -> int:
 
     out = publish_checkpoint(registry=args.registry, name=args.name, version=args.version, connect=args.connect or None,
                              user=args.user, password=args.password or os.environ.get("VISTA_ZENOH_PASSWORD"))
-    print(json.dumps(out) if args.json else f"published {out['name']} v{out['version']}: {out['path']}"
+    print(dumps(out, indent=None) if args.json else f"published {out['name']} v{out['version']}: {out['path']}"
           + (" (announced)" if out["announced"] else ""))
     return 0
 
@@ -511,7 +595,7 @@ def cmd_deploy(args: argparse.Namespace) -> int:
         except TimeoutError as exc:
             raise UsageError(str(exc)) from None
         if args.json:
-            print(json.dumps(st, default=str))
+            print(dumps(st, indent=None))
             return 0
         for rid, r in st["robots"].items():
             print(f"{rid:<12} {r['embodiment']:<7} on {r['satellite'] or '-':<8} sent {r['commands_sent']:>6}  rejected "
@@ -523,7 +607,7 @@ def cmd_deploy(args: argparse.Namespace) -> int:
     if args.deploy_cmd == "demo":
         out = deploy.run_demo(args.seconds, args.config)
         if args.json:
-            print(json.dumps(out, default=str))
+            print(dumps(out, indent=None))
             return 0
         print(f"ran {out['seconds']:.1f} s with {len(out['robots'])} robots and {len(out['satellites'])} satellites (logs: {out['logs']})")
         for rid, r in out["robots"].items():
@@ -550,14 +634,22 @@ def cmd_vqa_fisheye(args: argparse.Namespace) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: ``vista CMD: error: ...`` (and where to find help)."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see `{self.prog} --help`)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="vista", description="VISTA pipeline: validate UMI demonstrations and build VLA training data.")
+    p = _Parser(prog="vista", description="VISTA pipeline: validate UMI demonstrations and build VLA training data.")
     sub = p.add_subparsers(dest="command", required=True)
 
     pc = sub.add_parser("precheck", help="completeness pre-check of raw episodes (file or folder)")
     pc.add_argument("source", help="episode file or folder (searched recursively)")
     pc.add_argument("--format", help="force a reader instead of auto-detection (see `vista formats`)")
-    pc.add_argument("--fps", type=float, help="sample rate for files that store no timestamps")
+    pc.add_argument("--fps", type=number(positive=True), help="sample rate (Hz) for files that store no timestamps")
+    pc.add_argument("--state-layout", help="LeRobot observation.state layout: quat16, quat8, rotvec14, rotvec7 (default: from names, else width)")
     pc.add_argument("--task", default="", help="task text for files that carry none")
     pc.add_argument("--json", action="store_true", help="print one JSON array, one object per episode")
     pc.set_defaults(func=cmd_precheck)
@@ -568,12 +660,12 @@ def build_parser() -> argparse.ArgumentParser:
     sy = sub.add_parser("synth", help="generate synthetic UMI episodes")
     sy.add_argument("out", help="output folder")
     sy.add_argument("--format", default="fastumi_hdf5", help="writer (see `vista formats`)")
-    sy.add_argument("--episodes", type=int, default=4)
+    sy.add_argument("--episodes", type=number(int, minimum=1), default=4)
     sy.add_argument("--seed", type=int, default=0)
     sy.add_argument("--arms", type=int, choices=(1, 2), default=2)
-    sy.add_argument("--fps", type=float, default=30.0)
-    sy.add_argument("--size", type=int, default=96, help="image size in pixels (square)")
-    sy.add_argument("--waypoints", type=int, default=3, help="waypoints per hand")
+    sy.add_argument("--fps", type=number(positive=True), default=30.0, help="sample rate (Hz)")
+    sy.add_argument("--size", type=number(int, minimum=8, maximum=4096), default=96, help="image size in pixels (square)")
+    sy.add_argument("--waypoints", type=number(int, minimum=1, maximum=100), default=3, help="waypoints per hand")
     sy.add_argument("--fault", help="inject a fault (e.g. time_gap, non_finite, truncated_file)")
     sy.add_argument("--name", default="episode", help="container name stem")
     sy.set_defaults(func=cmd_synth)
@@ -582,9 +674,10 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("source")
     sc.add_argument("--embodiment", required=True, help="robot names or folders, comma-separated")
     sc.add_argument("--format")
-    sc.add_argument("--fps", type=float)
+    sc.add_argument("--fps", type=number(positive=True), help="sample rate (Hz) for files that store no timestamps")
+    sc.add_argument("--state-layout", help="LeRobot observation.state layout (see `vista precheck --help`)")
     sc.add_argument("--weights", help="w1,w2,w3 (>= 0, summing to 3; default 1,1,1)")
-    sc.add_argument("--control-hz", type=float, default=50.0)
+    sc.add_argument("--control-hz", type=number(positive=True, maximum=10000), default=50.0, help="replay control rate (Hz)")
     sc.add_argument("--no-collision-avoidance", action="store_true")
     sc.add_argument("--diagnostics", help="folder for per-tick Parquet diagnostics")
     sc.add_argument("--json", action="store_true")
@@ -601,11 +694,15 @@ def build_parser() -> argparse.ArgumentParser:
     ig.add_argument("--catalog", required=True)
     ig.add_argument("--embodiment", default="rm75,acone,r1pro")
     ig.add_argument("--format")
+    ig.add_argument("--fps", type=number(positive=True), help="sample rate (Hz) for files that store no timestamps")
+    ig.add_argument("--state-layout", help="LeRobot observation.state layout (see `vista precheck --help`)")
     ig.add_argument("--weights")
-    ig.add_argument("--batch-size", type=int, default=25)
+    ig.add_argument("--batch-size", type=number(int, minimum=1), default=25)
     ig.add_argument("--ray-address", default="", help="Ray cluster address (default: a local Ray)")
-    ig.add_argument("--ray-num-cpus", type=int)
+    ig.add_argument("--ray-num-cpus", type=number(int, minimum=1))
     ig.add_argument("--diagnostics", action="store_true")
+    ig.add_argument("--wait-lock", type=number(minimum=0), default=600.0,
+                    help="seconds to wait while another run writes the same catalog (default 600)")
     ig.add_argument("--json", action="store_true")
     ig.set_defaults(func=cmd_ingest)
 
@@ -619,10 +716,10 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("catalog")
     ex.add_argument("--out", required=True)
     ex.add_argument("--policy", choices=("pretrain", "finetune"), default="pretrain")
-    ex.add_argument("--threshold", type=float, help="default 40 on S_cross (pretrain) / 80 on S (finetune)")
+    ex.add_argument("--threshold", type=number(minimum=0, maximum=100), help="default 40 on S_cross (pretrain) / 80 on S (finetune)")
     ex.add_argument("--embodiment", help="target robot (finetune)")
     ex.add_argument("--score-version")
-    ex.add_argument("--fps", type=int, default=30)
+    ex.add_argument("--fps", type=number(int, minimum=1, maximum=1000), default=30, help="frame rate (Hz) of the exported dataset")
     ex.add_argument("--json", action="store_true")
     ex.set_defaults(func=cmd_export)
 
@@ -658,8 +755,8 @@ def build_parser() -> argparse.ArgumentParser:
     rr = rsub.add_parser("render", help="render the robot at home to a PNG (offscreen)")
     rr.add_argument("robot")
     rr.add_argument("--out", required=True)
-    rr.add_argument("--width", type=int, default=960)
-    rr.add_argument("--height", type=int, default=720)
+    rr.add_argument("--width", type=number(int, minimum=16, maximum=8192), default=960)
+    rr.add_argument("--height", type=number(int, minimum=16, maximum=8192), default=720)
     rr.set_defaults(func=cmd_robots_render)
 
     vq = sub.add_parser("vqa", help="UMI-VQA: build the fisheye VQA dataset, convert images")
@@ -671,23 +768,23 @@ def build_parser() -> argparse.ArgumentParser:
     vb.add_argument("--endpoint", help="OpenAI-compatible base URL, e.g. http://localhost:8000/v1")
     vb.add_argument("--model", help="model name at the endpoint")
     vb.add_argument("--coords", choices=("absolute", "relative1000"), help="the model's coordinate convention (default relative1000)")
-    vb.add_argument("--concurrency", type=int, help="requests in flight at once (default 16)")
-    vb.add_argument("--frames", type=int, default=4, help="frames per wrist view and episode")
+    vb.add_argument("--concurrency", type=number(int, minimum=1), help="requests in flight at once (default 16)")
+    vb.add_argument("--frames", type=number(int, minimum=1), default=4, help="frames per wrist view and episode")
     vb.add_argument("--seed", type=int, default=0)
-    vb.add_argument("--max-hamming", type=int, default=8, help="near-duplicate threshold (bits of 64)")
+    vb.add_argument("--max-hamming", type=number(int, minimum=0, maximum=64), default=8, help="near-duplicate threshold (bits of 64)")
     vb.add_argument("--convert-fisheye", action="store_true", help="episode cameras are perspective: convert frames to fisheye")
     vb.add_argument("--supplement", help="JSONL of perspective images with QA (converted; pixel-coordinate answers dropped)")
     vb.add_argument("--format")
-    vb.add_argument("--batch-size", type=int, default=25)
+    vb.add_argument("--batch-size", type=number(int, minimum=1), default=25)
     vb.add_argument("--ray-address", default="")
-    vb.add_argument("--ray-num-cpus", type=int)
+    vb.add_argument("--ray-num-cpus", type=number(int, minimum=1))
     vb.add_argument("--json", action="store_true")
     vb.set_defaults(func=cmd_vqa_build)
     vf = vsub.add_parser("fisheye", help="convert one perspective image with the paper's fisheye mapping")
     vf.add_argument("input")
     vf.add_argument("output")
-    vf.add_argument("--strength", type=float, default=1.8)
-    vf.add_argument("--size", type=int, default=224)
+    vf.add_argument("--strength", type=number(positive=True), default=1.8)
+    vf.add_argument("--size", type=number(int, minimum=8, maximum=8192), default=224)
     vf.set_defaults(func=cmd_vqa_fisheye)
 
     tr = sub.add_parser("train", help="training: Stage 1 / Stage 2 / fine-tune (Prefect flows), example data, publishing")
@@ -702,14 +799,14 @@ def build_parser() -> argparse.ArgumentParser:
         ts.set_defaults(func=cmd_train, stage=stage)
     te = tsub.add_parser("example-data", help="generate the tiny example dataset (LeRobot + UMI-VQA)")
     te.add_argument("out")
-    te.add_argument("--episodes", type=int, default=4)
+    te.add_argument("--episodes", type=number(int, minimum=1), default=4)
     te.add_argument("--seed", type=int, default=0)
     te.add_argument("--json", action="store_true")
     te.set_defaults(func=cmd_train_example_data)
     tp = tsub.add_parser("publish", help="publish a registry version (publish_checkpoint flow)")
     tp.add_argument("--registry", required=True)
     tp.add_argument("--name", required=True)
-    tp.add_argument("--version", type=int)
+    tp.add_argument("--version", type=number(int, minimum=1))
     tp.add_argument("--connect", action="append", help="Zenoh endpoint of a running deployment, e.g. tcp/127.0.0.1:7447")
     tp.add_argument("--user", default="host")
     tp.add_argument("--password", help="Zenoh password (or $VISTA_ZENOH_PASSWORD)")
@@ -727,10 +824,10 @@ def build_parser() -> argparse.ArgumentParser:
         x.add_argument("--id", required=True)
     dst = dsub.add_parser("status", help="the host's per-robot and per-satellite statistics")
     dst.add_argument("--config", required=True)
-    dst.add_argument("--timeout", type=float, default=3.0)
+    dst.add_argument("--timeout", type=number(positive=True), default=3.0, help="seconds to wait for the host")
     dst.add_argument("--json", action="store_true")
     dd = dsub.add_parser("demo", help="3 simulated robots + 2 satellites + the host on loopback, for N seconds")
-    dd.add_argument("--seconds", type=float, default=10.0)
+    dd.add_argument("--seconds", type=number(positive=True), default=10.0)
     dd.add_argument("--config", help="deployment config (default examples/deploy/demo.yaml)")
     dd.add_argument("--json", action="store_true")
     for x in (du, ds, dr, dst, dd):

@@ -96,6 +96,19 @@ class ArmTrack:
     def n_samples(self) -> int:
         return int(self.t_ns.shape[0])
 
+    def usable(self) -> NDArray[np.bool_]:
+        """Pose samples to use: finite position and orientation, not flagged lost by the tracker.
+
+        Replay, continuity and export use only these (a SLAM tracker writes zeros for lost frames);
+        the pre-check has already bounded how many may be missing and for how long.
+        """
+        m = min(self.t_ns.shape[0], self.position.shape[0], self.quat_xyzw.shape[0])
+        ok = np.isfinite(self.position[:m]).all(axis=1) & np.isfinite(self.quat_xyzw[:m]).all(axis=1)
+        ok &= np.linalg.norm(np.where(np.isfinite(self.quat_xyzw[:m]), self.quat_xyzw[:m], 0.0), axis=1) > 1e-6
+        if self.tracking_ok is not None:
+            ok &= self.tracking_ok[:m] if self.tracking_ok.shape[0] >= m else np.zeros(m, bool)
+        return ok
+
     @property
     def gripper_shares_pose_clock(self) -> bool:
         """True when the gripper was sampled on the pose rows (one clock, one gap check)."""
@@ -222,3 +235,23 @@ class IndexedFrames:
 
     def describe(self) -> str:
         return f"indexed view of {self.base.describe()}"
+
+
+class WindowFrames:
+    """The frames of another source from index ``start`` on (a trimmed lead-in).
+
+    ``count()`` is what the base stores past ``start``, so a video shorter than its timestamps
+    still shows as a frame-count mismatch.
+    """
+
+    def __init__(self, base: FrameSource, start: int):
+        self.base, self.start = base, int(start)
+
+    def count(self) -> int:
+        return max(0, self.base.count() - self.start)
+
+    def read(self, indices: Sequence[int]) -> NDArray[np.uint8]:
+        return self.base.read([self.start + int(i) for i in indices])
+
+    def describe(self) -> str:
+        return f"{self.base.describe()} from frame {self.start}" if self.start else self.base.describe()

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from collections import defaultdict
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -82,16 +83,27 @@ def score_version(params: ScoreParams) -> str:
     return _hash(params.model_dump())
 
 
+def options_json(options: ReadOptions | None) -> str:
+    """The reader settings as JSON (stored with each episode row, so export reads it the same way)."""
+    return json.dumps(asdict(options or ReadOptions()), sort_keys=True)
+
+
+def options_from_json(text: str | None) -> ReadOptions:
+    return ReadOptions(**json.loads(text)) if text else ReadOptions()
+
+
 def precheck_batch(refs: list[EpisodeRef], config: PrecheckConfig, run_id: str,
-                   score_params: ScoreParams | None = None) -> list[dict[str, Any]]:
+                   score_params: ScoreParams | None = None, options: ReadOptions | None = None) -> list[dict[str, Any]]:
     """Episode-table rows: pre-check result plus s_tc and its raw maxima for passing episodes."""
     sp = score_params or ScoreParams()
+    opts = options_json(options)
     rows = []
-    for ref, item in load_refs(refs):
+    for ref, item in load_refs(refs, options):
         r = precheck(item, config)
         row = {**{k: v for k, v in asdict(r).items() if k in ("episode_id", "source", "format", "content_hash", "arms",
-                                                               "n_samples", "duration_s", "reasons", "details")},
-               "precheck_passed": r.passed, "run_id": run_id, "ingested_at": utcnow()}
+                                                               "n_samples", "duration_s", "reasons", "details", "notes")},
+               "precheck_passed": r.passed, "read_options": opts, "run_id": run_id, "ingested_at": utcnow(),
+               "s_tc": None, "max_step_pos_m": None, "max_step_rot_deg": None, "sample_hz": None}
         if r.passed and isinstance(item, Episode):
             c = continuity_measures(item)
             row.update(s_tc=continuity_score(c.max_step_pos_m, c.max_step_rot_deg, sp.pos_curve, sp.rot_curve),
@@ -100,27 +112,36 @@ def precheck_batch(refs: list[EpisodeRef], config: PrecheckConfig, run_id: str,
     return rows
 
 
+def score_row(item: Episode, emb, replay: ReplayParams, score_params: ScoreParams, *, replay_hash: str,
+              run_id: str, diagnostics_dir: str | None = None) -> dict[str, Any]:
+    """One score-table row for ``item`` on ``emb``. A replay that raises, or measures something
+    non-finite, is contained: the row says why in ``error`` and every score is null."""
+    base = {"episode_id": item.episode_id, "content_hash": item.content_hash(), "embodiment": emb.name,
+            "replay_hash": replay_hash, "score_version": score_version(score_params), "scorer_version": SCORER_VERSION,
+            "weights": list(score_params.weights), "run_id": run_id, "scored_at": utcnow()}
+    empty = {**{k: None for k in RAW_MEASURES}, "s_tc": None, "s_sr": None, "s_ef": None, "S": None,
+             "min_collision_pair": None, "cause": None, "control_hz": replay.control_hz, "n_ticks": None, "diagnostics": None}
+    try:
+        res = score_episode(item, emb, replay, score_params)
+        values = [getattr(res.raw, k) for k in RAW_MEASURES] + [res.s_tc, res.s_sr, res.s_ef, res.S]
+        if not all(math.isfinite(float(v)) for v in values):
+            raise FloatingPointError(f"the replay measured non-finite values ({', '.join(f'{v:g}' for v in values)})")
+        diag = str(write_diagnostics(res, emb, Path(diagnostics_dir))) if diagnostics_dir else None
+    except Exception as exc:  # noqa: BLE001 - one broken replay never stops the batch
+        return {**base, **empty, "error": f"{type(exc).__name__}: {exc}"[:2000]}
+    return {**base, **{k: getattr(res.raw, k) for k in RAW_MEASURES},
+            "s_tc": res.s_tc, "s_sr": res.s_sr, "s_ef": res.s_ef, "S": res.S, "min_collision_pair": res.min_collision_pair,
+            "cause": res.cause, "control_hz": res.control_hz, "n_ticks": res.n_ticks, "diagnostics": diag, "error": None}
+
+
 def score_batch(refs: list[EpisodeRef], embodiment: str, replay: ReplayParams, score_params: ScoreParams, run_id: str,
-                diagnostics_dir: str | None = None) -> list[dict[str, Any]]:
+                diagnostics_dir: str | None = None, options: ReadOptions | None = None) -> list[dict[str, Any]]:
     """Score-table rows for ``refs`` (pre-check-passed episodes) on one embodiment."""
     emb = load_robot(embodiment)
-    rh, sv = replay_hash(embodiment, replay), score_version(score_params)
+    rh = replay_hash(embodiment, replay)
     params = replay.model_copy(update={"keep_diagnostics": bool(diagnostics_dir)})
-    rows = []
-    for ref, item in load_refs(refs):
-        if not isinstance(item, Episode):
-            continue
-        res = score_episode(item, emb, params, score_params)
-        diag = str(write_diagnostics(res, emb, Path(diagnostics_dir))) if diagnostics_dir else None
-        rows.append({
-            "episode_id": item.episode_id, "content_hash": item.content_hash(), "embodiment": emb.name,
-            "replay_hash": rh, "score_version": sv, "scorer_version": SCORER_VERSION, "weights": list(score_params.weights),
-            **{k: getattr(res.raw, k) for k in RAW_MEASURES},
-            "s_tc": res.s_tc, "s_sr": res.s_sr, "s_ef": res.s_ef, "S": res.S, "min_collision_pair": res.min_collision_pair,
-            "cause": res.cause, "control_hz": res.control_hz, "n_ticks": res.n_ticks, "diagnostics": diag,
-            "run_id": run_id, "scored_at": utcnow(),
-        })
-    return rows
+    return [score_row(item, emb, params, score_params, replay_hash=rh, run_id=run_id, diagnostics_dir=diagnostics_dir)
+            for _, item in load_refs(refs, options) if isinstance(item, Episode)]
 
 
 def rescore_table(table, params: ScoreParams, run_id: str):

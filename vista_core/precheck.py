@@ -18,7 +18,7 @@ from enum import Enum
 from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, ConfigDict, Field
 
 from vista_core.episode import NS_PER_S, ArmTrack, CameraStream, Episode, LoadFailure
 from vista_core.formats import FORMATS
@@ -47,6 +47,8 @@ class Reason(str, Enum):
 
 class PrecheckConfig(BaseModel):
     """Pre-check thresholds (seconds, metres, degrees)."""
+    model_config = ConfigDict(allow_inf_nan=False)
+
 
     min_samples: int = Field(10, ge=2, description="fewest pose samples per arm")
     min_duration_s: float = Field(1.0, ge=0, description="shortest pose-clock span")
@@ -79,6 +81,7 @@ class PrecheckResult:
     reasons: list[str] = field(default_factory=list)
     details: list[str] = field(default_factory=list)
     content_hash: str | None = None
+    notes: list[str] = field(default_factory=list)  # what the reader repaired or trimmed (not failures)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -200,6 +203,9 @@ def _check_gripper(f: _Findings, name: str, arm: ArmTrack, cfg: PrecheckConfig, 
             f.add(Reason.MISSING_STREAM, f"{name} arm: no gripper width stream")
         return
     g, gt = arm.gripper_width, arm.gripper_t_ns
+    if g.shape[0] < 2 and cfg.require_gripper:
+        f.add(Reason.MISSING_STREAM, f"{name} arm: gripper stream has {g.shape[0]} sample(s)")
+        return
     if g.shape[0] != gt.shape[0]:
         f.add(Reason.LENGTH_MISMATCH, f"{name} gripper: {g.shape[0]} widths for {gt.shape[0]} timestamps")
     k = min(g.shape[0], gt.shape[0])
@@ -211,9 +217,16 @@ def _check_gripper(f: _Findings, name: str, arm: ArmTrack, cfg: PrecheckConfig, 
         _check_clock(f, f"{name} gripper", gt[:k], cfg.max_gripper_gap_s, Reason.GRIPPER_GAP)
 
 
+def _is_video(src) -> bool:
+    """A video file behind ``src`` (through any index or window view)."""
+    while not isinstance(src, VideoFrames) and hasattr(src, "base"):
+        src = src.base
+    return isinstance(src, VideoFrames)
+
+
 def _check_camera(f: _Findings, key: str, cam: CameraStream, cfg: PrecheckConfig, pose_clocks: list[np.ndarray]) -> None:
     src = cam.frames
-    is_video = isinstance(src, VideoFrames)
+    is_video = _is_video(src)
     try:
         count = src.count()
     except Exception as exc:
@@ -276,6 +289,7 @@ def precheck_episode(ep: Episode, config: PrecheckConfig | None = None) -> Prech
     return PrecheckResult(
         episode_id=ep.episode_id, source=ep.source, format=ep.format, arms=ep.arm_names, n_samples=ep.n_samples,
         duration_s=round(ep.duration_s, 6), passed=not f.reasons, reasons=f.reasons, details=f.details, content_hash=chash,
+        notes=[str(n) for n in ep.metadata.get("reader_notes", ())],
     )
 
 

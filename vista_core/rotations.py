@@ -29,6 +29,17 @@ def normalize(q_xyzw: ArrayLike) -> FloatArray:
     return np.where(q[..., 3:4] < 0, -q, q)
 
 
+def continuous_hemisphere(q_xyzw: ArrayLike) -> FloatArray:
+    """A quaternion sequence with each sign chosen so consecutive ones have a non-negative dot
+    product (q and -q are one rotation; this removes sign jumps, not rotation)."""
+    q = np.array(q_xyzw, dtype=np.float64, copy=True)
+    if q.shape[0] < 2:
+        return q
+    flip = np.sum(q[1:] * q[:-1], axis=-1) < 0
+    sign = np.concatenate([[1.0], np.cumprod(np.where(flip, -1.0, 1.0))])
+    return q * sign[:, None]
+
+
 def xyzw_to_wxyz(q: ArrayLike) -> FloatArray:
     q = np.asarray(q, dtype=np.float64)
     return np.concatenate([q[..., 3:4], q[..., :3]], axis=-1)

@@ -1,8 +1,10 @@
 """Export selected episodes as a LeRobot v3.0 dataset (through lerobot's own API).
 
 Each episode is first put on one uniform clock at ``fps`` over the span all its arms and cameras
-share: positions and gripper widths linearly interpolated, orientations by SLERP, each camera's
-frame the one nearest in time. The UMI state/action convention is kept (16-D dual arm / 8-D one
+share: positions and gripper widths linearly interpolated, orientations by SLERP (from usable
+samples only; a tracker-lost sample is bridged), each camera's frame the one nearest in time.
+Quaternions are written sign-continuous (each in the hemisphere of the one before), so q and -q
+flips in the source never become jumps in the training targets. The UMI state/action convention is kept (16-D dual arm / 8-D one
 arm), both wrist videos and the task text. The selection (policy, threshold, score version,
 per-episode scores) is written to ``meta/vista_selection.json`` beside lerobot's metadata.
 """
@@ -11,18 +13,28 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any, Sequence
+from dataclasses import dataclass
+from typing import Any, Iterable, Iterator
 
 import numpy as np
 
-from vista_core.episode import ArmTrack, CameraStream, Episode, IndexedFrames, NS_PER_S
-from vista_core.replay.alignment import resample, resample_quat
+from vista_core.episode import NS_PER_S, ArmTrack, CameraStream, Episode, IndexedFrames, LoadFailure
+from vista_core.formats.base import NotRepresentable
+from vista_core.replay.alignment import resample, resample_quat, usable_gripper, usable_track
+from vista_core.rotations import continuous_hemisphere
 
 
 def uniform_episode(ep: Episode, fps: float) -> Episode:
-    """``ep`` on a uniform clock at ``fps`` (see module doc)."""
-    starts = [int(a.t_ns[0]) for a in ep.arms.values()] + [int(c.t_ns[0]) for c in ep.cameras.values()]
-    ends = [int(a.t_ns[-1]) for a in ep.arms.values()] + [int(c.t_ns[-1]) for c in ep.cameras.values()]
+    """``ep`` on a uniform clock at ``fps`` (see module doc); raises ValueError when it cannot be."""
+    tracks = {name: usable_track(a) for name, a in ep.arms.items()}
+    for name, (t, _, _) in tracks.items():
+        if t.size < 2:
+            raise ValueError(f"{name} arm has fewer than two usable pose samples")
+    for key, c in ep.cameras.items():
+        if c.t_ns.size < 1:
+            raise ValueError(f"camera {key} has no frame times")
+    starts = [int(t[0]) for t, _, _ in tracks.values()] + [int(c.t_ns[0]) for c in ep.cameras.values()]
+    ends = [int(t[-1]) for t, _, _ in tracks.values()] + [int(c.t_ns[-1]) for c in ep.cameras.values()]
     start, end = max(starts), min(ends)
     if end <= start:
         raise ValueError(f"{ep.episode_id}: streams share no time span")
@@ -31,28 +43,68 @@ def uniform_episode(ep: Episode, fps: float) -> Episode:
     t_new = grid - grid[0]
     arms = {}
     for name, a in ep.arms.items():
-        q = a.quat_xyzw / np.linalg.norm(a.quat_xyzw, axis=1, keepdims=True)
-        grip = resample(a.gripper_t_ns, a.gripper_width[:, None], grid)[:, 0] if a.gripper_width is not None else None
-        arms[name] = ArmTrack(t_ns=t_new, position=resample(a.t_ns, a.position, grid), quat_xyzw=resample_quat(a.t_ns, q, grid),
+        t, pos, q = tracks[name]
+        grip = usable_gripper(a, grid)
+        if a.gripper_width is not None and grip is None:
+            raise ValueError(f"{name} gripper has fewer than two finite samples")
+        arms[name] = ArmTrack(t_ns=t_new, position=resample(t, pos, grid),
+                              quat_xyzw=continuous_hemisphere(resample_quat(t, q, grid)),
                               gripper_width=grip, gripper_t_ns=t_new if grip is not None else None,
                               gripper_normalized=a.gripper_normalized)
     cams = {}
     for key, c in ep.cameras.items():
-        idx = np.clip(np.searchsorted(c.t_ns, grid), 1, len(c.t_ns) - 1)
-        nearest = np.where(np.abs(c.t_ns[idx - 1] - grid) <= np.abs(c.t_ns[idx] - grid), idx - 1, idx)
+        if c.t_ns.size == 1:
+            nearest = np.zeros(n, dtype=np.int64)
+        else:
+            idx = np.clip(np.searchsorted(c.t_ns, grid), 1, len(c.t_ns) - 1)
+            nearest = np.where(np.abs(c.t_ns[idx - 1] - grid) <= np.abs(c.t_ns[idx] - grid), idx - 1, idx)
         cams[key] = CameraStream(frames=IndexedFrames(c.frames, nearest), t_ns=t_new, intrinsics=c.intrinsics)
     return Episode(ep.episode_id, ep.source, ep.format, arms, cams, ep.task, dict(ep.metadata))
 
 
-def export_lerobot(episodes: Sequence[Episode], root: Path, *, fps: int, selection: dict[str, Any],
-                   repo_id: str = "vista/export") -> Path:
-    """Write ``episodes`` (uniformised) as LeRobot v3.0 at ``root``; returns ``root``."""
+@dataclass
+class ExportResult:
+    """What an export wrote: the dataset folder (None when nothing could be written), the episode
+    ids written, and ``{episode_id: reason}`` for each selected episode it had to skip."""
+
+    dataset: Path | None
+    written: list[str]
+    skipped: dict[str, str]
+
+
+def export_lerobot(items: Iterable[Episode | LoadFailure], root: Path, *, fps: int, selection: dict[str, Any],
+                   repo_id: str = "vista/export") -> ExportResult:
+    """Write ``items`` (uniformised) as LeRobot v3.0 at ``root``.
+
+    An item that can no longer be read (a :class:`LoadFailure`), put on the uniform clock or
+    written is skipped and its reason recorded -- in the result and in ``meta/vista_selection.json``
+    -- and every other episode is exported.
+    """
     from vista_core.formats.lerobot import write_v30
 
     root = Path(root)
     if root.exists():
         raise FileExistsError(f"{root} exists; export into a new folder")
-    uniform = [uniform_episode(ep, fps) for ep in episodes]
-    write_v30(uniform, root, fps=fps, repo_id=repo_id)
-    (root / "meta" / "vista_selection.json").write_text(json.dumps(selection, indent=1, default=str))
-    return root
+    skipped: dict[str, str] = {}
+
+    def uniform() -> Iterator[Episode]:
+        for item in items:
+            if isinstance(item, LoadFailure):
+                skipped[item.episode_id] = f"{item.code}: {item.detail}"
+                continue
+            try:
+                yield uniform_episode(item, fps)
+            except Exception as exc:  # noqa: BLE001 - one episode never costs the others
+                skipped[item.episode_id] = f"cannot resample: {exc}"
+
+    def skip(ep: Episode, exc: Exception) -> None:
+        skipped[ep.episode_id] = f"cannot write: {type(exc).__name__}: {exc}"
+
+    try:
+        written = write_v30(uniform(), root, fps=fps, repo_id=repo_id, on_skip=skip)
+    except NotRepresentable:  # not one episode could be written
+        return ExportResult(None, [], skipped)
+    record = {**selection, "skipped": [{"episode_id": k, "reason": v} for k, v in sorted(skipped.items())],
+              "exported": written}
+    (root / "meta" / "vista_selection.json").write_text(json.dumps(record, indent=1, default=str))
+    return ExportResult(root, written, skipped)

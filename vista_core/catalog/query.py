@@ -4,76 +4,134 @@
 from __future__ import annotations
 
 from collections import Counter
-from typing import Any
+from typing import Any, Callable, TypeVar
 
 from vista_core.catalog.store import Catalog
 
+T = TypeVar("T")
 
-def connect(catalog: Catalog):
+
+class QueryRefused(ValueError):
+    """A statement the read-only query command does not run."""
+
+
+#: what ``vista catalog query`` runs: reads only
+ALLOWED_STATEMENTS = ("SELECT", "EXPLAIN")
+
+
+def connect(catalog: Catalog, sandbox: bool = False):
+    """A DuckDB connection with the catalog's views.
+
+    ``sandbox``: the connection may then read the catalog's parts and nothing else -- no other
+    file, no writes (``COPY``), no ``ATTACH``, no extensions, no configuration change
+    (``allowed_paths`` = the parts, external access off, configuration locked).
+    """
     import duckdb
 
     con = duckdb.connect()
+    if sandbox:
+        paths = ", ".join("'" + p.as_posix().replace("'", "''") + "'" for p in catalog.part_files())
+        con.execute(f"SET allowed_paths = [{paths}]")
+        con.execute("SET autoinstall_known_extensions = false")
+        con.execute("SET autoload_known_extensions = false")
     con.execute(f"CREATE VIEW episodes AS SELECT * FROM {catalog.sql_source('episodes')}")
     con.execute(f"CREATE VIEW scores AS SELECT * FROM {catalog.sql_source('scores')}")
     con.execute(f"CREATE VIEW selections AS SELECT * FROM {catalog.sql_source('selections')}")
     con.execute("""CREATE VIEW cross_scores AS
-        SELECT content_hash, score_version, any_value(episode_id) AS episode_id, avg("S") AS S_cross,
+        SELECT content_hash, score_version, any_value(episode_id) AS episode_id,
+               CASE WHEN count("S") = count(*) THEN avg("S") END AS S_cross,
                count(*) AS n_embodiments, list(embodiment ORDER BY embodiment) AS embodiments
         FROM scores GROUP BY content_hash, score_version""")
+    if sandbox:
+        con.execute("SET enable_external_access = false")
+        con.execute("SET lock_configuration = true")
     return con
 
 
 def query(catalog: Catalog, sql: str):
-    """Run ``sql`` against the views; returns a pyarrow Table."""
-    con = connect(catalog)
-    try:
-        return con.sql(sql).to_arrow_table()
-    finally:
-        con.close()
+    """Run a read-only ``sql`` against the views in a sandboxed connection; returns a pyarrow
+    Table. Raises :class:`QueryRefused` for any statement but SELECT / EXPLAIN, and DuckDB's own
+    permission error for a read outside the catalog."""
+    import duckdb
+
+    def go():
+        con = connect(catalog, sandbox=True)
+        try:
+            try:
+                statements = con.extract_statements(sql)
+            except duckdb.Error as exc:
+                raise QueryRefused(f"not valid SQL: {str(exc).splitlines()[0]}") from None
+            if len(statements) != 1:
+                raise QueryRefused(f"one statement at a time ({len(statements)} given)")
+            kind = statements[0].type.name
+            if kind not in ALLOWED_STATEMENTS:
+                raise QueryRefused(f"{kind} statements are refused: the query command only reads (SELECT)")
+            return con.sql(sql).to_arrow_table()
+        finally:
+            con.close()
+
+    return catalog.run(go)
+
+
+def using(catalog: Catalog, fn: Callable[[Any], T]) -> T:
+    """``fn(connection)`` over the catalog's views, healing: a part that fails to read is
+    quarantined and ``fn`` runs again (see :meth:`Catalog.run`)."""
+
+    def go() -> T:
+        con = connect(catalog)
+        try:
+            return fn(con)
+        finally:
+            con.close()
+
+    return catalog.run(go)
 
 
 def latest_replays(catalog: Catalog):
     """One score row per replay (content_hash, embodiment, replay_hash): the most recent of any score
     version -- its raw measures are what re-scoring needs. A pyarrow Table in the scores schema."""
-    con = connect(catalog)
-    try:
-        return con.sql("""SELECT * EXCLUDE (_r) FROM (SELECT *, row_number() OVER (
-            PARTITION BY content_hash, embodiment, replay_hash ORDER BY scored_at DESC) AS _r FROM scores) WHERE _r = 1""").to_arrow_table()
-    finally:
-        con.close()
+    return using(catalog, lambda con: con.sql("""SELECT * EXCLUDE (_r) FROM (SELECT *, row_number() OVER (
+        PARTITION BY content_hash, embodiment, replay_hash ORDER BY scored_at DESC) AS _r FROM scores) WHERE _r = 1
+        AND error IS NULL""").to_arrow_table())
 
 
 def known_state(catalog: Catalog) -> tuple[dict[str, tuple], set[tuple[str, str, str]]]:
     """What an ingest can skip: episode_id -> (content_hash, precheck_passed, reasons), and the set of
     (content_hash, embodiment, replay_hash) already scored."""
-    con = connect(catalog)
-    try:
+
+    def go(con):
         eps = {r[0]: (r[1], r[2], tuple(r[3] or ())) for r in
                con.execute("SELECT episode_id, content_hash, precheck_passed, reasons FROM episodes").fetchall()}
         scored = {tuple(r) for r in con.execute("SELECT DISTINCT content_hash, embodiment, replay_hash FROM scores").fetchall()}
-    finally:
-        con.close()
-    return eps, scored
+        return eps, scored
+
+    return using(catalog, go)
 
 
 def summary(catalog: Catalog) -> dict[str, Any]:
-    """Counts, pre-check reasons, and S / S_cross statistics per score version and embodiment."""
-    con = connect(catalog)
-    try:
+    """Counts, pre-check reasons, S / S_cross statistics per score version and embodiment, replays
+    that could not run, and quarantined parts."""
+
+    def go(con):
         n, n_pass = con.execute("SELECT count(*), count(*) FILTER (WHERE precheck_passed) FROM episodes").fetchone()
-        reasons = Counter()
+        reasons: Counter = Counter()
         for (rs,) in con.execute("SELECT reasons FROM episodes WHERE NOT precheck_passed").fetchall():
             reasons.update(rs or [])
-        per = con.execute("""SELECT score_version, embodiment, count(*), avg("S"), median("S"), min("S"), max("S")
+        per = con.execute("""SELECT score_version, embodiment, count("S"), avg("S"), median("S"), min("S"), max("S")
                              FROM scores GROUP BY ALL ORDER BY ALL""").fetchall()
-        cross = con.execute("""SELECT score_version, count(*), avg(S_cross), median(S_cross) FROM cross_scores
+        cross = con.execute("""SELECT score_version, count(S_cross), avg(S_cross), median(S_cross) FROM cross_scores
                                GROUP BY ALL ORDER BY ALL""").fetchall()
-    finally:
-        con.close()
+        errors = con.execute("""SELECT episode_id, embodiment, error FROM scores WHERE error IS NOT NULL
+                                ORDER BY 1, 2""").fetchall()
+        return n, n_pass, reasons, per, cross, errors
+
+    n, n_pass, reasons, per, cross, errors = using(catalog, go)
     return {
         "catalog": str(catalog.root), "episodes": int(n), "precheck_passed": int(n_pass or 0), "precheck_failed": int(n - (n_pass or 0)),
         "reasons": dict(reasons.most_common()),
         "scores": [{"score_version": v, "embodiment": e, "n": int(c), "mean_S": m, "median_S": md, "min_S": lo, "max_S": hi}
                    for v, e, c, m, md, lo, hi in per],
         "cross": [{"score_version": v, "n": int(c), "mean_S_cross": m, "median_S_cross": md} for v, c, m, md in cross],
+        "replay_errors": [{"episode_id": e, "embodiment": b, "error": x} for e, b, x in errors],
+        "quarantined": catalog.quarantined(),
     }

@@ -1,33 +1,39 @@
-"""Catalog schema (version 1).
+"""Catalog schema (version 2; version-1 parts read with the new columns as NULL).
 
 ``episodes`` -- one row per episode (latest ingest wins):
     episode_id, source, format, content_hash, arms (list), n_samples, duration_s,
-    precheck_passed, reasons (list), details (list), s_tc, max_step_pos_m, max_step_rot_deg,
-    sample_hz, run_id, ingested_at (UTC)
+    precheck_passed, reasons (list), details (list), notes (list: what the reader trimmed or
+    repaired), read_options (JSON: the reader settings it was read with, so export reads it the
+    same way), s_tc, max_step_pos_m, max_step_rot_deg, sample_hz, run_id, ingested_at (UTC)
 ``scores`` -- one row per (content_hash, embodiment, replay_hash, score_version):
     episode_id, content_hash, embodiment, replay_hash (embodiment model + replay parameters +
     scorer version: what a replay depends on), score_version (hash of weights and curves: what
     re-scoring depends on), scorer_version, weights (list), raw measures (max_step_pos_m,
     max_step_rot_deg, min_collision_dist_m, max_track_pos_err_m, max_track_rot_err_deg),
     s_tc, s_sr, s_ef, S, min_collision_pair (list), cause, control_hz, n_ticks, diagnostics
-    (path or null), run_id, scored_at (UTC)
+    (path or null), error (why the replay could not run: then every score is null), run_id,
+    scored_at (UTC)
 ``selections`` -- one row per selected episode of an export:
     selection_id, policy ("pretrain" | "finetune"), threshold, embodiment (finetune target or
     null), score_version, episode_id, content_hash, score (S_cross or S), dataset (path),
     run_id, selected_at (UTC)
-S_cross is derived at query time (mean S over the embodiments scored under one score_version).
+S_cross is derived at query time (mean S over the embodiments scored under one score_version;
+null when any of them has no S). No float column ever holds NaN or Infinity: null instead.
 """
 
 from __future__ import annotations
 
 import pyarrow as pa
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+#: catalogs this code reads (older parts lack the newer columns)
+READABLE_VERSIONS = (1, 2)
 
 EPISODES = pa.schema([
     ("episode_id", pa.string()), ("source", pa.string()), ("format", pa.string()), ("content_hash", pa.string()),
     ("arms", pa.list_(pa.string())), ("n_samples", pa.int64()), ("duration_s", pa.float64()),
     ("precheck_passed", pa.bool_()), ("reasons", pa.list_(pa.string())), ("details", pa.list_(pa.string())),
+    ("notes", pa.list_(pa.string())), ("read_options", pa.string()),
     ("s_tc", pa.float64()), ("max_step_pos_m", pa.float64()), ("max_step_rot_deg", pa.float64()),
     ("sample_hz", pa.float64()), ("run_id", pa.string()), ("ingested_at", pa.timestamp("us", tz="UTC")),
 ])
@@ -41,7 +47,7 @@ SCORES = pa.schema([
     *[(k, pa.float64()) for k in RAW_MEASURES],
     ("s_tc", pa.float64()), ("s_sr", pa.float64()), ("s_ef", pa.float64()), ("S", pa.float64()),
     ("min_collision_pair", pa.list_(pa.string())), ("cause", pa.string()),
-    ("control_hz", pa.float64()), ("n_ticks", pa.int64()), ("diagnostics", pa.string()),
+    ("control_hz", pa.float64()), ("n_ticks", pa.int64()), ("diagnostics", pa.string()), ("error", pa.string()),
     ("run_id", pa.string()), ("scored_at", pa.timestamp("us", tz="UTC")),
 ])
 

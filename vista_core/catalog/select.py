@@ -12,14 +12,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-from pydantic import BaseModel, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from vista_core.catalog.query import connect
+from vista_core.catalog.query import using
 from vista_core.catalog.store import Catalog
 
 
 class SelectionPolicy(BaseModel):
     policy: Literal["pretrain", "finetune"] = "pretrain"
+    model_config = ConfigDict(allow_inf_nan=False)
+
     threshold: float | None = Field(None, ge=0, le=100, description="default 40 (pretrain) / 80 (finetune)")
     embodiment: str | None = Field(None, description="the target robot (finetune)")
     score_version: str | None = Field(None, description="default: the latest")
@@ -42,14 +44,11 @@ class Selected:
     source: str
     format: str
     score: float
+    read_options: str | None = None  # JSON of the reader settings the episode was ingested with
 
 
 def latest_score_version(catalog: Catalog) -> str | None:
-    con = connect(catalog)
-    try:
-        row = con.execute("SELECT score_version FROM scores ORDER BY scored_at DESC LIMIT 1").fetchone()
-    finally:
-        con.close()
+    row = using(catalog, lambda con: con.execute("SELECT score_version FROM scores ORDER BY scored_at DESC LIMIT 1").fetchone())
     return row[0] if row else None
 
 
@@ -58,18 +57,15 @@ def select(catalog: Catalog, policy: SelectionPolicy) -> tuple[list[Selected], s
     sv = policy.score_version or latest_score_version(catalog)
     if sv is None:
         return [], None
-    con = connect(catalog)
-    try:
-        if policy.policy == "pretrain":
-            sql = """SELECT e.episode_id, e.content_hash, e.source, e.format, c.S_cross FROM cross_scores c
-                     JOIN episodes e USING (content_hash) WHERE c.score_version = ? AND e.precheck_passed AND c.S_cross >= ?
-                     ORDER BY e.episode_id"""
-            rows = con.execute(sql, [sv, policy.effective_threshold]).fetchall()
-        else:
-            sql = """SELECT e.episode_id, e.content_hash, e.source, e.format, s.S FROM scores s
-                     JOIN episodes e USING (content_hash) WHERE s.score_version = ? AND s.embodiment = ? AND e.precheck_passed
-                     AND s.S >= ? ORDER BY e.episode_id"""
-            rows = con.execute(sql, [sv, policy.embodiment, policy.effective_threshold]).fetchall()
-    finally:
-        con.close()
+    if policy.policy == "pretrain":
+        sql = """SELECT e.episode_id, e.content_hash, e.source, e.format, c.S_cross, e.read_options FROM cross_scores c
+                 JOIN episodes e USING (content_hash) WHERE c.score_version = ? AND e.precheck_passed AND c.S_cross >= ?
+                 ORDER BY e.episode_id"""
+        args = [sv, policy.effective_threshold]
+    else:
+        sql = """SELECT e.episode_id, e.content_hash, e.source, e.format, s.S, e.read_options FROM scores s
+                 JOIN episodes e USING (content_hash) WHERE s.score_version = ? AND s.embodiment = ? AND e.precheck_passed
+                 AND s.S >= ? ORDER BY e.episode_id"""
+        args = [sv, policy.embodiment, policy.effective_threshold]
+    rows = using(catalog, lambda con: con.execute(sql, args).fetchall())
     return [Selected(*r) for r in rows], sv

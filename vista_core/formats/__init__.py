@@ -21,11 +21,40 @@ FORMATS: dict[str, FormatSpec] = {
     for spec in (lerobot.FORMAT, fastumi_session.FORMAT, umi_zarr.FORMAT, fastumi_hdf5.FORMAT, slam_csv.FORMAT)
 }
 
-__all__ = ["FORMATS", "FormatSpec", "LoadResult", "NotRepresentable", "ReadOptions", "detect_format", "discover", "read_source"]
+__all__ = ["FORMATS", "FormatSpec", "LoadResult", "NothingRecognised", "NotRepresentable", "ReadOptions", "check_recognised",
+           "detect_format", "discover", "read_source"]
 
 
 class UnknownFormatError(ValueError):
     """A ``--format`` name that no reader has."""
+
+
+class NothingRecognised(ValueError):
+    """A file or folder, named explicitly, in which no reader recognises anything."""
+
+
+#: what each reader recognises, for messages
+RECOGNISES = {
+    "lerobot": "a folder with meta/info.json",
+    "fastumi_session": "a session folder with left*/ right*/ Merged_Trajectory",
+    "umi_zarr": "*.zarr.zip",
+    "fastumi_hdf5": "*.hdf5 / *.h5",
+    "slam_csv": "*camera_trajectory.csv or a UMI demos/demo_*/ folder",
+}
+
+
+def supported_formats() -> str:
+    return "; ".join(f"{name} ({RECOGNISES.get(name, '')})" for name in FORMATS)
+
+
+def check_recognised(source: str | Path, format: str | None = None) -> None:
+    """Raise :class:`NothingRecognised` when ``source`` holds nothing any reader (or ``format``) takes."""
+    source = Path(source)
+    if next(iter(discover(source, format)), None) is None:
+        what = "file" if source.is_file() else "folder"
+        raise NothingRecognised(f"no supported episode format in {what} {source}"
+                                + (f" read as {format}" if format else "")
+                                + f" (supported: {supported_formats()}; force a reader with --format)")
 
 
 def detect_format(path: Path) -> str | None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterator
@@ -25,14 +26,42 @@ class ReadOptions:
     fps: sample rate (Hz) for files that store no timestamps and no rate attribute
         (FastUMI HDF5 without ``timestamps``; UMI zarr defaults to 59.94).
     single_arm: arm name for single-arm data whose file does not name the arm.
-    hdf5_bgr: FastUMI HDF5 images are BGR (OpenCV-written) unless the file says otherwise.
+    hdf5_bgr: color order of FastUMI HDF5 pixel arrays when the file has no ``color_order``
+        attribute; None = by layout (BGR under ``robot_*``/the root, as FastUMI's OpenCV recorders
+        write; RGB under ``left_hand``/``right_hand``, as that converter stores them).
     task: task text for episodes whose files carry none (UMI zarr, SLAM csv, bare sessions).
+    state_layout: how a LeRobot ``observation.state`` vector is laid out (see
+        :data:`vista_core.formats.lerobot.STATE_LAYOUTS`); None = from the feature names, else
+        from the width.
+    max_samples: most pose samples one episode may declare; a file declaring more is
+        ``unreadable_file`` before anything is allocated (1,000,000 = 4.6 h at 60 Hz).
     """
 
     fps: float | None = None
     single_arm: str = SINGLE_ARM_DEFAULT
-    hdf5_bgr: bool = True
+    hdf5_bgr: bool | None = None
     task: str = ""
+    state_layout: str | None = None
+    max_samples: int = 1_000_000
+
+    def __post_init__(self) -> None:
+        if self.fps is not None:
+            check_fps(self.fps, "fps")
+        if self.single_arm not in ("left", "right"):
+            raise ValueError(f"single_arm must be 'left' or 'right', got {self.single_arm!r}")
+        if not (isinstance(self.max_samples, int) and self.max_samples > 0):
+            raise ValueError(f"max_samples must be a positive integer, got {self.max_samples!r}")
+
+
+def check_fps(value: object, what: str) -> float:
+    """``value`` as a finite, positive rate (Hz), else ValueError naming ``what``."""
+    try:
+        fps = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} must be a positive number of frames per second, got {value!r}") from None
+    if not math.isfinite(fps) or fps <= 0:
+        raise ValueError(f"{what} must be a positive number of frames per second, got {value!r}")
+    return fps
 
 
 @dataclass(frozen=True)
@@ -64,3 +93,35 @@ def guarded(fmt: str, path: Path, episode_id: str, gen: Iterator[LoadResult]) ->
         yield from gen
     except Exception as exc:  # noqa: BLE001 - the point is to contain everything
         yield failure(episode_id, path, fmt, "unreadable_file", f"{type(exc).__name__}: {exc}")
+
+
+class RowBuffer:
+    """Numeric rows collected into one float64 array, converted in blocks so a long text file costs
+    about 8 bytes per value, not a Python list's 30+; refuses more than ``max_rows`` rows."""
+
+    def __init__(self, ncols: int, max_rows: int, what: str, block: int = 8192):
+        self.ncols, self.max_rows, self.what, self.block = ncols, max_rows, what, block
+        self._blocks: list["np.ndarray"] = []
+        self._rows: list[list[float]] = []
+        self.n = 0
+
+    def add(self, row: list[float]) -> None:
+        if self.n >= self.max_rows:
+            raise ValueError(f"{self.what}: more than {self.max_rows} rows, the most samples an episode may have")
+        self._rows.append(row)
+        self.n += 1
+        if len(self._rows) >= self.block:
+            self._flush()
+
+    def _flush(self) -> None:
+        import numpy as np
+
+        if self._rows:
+            self._blocks.append(np.asarray(self._rows, dtype=np.float64).reshape(-1, self.ncols))
+            self._rows = []
+
+    def array(self) -> "np.ndarray":
+        import numpy as np
+
+        self._flush()
+        return np.concatenate(self._blocks) if self._blocks else np.zeros((0, self.ncols))

@@ -7,13 +7,16 @@ Layout::
         Merged_Trajectory/merged_trajectory.txt   TUM: "t x y z qx qy qz qw" (s, m, xyzw)
         Clamp_Data/clamp_data_tum.txt             "t width" (s, width in mm, about 0-100)
         RGB_Images/video.mp4                      60 fps wrist video
-        RGB_Images/timestamps.csv                 one row per video frame
+        RGB_Images/timestamps.csv                 "frame_index,seq,header_stamp,aligned_stamp", one row per frame
       task.txt                                    optional: the task instruction (our convention)
 
-Lines starting with ``#`` are comments. The gripper has its own clock (clamp timestamps); the video
-has its own (timestamps.csv). timestamps.csv: the column named ``timestamp``/``time``/``t`` (else
-the last column); its unit is inferred from the median frame interval (s, ms, us or ns).
-Gripper widths are converted to metres.
+As the FastUMI Pro recorder writes them: the TUM and clamp files have no header (lines starting
+with ``#`` are skipped as comments), times in seconds with 9 decimals. The gripper has its own clock
+(clamp timestamps); the video has its own (timestamps.csv): the column ``aligned_stamp`` (the frame
+time mapped onto the SLAM clock, what the authors' converter uses), else ``header_stamp``,
+``timestamp``/``time``/``t``, else the last column; its unit is inferred from the median frame
+interval (s, ms, us or ns). Gripper widths are converted to metres. An empty or header-only
+trajectory or clamp file is ``missing_stream``.
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ from typing import Iterator
 import numpy as np
 
 from vista_core.episode import ArmTrack, CameraStream, Episode, seconds_to_ns
-from vista_core.formats.base import FormatSpec, LoadResult, NotRepresentable, ReadOptions, failure
+from vista_core.formats.base import FormatSpec, LoadResult, NotRepresentable, ReadOptions, RowBuffer, failure
 from vista_core.video import VideoFrames, write_video
 
 NAME = "fastumi_session"
@@ -55,8 +58,8 @@ def detect(path: Path) -> bool:
     return bool(arm_folders(path))
 
 
-def _load_table(path: Path, ncols: int) -> np.ndarray:
-    rows = []
+def _load_table(path: Path, ncols: int, max_rows: int) -> np.ndarray:
+    rows = RowBuffer(ncols, max_rows, path.name)
     with open(path, "r", encoding="utf-8") as fh:
         for lineno, line in enumerate(fh, 1):
             line = line.strip()
@@ -65,8 +68,12 @@ def _load_table(path: Path, ncols: int) -> np.ndarray:
             parts = line.replace(",", " ").split()
             if len(parts) != ncols:
                 raise ValueError(f"{path.name} line {lineno}: {len(parts)} columns, expected {ncols}")
-            rows.append([float(p) for p in parts])
-    return np.asarray(rows, dtype=np.float64).reshape(-1, ncols)
+            rows.add([float(p) for p in parts])
+    return rows.array()
+
+
+def _empty(path: Path) -> str:
+    return "empty file" if path.stat().st_size == 0 else "header only"
 
 
 def read_frame_timestamps(path: Path) -> np.ndarray:
@@ -81,7 +88,8 @@ def read_frame_timestamps(path: Path) -> np.ndarray:
         body, col = rows, len(rows[0]) - 1
     except ValueError:
         body = rows[1:]
-        col = next((header.index(n) for n in ("timestamp", "timestamps", "time", "t") if n in header), len(header) - 1)
+        col = next((header.index(n) for n in ("aligned_stamp", "header_stamp", "timestamp", "timestamps", "time", "t")
+                    if n in header), len(header) - 1)
     vals = np.asarray([float(r[col]) for r in body], dtype=np.float64)
     if vals.size < 2:
         return seconds_to_ns(vals)
@@ -97,16 +105,22 @@ def read(path: Path, episode_id: str, opts: ReadOptions) -> Iterator[LoadResult]
     for arm_name, folder in folders.items():
         where = f"{folder.name}/"
         try:
-            traj = _load_table(folder / TRAJ, 8)
+            traj = _load_table(folder / TRAJ, 8, opts.max_samples)
         except Exception as exc:
             yield failure(episode_id, path, NAME, "unreadable_file", f"{where}{TRAJ}: {exc}")
+            return
+        if traj.shape[0] == 0:
+            yield failure(episode_id, path, NAME, "missing_stream", f"{where}{TRAJ}: {_empty(folder / TRAJ)} (no pose samples)")
             return
         gripper = gripper_t = None
         if (folder / CLAMP).exists():
             try:
-                clamp = _load_table(folder / CLAMP, 2)
+                clamp = _load_table(folder / CLAMP, 2, opts.max_samples)
             except Exception as exc:
                 yield failure(episode_id, path, NAME, "unreadable_file", f"{where}{CLAMP}: {exc}")
+                return
+            if clamp.shape[0] == 0:
+                yield failure(episode_id, path, NAME, "missing_stream", f"{where}{CLAMP}: {_empty(folder / CLAMP)} (no gripper samples)")
                 return
             gripper_t, gripper = seconds_to_ns(clamp[:, 0]), clamp[:, 1] / 1000.0
         arms[arm_name] = ArmTrack(
@@ -147,7 +161,6 @@ def write(episode: Episode, path: Path, *, fps: float = 60.0, folder_names: dict
         if arm.position.shape[0] != n or arm.quat_xyzw.shape[0] != n:
             raise NotRepresentable("TUM rows need equal-length time, position and orientation")
         with open(folder / TRAJ, "w") as fh:
-            fh.write("# timestamp tx ty tz qx qy qz qw\n")
             for t, p, q in zip(arm.t_ns, arm.position, arm.quat_xyzw):
                 fh.write(f"{t / 1e9:.9f} {p[0]:.9g} {p[1]:.9g} {p[2]:.9g} {q[0]:.9g} {q[1]:.9g} {q[2]:.9g} {q[3]:.9g}\n")
         if arm.gripper_width is not None:
@@ -155,7 +168,6 @@ def write(episode: Episode, path: Path, *, fps: float = 60.0, folder_names: dict
             if arm.gripper_width.shape[0] != arm.gripper_t_ns.shape[0]:
                 raise NotRepresentable("clamp rows need equal-length time and width")
             with open(folder / CLAMP, "w") as fh:
-                fh.write("# timestamp width_mm\n")
                 for t, w in zip(arm.gripper_t_ns, arm.gripper_width):
                     fh.write(f"{t / 1e9:.9f} {w * 1000.0:.9g}\n")
         cam = episode.cameras.get(f"{arm_name}_wrist")
@@ -164,9 +176,9 @@ def write(episode: Episode, path: Path, *, fps: float = 60.0, folder_names: dict
             frames = cam.frames.read(range(cam.frames.count()))
             write_video(folder / VIDEO, frames, fps)
             with open(folder / VIDEO_TS, "w") as fh:
-                fh.write("frame_index,timestamp\n")
+                fh.write("frame_index,seq,header_stamp,aligned_stamp\n")
                 for i, t in enumerate(cam.t_ns):
-                    fh.write(f"{i},{t / 1e9:.9f}\n")
+                    fh.write(f"{i},{i},{t / 1e9:.9f},{t / 1e9:.9f}\n")
     return path
 
 

@@ -1,10 +1,20 @@
-"""LeRobot datasets, codebase v2.1 (one parquet per episode) and v3.0 (many episodes per file).
+"""LeRobot datasets, codebase v2.0/v2.1 (one parquet per episode) and v3.0 (many episodes per file).
 
-UMI convention: ``observation.state`` (and ``action``) are 16-D
-``[l_xyz, l_qxyzw, l_grip, r_xyz, r_qxyzw, r_grip]`` for dual arm, or 8-D ``[xyz, qxyzw, grip]``
-for one arm (the arm is named by the feature's ``names`` -- ``l_*``/``left*`` or ``r_*``/``right*``
--- else :data:`~vista_core.formats.base.SINGLE_ARM_DEFAULT`). Positions m, gripper m, quaternions
-xyzw. Wrist images ``observation.images.left_wrist`` / ``right_wrist`` (video or image features).
+``observation.state`` layouts (:data:`STATE_LAYOUTS`; ``--state-layout`` names one explicitly):
+
+- ``quat16`` / ``quat8``: ``[l_xyz, l_qxyzw, l_grip, r_xyz, r_qxyzw, r_grip]`` or one arm's
+  ``[xyz, qxyzw, grip]`` -- our convention and FastUMI's exporters;
+- ``rotvec7`` / ``rotvec14``: datasets converted from UMI's zarr by community tools
+  (``robot0_eef_pos`` 3, ``robot0_eef_rot_axis_angle`` 3, ``robot0_gripper_width`` 1, then robot1 for
+  two grippers; robot0 is the right gripper), cameras ``observation.images.camera0_rgb`` /
+  ``camera1_rgb`` (camera j is robot j's wrist) or v2.0's single ``observation.image``.
+
+The layout comes from the feature's ``names`` in ``meta/info.json`` when they name components
+(``x y z qx qy qz qw gripper``, ``rx ry rz``, arm prefixes ``l_``/``r_``, ``left_``/``right_``,
+``robot0_``/``robot1_`` as UMI numbers them, ``robot_0_``/``robot_1_`` as FastUMI does, or suffixes
+``_l``/``_r``), else from the width (16, 8, 14, 7). Names that name no known layout, or an unknown
+width, are ``unreadable_file`` with the reason -- never a silent misreading. Positions m, gripper
+m, quaternions xyzw, rotation vectors rad.
 Frame times come from the ``timestamp`` column (s); the rate is ``fps`` in ``meta/info.json``
 (never assumed). v3.0 videos hold many episodes: an episode's frames are those in
 ``[videos/<key>/from_timestamp, to_timestamp)``.
@@ -18,16 +28,18 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import sys
 from collections import defaultdict
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator, Sequence
+from typing import Any, Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 
 from vista_core.episode import ArmTrack, CameraStream, Episode, seconds_to_ns
-from vista_core.formats.base import FormatSpec, LoadResult, NotRepresentable, ReadOptions, failure
+from vista_core.formats.base import FormatSpec, LoadResult, NotRepresentable, ReadOptions, check_fps, failure
 from vista_core.video import VideoFrames, write_video
 
 NAME = "lerobot"
@@ -41,28 +53,163 @@ def detect(path: Path) -> bool:
     return path.is_dir() and (path / "meta" / "info.json").is_file()
 
 
-def _arm_from_names(names: Any, default: str) -> str:
-    flat: list[str] = []
-    if isinstance(names, dict):
-        for v in names.values():
-            flat += [str(x) for x in (v if isinstance(v, list) else [v])]
-    elif isinstance(names, list):
-        flat = [str(x) for x in names]
-    low = [n.lower() for n in flat]
-    if low and all(n.startswith(("l_", "left")) for n in low):
-        return "left"
-    if low and all(n.startswith(("r_", "right")) for n in low):
-        return "right"
-    return default
+#: ``--state-layout`` names: how an ``observation.state`` row maps to arms (width, arms in order)
+STATE_LAYOUTS: dict[str, tuple[int, tuple[str | None, ...], str]] = {
+    "quat16": (16, ("left", "right"), "quat"),    # [l_xyz, l_qxyzw, l_grip, r_xyz, r_qxyzw, r_grip] (ours, FastUMI)
+    "quat8": (8, (None,), "quat"),                # [xyz, qxyzw, grip]
+    "rotvec14": (14, ("right", "left"), "rotvec"),  # UMI ports: [robot0 (right), robot1 (left)] x [xyz, axis-angle, grip]
+    "rotvec7": (7, (None,), "rotvec"),            # UMI ports: robot0_eef_pos, robot0_eef_rot_axis_angle, robot0_gripper_width
+}
+_WIDTH_LAYOUT = {w: name for name, (w, _, _) in STATE_LAYOUTS.items()}
+
+# arm tokens in feature names: UMI's robot0 is the right gripper, FastUMI's robot_0 the left
+_ARM_PREFIX = (("left_", "left"), ("l_", "left"), ("right_", "right"), ("r_", "right"),
+               ("robot0_", "right"), ("robot1_", "left"), ("robot_0_", "left"), ("robot_1_", "right"))
+_ARM_SUFFIX = (("_left", "left"), ("_l", "left"), ("_right", "right"), ("_r", "right"))
+_COMPONENTS = {
+    **{k: ("pos", i) for i, ks in enumerate((("x", "pos_x", "eef_pos_x", "eef_pos_0", "pos_0", "tx"),
+                                           ("y", "pos_y", "eef_pos_y", "eef_pos_1", "pos_1", "ty"),
+                                           ("z", "pos_z", "eef_pos_z", "eef_pos_2", "pos_2", "tz"))) for k in ks},
+    **{k: ("quat", i) for i, ks in enumerate((("qx", "quat_x", "q_x"), ("qy", "quat_y", "q_y"),
+                                            ("qz", "quat_z", "q_z"), ("qw", "quat_w", "q_w"))) for k in ks},
+    **{k: ("rotvec", i) for i, ks in enumerate((("rx", "rot_x", "eef_rot_axis_angle_x", "eef_rot_axis_angle_0", "axis_angle_x", "rotvec_x"),
+                                              ("ry", "rot_y", "eef_rot_axis_angle_y", "eef_rot_axis_angle_1", "axis_angle_y", "rotvec_y"),
+                                              ("rz", "rot_z", "eef_rot_axis_angle_z", "eef_rot_axis_angle_2", "axis_angle_z", "rotvec_z"))) for k in ks},
+    **{k: ("gripper", 0) for k in ("gripper", "grip", "gripper_width", "eef_gripper_width", "width", "clamp", "gripper_pos")},
+}
+_GENERIC_NAME = re.compile(r"^(motor|joint|dim|axis|state|value|v)?[_.]?\d+$")
 
 
-def _tracks_from_state(state: np.ndarray, t_ns: np.ndarray, single_arm: str) -> dict[str, ArmTrack]:
-    def track(block: np.ndarray) -> ArmTrack:
-        return ArmTrack(t_ns=t_ns, position=block[:, 0:3], quat_xyzw=block[:, 3:7], gripper_width=block[:, 7])
+class StateLayoutError(ValueError):
+    """An ``observation.state`` whose layout is unknown: a reason, never a silent misreading."""
 
-    if state.shape[1] == 16:
-        return {"left": track(state[:, :8]), "right": track(state[:, 8:])}
-    return {single_arm: track(state)}
+
+@dataclass(frozen=True)
+class StateLayout:
+    """Column indices per arm: ``pos`` (3), ``rot`` (4 quaternion xyzw or 3 rotation vector), ``gripper``."""
+
+    name: str
+    arms: dict[str, dict[str, Any]]  # arm -> {"pos": [i,j,k], "rot": [...], "kind": "quat"|"rotvec", "gripper": i}
+
+    def tracks(self, state: np.ndarray, t_ns: np.ndarray) -> dict[str, ArmTrack]:
+        from vista_core.rotations import rotvec_to_quat
+
+        out = {}
+        for arm, cols in self.arms.items():
+            rot = state[:, cols["rot"]]
+            quat = rotvec_to_quat(rot) if cols["kind"] == "rotvec" else rot
+            out[arm] = ArmTrack(t_ns=t_ns, position=state[:, cols["pos"]], quat_xyzw=quat, gripper_width=state[:, cols["gripper"]])
+        return out
+
+
+def _flat_names(names: Any) -> list[str] | None:
+    """A feature's ``names`` as one flat list (lerobot writes a list, a dict of lists, or a list of lists)."""
+    if names is None:
+        return None
+    out: list[str] = []
+
+    def walk(x: Any) -> None:
+        if isinstance(x, dict):
+            for v in x.values():
+                walk(v)
+        elif isinstance(x, (list, tuple)):
+            for v in x:
+                walk(v)
+        elif x is not None:
+            out.append(str(x))
+
+    walk(names)
+    return out or None
+
+
+def _split_arm(name: str) -> tuple[str | None, str]:
+    low = name.strip().lower().replace(".", "_").replace("-", "_")
+    for token, arm in _ARM_PREFIX:
+        if low.startswith(token):
+            return arm, low[len(token):]
+    for token, arm in _ARM_SUFFIX:
+        if low.endswith(token) and low[: -len(token)] in _COMPONENTS:
+            return arm, low[: -len(token)]
+    return None, low
+
+
+def layout_from_names(names: list[str], single_arm: str) -> StateLayout | None:
+    """The layout the feature names spell out; None when the names are generic (``motor_0``...).
+    Raises :class:`StateLayoutError` for informative names that match no layout."""
+    if all(_GENERIC_NAME.match(n.strip().lower()) for n in names):
+        return None
+    arms: dict[str, dict[str, Any]] = {}
+    unknown = []
+    for i, n in enumerate(names):
+        arm, rest = _split_arm(n)
+        comp = _COMPONENTS.get(rest)
+        if comp is None:
+            unknown.append(n)
+            continue
+        slot = arms.setdefault(arm or "", {"pos": {}, "quat": {}, "rotvec": {}, "gripper": {}})
+        if comp[1] in slot[comp[0]]:
+            raise StateLayoutError(f"feature name {n!r} repeats a component")
+        slot[comp[0]][comp[1]] = i
+    if unknown:
+        raise StateLayoutError(f"names {unknown[:4]} are no pose component (x y z, qx qy qz qw, rx ry rz, gripper)")
+    if "" in arms and len(arms) > 1:
+        raise StateLayoutError("some names say their arm and some do not")
+    out: dict[str, dict[str, Any]] = {}
+    for arm, slot in arms.items():
+        kind = "quat" if len(slot["quat"]) == 4 and not slot["rotvec"] else "rotvec" if len(slot["rotvec"]) == 3 and not slot["quat"] else None
+        if len(slot["pos"]) != 3 or kind is None or len(slot["gripper"]) != 1:
+            raise StateLayoutError(f"{arm or 'the'} arm's names give {len(slot['pos'])} position, {len(slot['quat'])} quaternion, "
+                                   f"{len(slot['rotvec'])} axis-angle and {len(slot['gripper'])} gripper components; need 3 + (4 or 3) + 1")
+        out[arm or single_arm] = {"pos": [slot["pos"][k] for k in range(3)], "kind": kind,
+                                  "rot": [slot[kind][k] for k in range(len(slot[kind]))], "gripper": slot["gripper"][0]}
+    return StateLayout("names", out)
+
+
+def named_layout(name: str, single_arm: str) -> StateLayout:
+    """One of :data:`STATE_LAYOUTS` by name."""
+    if name not in STATE_LAYOUTS:
+        raise StateLayoutError(f"unknown state layout {name!r} (known: {', '.join(STATE_LAYOUTS)})")
+    width, arm_order, kind = STATE_LAYOUTS[name]
+    per = width // len(arm_order)
+    rot = 4 if kind == "quat" else 3
+    arms = {}
+    for k, arm in enumerate(arm_order):
+        o = k * per
+        arms[arm or single_arm] = {"pos": [o, o + 1, o + 2], "kind": kind, "rot": list(range(o + 3, o + 3 + rot)),
+                                   "gripper": o + 3 + rot}
+    return StateLayout(name, arms)
+
+
+def resolve_layout(feature: dict[str, Any], opts: ReadOptions) -> StateLayout:
+    """``--state-layout`` if given, else the feature names, else the width (:data:`STATE_LAYOUTS`)."""
+    dim = int(feature["shape"][0])
+    if opts.state_layout:
+        lay = named_layout(opts.state_layout, opts.single_arm)
+        if STATE_LAYOUTS[opts.state_layout][0] != dim:
+            raise StateLayoutError(f"--state-layout {opts.state_layout} is {STATE_LAYOUTS[opts.state_layout][0]}-D, "
+                                   f"'{STATE_KEY}' is {dim}-D")
+        return lay
+    names = _flat_names(feature.get("names"))
+    if names is not None:
+        if len(names) != dim:
+            raise StateLayoutError(f"'{STATE_KEY}' is {dim}-D but names {len(names)} components")
+        lay = layout_from_names(names, opts.single_arm)
+        if lay is not None:
+            return lay
+    if dim not in _WIDTH_LAYOUT:
+        raise StateLayoutError(f"'{STATE_KEY}' is {dim}-D; known layouts are {', '.join(f'{n} ({w}-D)' for n, (w, _, _) in STATE_LAYOUTS.items())} "
+                               f"(pass --state-layout, or name the components in meta/info.json)")
+    return named_layout(_WIDTH_LAYOUT[dim], opts.single_arm)
+
+
+def _camera_key(feature_key: str, arms: list[str]) -> str:
+    """Camera name for a feature: ``<arm>_wrist`` where the name says the arm (UMI's camera{j}_rgb is
+    robot j's wrist, FastUMI's robot_0/robot_1 left/right), else the feature's own name."""
+    name = feature_key[len(IMAGE_PREFIX):] if feature_key.startswith(IMAGE_PREFIX) else "wrist"
+    arm = {"camera0_rgb": "right", "camera1_rgb": "left", "robot_0": "left", "robot_1": "right"}.get(name)
+    if name == "wrist" and len(arms) == 1:
+        arm = arms[0]
+    return f"{arm}_wrist" if arm in arms else name
 
 
 class ParquetImageFrames:
@@ -118,7 +265,9 @@ def read(path: Path, episode_id: str, opts: ReadOptions) -> Iterator[LoadResult]
     try:
         info = json.loads((path / "meta" / "info.json").read_text())
         version = str(info.get("codebase_version", ""))
-        fps = float(info["fps"])
+        if "fps" not in info:
+            raise ValueError("meta/info.json has no fps")
+        fps = check_fps(info["fps"], "meta/info.json fps")
         features = info["features"]
         v3 = version.startswith("v3")
         episodes = _episodes_v3(path) if v3 else _episodes_v21(path)
@@ -128,14 +277,16 @@ def read(path: Path, episode_id: str, opts: ReadOptions) -> Iterator[LoadResult]
     if STATE_KEY not in features:
         yield failure(episode_id, path, NAME, "missing_stream", f"{path.name}: no '{STATE_KEY}' feature")
         return
-    dim = int(features[STATE_KEY]["shape"][0])
-    if dim not in (8, 16):
-        yield failure(episode_id, path, NAME, "unreadable_file",
-                      f"{path.name}: '{STATE_KEY}' is {dim}-D; the UMI convention is 16-D (dual arm) or 8-D (one arm)")
+    try:
+        dim = int(features[STATE_KEY]["shape"][0])
+        layout = resolve_layout(features[STATE_KEY], opts)
+    except (StateLayoutError, KeyError, TypeError, ValueError, IndexError) as exc:
+        yield failure(episode_id, path, NAME, "unreadable_file", f"{path.name}: {exc}")
         return
-    single_arm = _arm_from_names(features[STATE_KEY].get("names"), opts.single_arm)
-    video_keys = [k for k, f in features.items() if f.get("dtype") == "video" and k.startswith(IMAGE_PREFIX)]
-    image_keys = [k for k, f in features.items() if f.get("dtype") == "image" and k.startswith(IMAGE_PREFIX)]
+    arm_names = list(layout.arms)
+    is_camera = lambda k: k.startswith(IMAGE_PREFIX) or k == "observation.image"  # noqa: E731 (v2.0: one image)
+    video_keys = [k for k, f in features.items() if f.get("dtype") == "video" and is_camera(k)]
+    image_keys = [k for k, f in features.items() if f.get("dtype") == "image" and is_camera(k)]
     chunks_size = int(info.get("chunks_size", 1000))
     tasks_by_index = _tasks_v21(path) if not v3 else {}
 
@@ -166,10 +317,12 @@ def read(path: Path, episode_id: str, opts: ReadOptions) -> Iterator[LoadResult]
                 rows = np.flatnonzero(ep_col == idx)
                 t_s = ts_col[rows]
                 t_ns = seconds_to_ns(t_s)
-                arms = _tracks_from_state(state_col[rows], t_ns, single_arm)
+                if rows.size > opts.max_samples:
+                    raise ValueError(f"{rows.size} rows, more than the {opts.max_samples} samples an episode may have")
+                arms = layout.tracks(state_col[rows], t_ns)
                 cameras: dict[str, CameraStream] = {}
                 for key in video_keys:
-                    cam = key[len(IMAGE_PREFIX):]
+                    cam = _camera_key(key, arm_names)
                     if v3:
                         vf = path / info["video_path"].format(video_key=key, chunk_index=ep[f"videos/{key}/chunk_index"],
                                                               file_index=ep[f"videos/{key}/file_index"])
@@ -181,12 +334,13 @@ def read(path: Path, episode_id: str, opts: ReadOptions) -> Iterator[LoadResult]
                     cameras[cam] = CameraStream(frames=frames, t_ns=t_ns)
                 for key in image_keys:
                     lo = int(rows[0]) if rows.size else 0
-                    cameras[key[len(IMAGE_PREFIX):]] = CameraStream(
+                    cameras[_camera_key(key, arm_names)] = CameraStream(
                         frames=ParquetImageFrames(data_file, key, lo, lo + int(rows.size)), t_ns=t_ns)
                 tasks = ep.get("tasks") or tasks_by_index.get(idx, [])
                 yield Episode(episode_id=eid, source=str(path), format=NAME, arms=arms, cameras=cameras,
                               task=str(tasks[0]) if tasks else "",
-                              metadata={"codebase_version": version, "fps": fps, "episode_index": idx})
+                              metadata={"codebase_version": version, "fps": fps, "episode_index": idx,
+                                        "state_layout": layout.name})
             except Exception as exc:
                 yield failure(eid, path, NAME, "unreadable_file", f"episode {idx}: {type(exc).__name__}: {exc}")
 
@@ -203,12 +357,26 @@ def _tasks_v21(root: Path) -> dict[int, list[str]]:
 # --------------------------------------------------------------------------------- writing
 
 
-def state_matrix(episode: Episode) -> np.ndarray:
-    """Episode -> ``(N, 16)`` (dual) or ``(N, 8)`` (single) state rows on the shared pose clock."""
+#: writer conventions: "vista" = quat16/quat8 with l_/r_ names and <arm>_wrist cameras; "umi" = what
+#: community converters of UMI zarr write (rotvec14/rotvec7, robot0 = right first, camera{j}_rgb)
+CONVENTIONS = ("vista", "umi")
+_UMI_ROBOT = {"right": 0, "left": 1}
+
+
+def _arm_order(episode: Episode, convention: str) -> list[str]:
     names = episode.arm_names
-    ref = episode.arms[names[0]].t_ns
+    return sorted(names, key=lambda a: _UMI_ROBOT[a]) if convention == "umi" else names
+
+
+def state_matrix(episode: Episode, convention: str = "vista") -> np.ndarray:
+    """Episode -> state rows on the shared pose clock: ``(N, 16)`` / ``(N, 8)`` (vista) or
+    ``(N, 14)`` / ``(N, 7)`` (umi: position, rotation vector, gripper per arm, robot0 first)."""
+    from vista_core.rotations import quat_to_rotvec
+
+    order = _arm_order(episode, convention)
+    ref = episode.arms[order[0]].t_ns
     blocks = []
-    for name in names:
+    for name in order:
         arm = episode.arms[name]
         if arm.gripper_width is None:
             raise NotRepresentable("the UMI LeRobot convention needs a gripper per arm")
@@ -217,21 +385,36 @@ def state_matrix(episode: Episode) -> np.ndarray:
         n = arm.n_samples
         if arm.position.shape[0] != n or arm.quat_xyzw.shape[0] != n or arm.gripper_width.shape[0] != n:
             raise NotRepresentable("LeRobot rows need equal-length streams")
-        blocks.append(np.concatenate([arm.position, arm.quat_xyzw, arm.gripper_width[:, None]], axis=1))
+        rot = quat_to_rotvec(arm.quat_xyzw) if convention == "umi" else arm.quat_xyzw
+        blocks.append(np.concatenate([arm.position, rot, arm.gripper_width[:, None]], axis=1))
     return np.concatenate(blocks, axis=1)
 
 
-def _features(episode: Episode, shape: tuple[int, int, int] | None, fps: int, codec: str) -> dict[str, Any]:
-    names = episode.arm_names
-    dim = 8 * len(names)
-    state_names = STATE_NAMES_16 if dim == 16 else [n for n in STATE_NAMES_16 if n.startswith(names[0][0] + "_")]
+def _state_names(episode: Episode, convention: str) -> Any:
+    order = _arm_order(episode, convention)
+    if convention == "umi":
+        comps = ["x", "y", "z", "rx", "ry", "rz", "gripper"]
+        if len(order) == 1:
+            return [comps]  # umi2lerobot nests the list
+        return [f"robot{_UMI_ROBOT[a]}_{c}" for a in order for c in comps]
+    return [n for a in order for n in STATE_NAMES_16 if n.startswith(a[0] + "_")]
+
+
+def camera_feature(arm: str, convention: str) -> str:
+    return f"{IMAGE_PREFIX}camera{_UMI_ROBOT[arm]}_rgb" if convention == "umi" else f"{IMAGE_PREFIX}{arm}_wrist"
+
+
+def _features(episode: Episode, shape: tuple[int, int, int] | None, fps: int, codec: str,
+              convention: str = "vista") -> dict[str, Any]:
+    names = _state_names(episode, convention)
+    dim = (7 if convention == "umi" else 8) * len(episode.arm_names)
     feats: dict[str, Any] = {
-        STATE_KEY: {"dtype": "float32", "shape": (dim,), "names": state_names},
-        ACTION_KEY: {"dtype": "float32", "shape": (dim,), "names": state_names},
+        STATE_KEY: {"dtype": "float32", "shape": (dim,), "names": names},
+        ACTION_KEY: {"dtype": "float32", "shape": (dim,), "names": names},
     }
     if shape is not None:
-        for arm in names:
-            feats[f"{IMAGE_PREFIX}{arm}_wrist"] = {
+        for arm in _arm_order(episode, convention):
+            feats[camera_feature(arm, convention)] = {
                 "dtype": "video", "shape": tuple(shape), "names": ["height", "width", "channels"],
                 "info": {"video.fps": fps, "video.height": shape[0], "video.width": shape[1], "video.codec": codec,
                          "video.pix_fmt": "yuv420p", "video.is_depth_map": False, "has_audio": False},
@@ -246,8 +429,11 @@ def _frame_shape(episode: Episode) -> tuple[int, int, int] | None:
     return None
 
 
-def write_v21(episodes: Sequence[Episode], root: Path, *, fps: int) -> Path:
-    """Write LeRobot codebase v2.1: per-episode parquet + per-episode mp4 per camera."""
+def write_v21(episodes: Sequence[Episode], root: Path, *, fps: int, convention: str = "vista") -> Path:
+    """Write LeRobot codebase v2.1: per-episode parquet + per-episode mp4 per camera.
+
+    ``convention="umi"`` writes what community converters of UMI data write (:data:`CONVENTIONS`).
+    """
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -255,13 +441,15 @@ def write_v21(episodes: Sequence[Episode], root: Path, *, fps: int) -> Path:
     if not episodes:
         raise ValueError("no episodes to write")
     shape = _frame_shape(episodes[0])
-    feats = json.loads(json.dumps(_features(episodes[0], shape, fps, "h264")))  # tuples -> JSON lists
+    if convention not in CONVENTIONS:
+        raise ValueError(f"unknown convention {convention!r}")
+    feats = json.loads(json.dumps(_features(episodes[0], shape, fps, "h264", convention)))  # tuples -> JSON lists
     feats.update({k: {"dtype": d, "shape": [1], "names": None} for k, d in
                   (("timestamp", "float32"), ("frame_index", "int64"), ("episode_index", "int64"), ("index", "int64"), ("task_index", "int64"))})
     tasks: dict[str, int] = {}
     ep_lines, index, n_videos = [], 0, 0
     for e, ep in enumerate(episodes):
-        state = state_matrix(ep).astype(np.float32)
+        state = state_matrix(ep, convention).astype(np.float32)
         n = state.shape[0]
         task_index = tasks.setdefault(ep.task, len(tasks))
         t_s = (ep.arms[ep.arm_names[0]].t_ns / 1e9).astype(np.float32)
@@ -281,7 +469,7 @@ def write_v21(episodes: Sequence[Episode], root: Path, *, fps: int) -> Path:
             cam = ep.cameras.get(f"{arm}_wrist")
             if cam is None:
                 continue
-            key = f"{IMAGE_PREFIX}{arm}_wrist"
+            key = camera_feature(arm, convention)
             write_video(root / f"videos/chunk-{e // 1000:03d}/{key}/episode_{e:06d}.mp4",
                         cam.frames.read(range(cam.frames.count())), fps)
             n_videos += 1
@@ -303,47 +491,78 @@ def write_v21(episodes: Sequence[Episode], root: Path, *, fps: int) -> Path:
     return root
 
 
-def write_v30(episodes: Sequence[Episode], root: Path, *, fps: int, repo_id: str = "vista/synthetic", vcodec: str = "h264") -> Path:
-    """Write LeRobot codebase v3.0 through lerobot's ``LeRobotDataset.create`` / ``add_frame`` API.
+def write_v30(episodes: Iterable[Episode], root: Path, *, fps: int, repo_id: str = "vista/synthetic", vcodec: str = "h264",
+              convention: str = "vista", on_skip: Callable[[Episode, Exception], None] | None = None) -> list[str]:
+    """Write LeRobot codebase v3.0 through lerobot's ``LeRobotDataset.create`` / ``add_frame`` API;
+    returns the ids of the episodes written, in order.
 
     Frame times are ``frame_index / fps`` (lerobot's own rule), so episodes must be sampled
-    uniformly at ``fps``.
+    uniformly at ``fps``. Each episode is prepared whole (state rows, every frame decoded) before
+    its first frame is added, so one that cannot be prepared leaves the dataset untouched: with
+    ``on_skip`` it is reported there and the rest are written; without, the error is raised.
     """
     from datasets.utils.logging import disable_progress_bar
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from vista_core.episode import uniform_timestamps_ns
-
     disable_progress_bar()
 
     root = Path(root)
-    if not episodes:
-        raise ValueError("no episodes to write")
-    shape = _frame_shape(episodes[0])
-    ds = LeRobotDataset.create(repo_id=repo_id, fps=fps, features=_features(episodes[0], shape, fps, vcodec),
-                               root=root, robot_type="umi", use_videos=True, vcodec=vcodec)
+    ds = None
+    written: list[str] = []
     try:
         for ep in episodes:
-            state = state_matrix(ep).astype(np.float32)
-            t = ep.arms[ep.arm_names[0]].t_ns
-            if not np.array_equal(t, uniform_timestamps_ns(len(t), fps, int(t[0]) if len(t) else 0)):
-                raise NotRepresentable("lerobot v3 writes frame_index / fps as the time: samples must be uniform")
-            frames = {}
-            for arm in ep.arm_names:
-                cam = ep.cameras.get(f"{arm}_wrist")
-                if cam is None or cam.frames.count() != state.shape[0]:
-                    raise NotRepresentable("lerobot v3 frames need one image per camera per row")
-                frames[arm] = cam.frames.read(range(state.shape[0]))
+            try:
+                state, frames = _prepare_v30(ep, fps, convention)
+                if ds is not None:
+                    for key, imgs in frames.items():
+                        want = tuple(ds.meta.features[key]["shape"]) if key in ds.meta.features else None
+                        if want != tuple(imgs.shape[1:]):
+                            raise NotRepresentable(f"{key} frames are {tuple(imgs.shape[1:])}, the dataset's {want}")
+                    if set(frames) != {k for k in ds.meta.features if k.startswith(IMAGE_PREFIX)}:
+                        raise NotRepresentable(f"cameras {sorted(frames)} differ from the dataset's")
+            except Exception as exc:
+                if on_skip is None:
+                    raise
+                on_skip(ep, exc)
+                continue
+            if ds is None:
+                shape = tuple(next(iter(frames.values())).shape[1:]) if frames else None
+                ds = LeRobotDataset.create(repo_id=repo_id, fps=fps, features=_features(ep, shape, fps, vcodec, convention),
+                                           root=root, robot_type="umi", use_videos=True, vcodec=vcodec)
             for i in range(state.shape[0]):
                 frame = {STATE_KEY: state[i], ACTION_KEY: state[i], "task": ep.task}
-                for arm, imgs in frames.items():
-                    frame[f"{IMAGE_PREFIX}{arm}_wrist"] = imgs[i]
+                for key, imgs in frames.items():
+                    frame[key] = imgs[i]
                 ds.add_frame(frame)
             with _native_stderr_silenced():  # the encoder prints its statistics through FFmpeg's own log
                 ds.save_episode()
+            written.append(ep.episode_id)
     finally:
-        ds.finalize()
-    return root
+        if ds is not None:
+            ds.finalize()
+    if ds is None:
+        raise NotRepresentable("no episode could be written")
+    return written
+
+
+def _prepare_v30(ep: Episode, fps: int, convention: str) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """State rows and every camera's frames of one episode, checked for lerobot v3."""
+    from vista_core.episode import uniform_timestamps_ns
+
+    state = state_matrix(ep, convention).astype(np.float32)
+    t = ep.arms[ep.arm_names[0]].t_ns
+    if not np.array_equal(t, uniform_timestamps_ns(len(t), fps, int(t[0]) if len(t) else 0)):
+        raise NotRepresentable("lerobot v3 writes frame_index / fps as the time: samples must be uniform")
+    frames = {}
+    for arm in _arm_order(ep, convention):
+        cam = ep.cameras.get(f"{arm}_wrist")
+        if cam is None or cam.frames.count() != state.shape[0]:
+            raise NotRepresentable("lerobot v3 frames need one image per camera per row")
+        imgs = cam.frames.read(range(state.shape[0]))
+        if imgs.shape[0] != state.shape[0]:
+            raise NotRepresentable(f"{arm} camera decoded {imgs.shape[0]} frames for {state.shape[0]} rows")
+        frames[camera_feature(arm, convention)] = imgs
+    return state, frames
 
 
 @contextmanager

@@ -12,7 +12,9 @@ Layout (many episodes per file)::
 robot0 = right arm, robot1 = left arm; camera j is robot j's wrist camera. There are no per-frame
 timestamps: sample k of an episode is at ``k / fps`` with fps from ``ReadOptions.fps``, else the
 root attribute ``fps`` (which our writer sets), else 59.94 Hz (UMI's GoPro rate); a
-``data/timestamp`` array (s) wins when present. Task text: the root attribute ``episode_tasks``
+``data/timestamp`` array (s) wins when present. A structure that cannot be trusted (``episode_ends``
+decreasing, an episode declaring more than ``ReadOptions.max_samples`` samples, a pose array whose
+chunks are not stored) makes the whole file one ``unreadable_file`` failure, before any slice. Task text: the root attribute ``episode_tasks``
 (our writer's) else ``ReadOptions.task`` (UMI datasets hold one task each). Arrays are read lazily: an
 episode's slice is loaded when the episode is yielded, images only when frames are read.
 """
@@ -26,7 +28,7 @@ from typing import Iterator, Sequence
 import numpy as np
 
 from vista_core.episode import ArmTrack, ArrayFrames, CameraStream, Episode, seconds_to_ns, uniform_timestamps_ns
-from vista_core.formats.base import FormatSpec, LoadResult, NotRepresentable, ReadOptions, failure
+from vista_core.formats.base import FormatSpec, LoadResult, NotRepresentable, ReadOptions, check_fps, failure
 from vista_core.rotations import quat_to_rotvec, rotvec_to_quat
 
 NAME = "umi_zarr"
@@ -75,8 +77,16 @@ def read(path: Path, episode_id: str, opts: ReadOptions) -> Iterator[LoadResult]
         yield failure(episode_id, path, NAME, "unreadable_file", f"{path.name} is not a readable UMI zarr ReplayBuffer: {exc}")
         return
     try:
+        problem = _check_layout(ends, data, keys, opts)
+        if problem:
+            yield failure(episode_id, path, NAME, "unreadable_file", f"{path.name}: {problem}")
+            return
         robots = sorted(int(m.group(1)) for k in keys if (m := re.fullmatch(r"robot(\d+)_eef_pos", k)))
-        fps = opts.fps or float(root.attrs.get("fps", UMI_FPS))
+        try:
+            fps = opts.fps or check_fps(root.attrs.get("fps", UMI_FPS), "the root attribute fps")
+        except ValueError as exc:
+            yield failure(episode_id, path, NAME, "unreadable_file", f"{path.name}: {exc}")
+            return
         tasks = list(root.attrs.get("episode_tasks", []))
         starts = np.concatenate([[0], ends[:-1]])
         for k, (lo, hi) in enumerate(zip(starts, ends)):
@@ -98,6 +108,32 @@ def read(path: Path, episode_id: str, opts: ReadOptions) -> Iterator[LoadResult]
 
 class _Missing(Exception):
     pass
+
+
+def _check_layout(ends: np.ndarray, data, keys: set[str], opts: ReadOptions) -> str | None:
+    """What makes the ReplayBuffer's structure unusable, before any episode is sliced; None if fine.
+
+    ``meta/episode_ends`` must be one non-decreasing run of cumulative ends starting at >= 0
+    (diffusion-policy's ReplayBuffer); no episode may declare more than ``opts.max_samples``
+    samples; a pose array must store the chunks its shape declares (a forged shape over an empty
+    store is refused before it is allocated).
+    """
+    if ends.ndim != 1:
+        return f"meta/episode_ends has shape {ends.shape}, expected (E,) cumulative ends"
+    if ends.size and (ends[0] < 0 or np.any(np.diff(ends) < 0)):
+        shown = ", ".join(str(int(e)) for e in ends[:8]) + (", ..." if ends.size > 8 else "")
+        return (f"meta/episode_ends [{shown}] is not non-decreasing: not a diffusion-policy ReplayBuffer layout "
+                f"(episodes would overlap)")
+    lengths = np.diff(np.concatenate([[0], ends])) if ends.size else ends
+    if lengths.size and int(lengths.max()) > opts.max_samples:
+        return f"an episode declares {int(lengths.max())} samples, more than the {opts.max_samples} an episode may have"
+    for k in sorted(keys):
+        if not k.endswith(("_eef_pos", "_eef_rot_axis_angle")):  # never all fill value in a real file
+            continue
+        arr = data[k]
+        if arr.nchunks_initialized < arr.nchunks:
+            return f"data/{k} declares shape {arr.shape} but stores {arr.nchunks_initialized} of its {arr.nchunks} chunks"
+    return None
 
 
 def _episode(path: Path, eid: str, data, keys: set[str], robots: list[int], lo: int, hi: int, fps: float) -> Episode:

@@ -10,7 +10,8 @@ with ``A`` the UMI-tracking-frame -> robot-frame rotation (``axes_wxyz``) and ``
 offset. Data ``left`` drives the robot's ``left`` arm; single-arm data drives
 ``alignment.single_arm`` while the other arm holds home. Resampling is by timestamps onto a
 uniform grid at ``control_hz`` over the time all driven arms share: positions and gripper linearly,
-orientations by SLERP.
+orientations by SLERP (shortest arc: q and -q are one rotation), from the usable samples only (a
+tracker-lost sample, which SLAM writes as zeros, is bridged).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from vista_core.embodiment import Embodiment
-from vista_core.episode import NS_PER_S, Episode
+from vista_core.episode import NS_PER_S, ArmTrack, Episode
 from vista_core.rotations import slerp, wxyz_to_xyzw, xyzw_to_wxyz
 
 
@@ -58,6 +59,24 @@ def resample_quat(t_ns: np.ndarray, q_xyzw: np.ndarray, grid_ns: np.ndarray) -> 
     return slerp(q_xyzw[i], q_xyzw[i + 1], u)
 
 
+def usable_track(arm: ArmTrack) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(t_ns, positions, unit quaternions xyzw) of the arm's usable samples (finite, tracked)."""
+    ok = arm.usable()
+    q = arm.quat_xyzw[: ok.shape[0]][ok]
+    return arm.t_ns[: ok.shape[0]][ok], arm.position[: ok.shape[0]][ok], q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def usable_gripper(arm: ArmTrack, grid_ns: np.ndarray) -> np.ndarray | None:
+    """Gripper width at ``grid_ns`` from its finite samples (None with fewer than two)."""
+    if arm.gripper_width is None:
+        return None
+    k = min(arm.gripper_width.shape[0], arm.gripper_t_ns.shape[0])
+    ok = np.isfinite(arm.gripper_width[:k])
+    if ok.sum() < 2:
+        return None
+    return resample(arm.gripper_t_ns[:k][ok], arm.gripper_width[:k][ok][:, None], grid_ns)[:, 0]
+
+
 def align(ep: Episode, emb: Embodiment, control_hz: float = 50.0) -> AlignedTrajectory:
     """Desired robot TCP poses at ``control_hz`` for every arm the episode drives."""
     al = emb.spec.alignment
@@ -68,8 +87,11 @@ def align(ep: Episode, emb: Embodiment, control_hz: float = 50.0) -> AlignedTraj
     missing = [a for a in mapping if a not in emb.arms]
     if missing:
         raise ValueError(f"{emb.name} has no arm {missing}")
-    start = max(int(ep.arms[d].t_ns[0]) for d in mapping.values())
-    end = min(int(ep.arms[d].t_ns[-1]) for d in mapping.values())
+    tracks = {d: usable_track(ep.arms[d]) for d in mapping.values()}
+    if any(t[0].size < 2 for t in tracks.values()):
+        raise ValueError("an arm has fewer than two usable pose samples")
+    start = max(int(t[0][0]) for t in tracks.values())
+    end = min(int(t[0][-1]) for t in tracks.values())
     if end <= start:
         raise ValueError("the driven arms share no time span")
     step = NS_PER_S / control_hz
@@ -80,18 +102,17 @@ def align(ep: Episode, emb: Embodiment, control_hz: float = 50.0) -> AlignedTraj
     arms: dict[str, ArmTargets] = {}
     for robot_arm, data_arm in mapping.items():
         src = ep.arms[data_arm]
-        q = src.quat_xyzw / np.linalg.norm(src.quat_xyzw, axis=1, keepdims=True)
-        pos = resample(src.t_ns, src.position, grid)
-        quat = resample_quat(src.t_ns, q, grid)
+        t_ok, pos_ok, q = tracks[data_arm]
+        pos = resample(t_ok, pos_ok, grid)
+        quat = resample_quat(t_ok, q, grid)
         p_home, q_home_wxyz = emb.home_tcp(robot_arm)
         R_home = Rotation.from_quat(wxyz_to_xyzw(q_home_wxyz))
         R0 = Rotation.from_quat(quat[0])
         rel = Rotation.from_quat(quat) * R0.inv()  # world-frame rotation since the first tick
         R = A * rel * A.inv() * R_home
         p = p_home + base + A.apply(pos - pos[0])
-        grip = None
-        if src.gripper_width is not None and src.gripper_width.size >= 2:
-            grip = resample(src.gripper_t_ns, src.gripper_width[:, None], grid)[:, 0]
+        grip = usable_gripper(src, grid)
+        if grip is not None:
             if src.gripper_normalized and emb.arms[robot_arm].gripper is not None:
                 grip = grip * emb.arms[robot_arm].gripper.max_width_m
         arms[robot_arm] = ArmTargets(position=p, quat_wxyz=xyzw_to_wxyz(R.as_quat()), gripper_m=grip)

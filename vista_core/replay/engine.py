@@ -16,7 +16,7 @@ from typing import Any
 
 import mujoco
 import numpy as np
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, ConfigDict, Field
 
 from vista_core.embodiment import Embodiment
 from vista_core.episode import Episode
@@ -30,6 +30,8 @@ SCORER_VERSION = "replay-1"
 
 
 class ReplayParams(BaseModel):
+    model_config = ConfigDict(allow_inf_nan=False)
+
     control_hz: float = Field(50.0, gt=0)
     physics_hz: float = Field(500.0, gt=0)
     ik: IKParams = Field(default_factory=IKParams)

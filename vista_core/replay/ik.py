@@ -20,12 +20,14 @@ from dataclasses import dataclass
 
 import mink
 import numpy as np
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, ConfigDict, Field
 
 from vista_core.embodiment import Embodiment
 
 
 class IKParams(BaseModel):
+    model_config = ConfigDict(allow_inf_nan=False)
+
     max_iters: int = Field(8, ge=1)
     tol_pos_m: float = Field(1e-4, gt=0)
     tol_rot_rad: float = Field(1e-3, gt=0)

@@ -14,7 +14,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from vista_core.catalog.query import connect, summary
+from vista_core.catalog.query import summary, using
 from vista_core.catalog.store import Catalog
 
 
@@ -31,8 +31,8 @@ def _histograms(con, score_version: str | None) -> str:
     import matplotlib.pyplot as plt
 
     where = f"WHERE score_version = '{score_version}'" if score_version else ""
-    per = con.execute(f'SELECT embodiment, list("S") FROM scores {where} GROUP BY 1 ORDER BY 1').fetchall()
-    cross = [r[0] for r in con.execute(f"SELECT S_cross FROM cross_scores {where}").fetchall()]
+    per = con.execute(f'SELECT embodiment, list("S") FILTER (WHERE "S" IS NOT NULL) FROM scores {where} GROUP BY 1 ORDER BY 1').fetchall()
+    cross = [r[0] for r in con.execute(f"SELECT S_cross FROM cross_scores {where}").fetchall() if r[0] is not None]
     panels = per + ([("S_cross", cross)] if cross else [])
     if not panels:
         return "<p>No scores yet.</p>"
@@ -55,14 +55,14 @@ def write_report(catalog: Catalog, out: Path, *, run: dict[str, Any] | None = No
 
     s = summary(catalog)
     sv = latest_score_version(catalog)
-    con = connect(catalog)
-    try:
+    def go(con):
         hist = _histograms(con, sv)
         worst_rows = con.execute("""SELECT embodiment, episode_id, "S", s_tc, s_sr, s_ef, cause, diagnostics FROM (
-            SELECT *, row_number() OVER (PARTITION BY embodiment ORDER BY "S") AS k FROM scores WHERE score_version = ?)
-            WHERE k <= ? ORDER BY embodiment, "S" """, [sv, worst]).fetchall() if sv else []
-    finally:
-        con.close()
+            SELECT *, row_number() OVER (PARTITION BY embodiment ORDER BY "S") AS k FROM scores
+            WHERE score_version = ? AND "S" IS NOT NULL) WHERE k <= ? ORDER BY embodiment, "S" """, [sv, worst]).fetchall() if sv else []
+        return hist, worst_rows
+
+    hist, worst_rows = using(catalog, go)
     esc = html.escape
     parts = [f"<h1>VISTA validation report</h1><p>catalog <code>{esc(str(catalog.root))}</code>"
              + (f", score version <code>{esc(sv)}</code>" if sv else "") + "</p>"]

@@ -3,7 +3,9 @@
 Per consecutive pair t: positional step ``d_p`` (mm) and angular step ``d_r`` (deg); the step's
 score is ``min(g_pos(d_p), g_rot(d_r))`` and s_tc is the minimum over all pairs and arms. Because
 g is non-increasing, that equals ``min(g_pos(max d_p), g_rot(max d_r))``: the raw maxima are stored
-and any later change of g needs no recomputation from samples. The thresholds are per sample, so
+and any later change of g needs no recomputation from samples. Only usable samples count
+(:meth:`~vista_core.episode.ArmTrack.usable`: a tracker-lost sample is bridged, as the pre-check
+allows). The thresholds are per sample, so
 s_tc depends on the sample rate; the rate used (median over arms) is reported with the result.
 """
 
@@ -41,18 +43,20 @@ def continuity_measures(ep: Episode) -> ContinuityMeasures:
     rates, n_steps = [], 0
     for name in ep.arm_names:
         arm = ep.arms[name]
-        if arm.n_samples < 2:
+        idx = np.flatnonzero(arm.usable())  # across a bridged tracking loss: one step
+        if idx.size < 2:
             continue
-        q = arm.quat_xyzw / np.linalg.norm(arm.quat_xyzw, axis=1, keepdims=True)
-        dp = np.linalg.norm(np.diff(arm.position, axis=0), axis=1)
-        dr = np.degrees(quat_angle_between(q[:-1], q[1:]))
+        t = arm.t_ns[idx]
+        q = arm.quat_xyzw[idx] / np.linalg.norm(arm.quat_xyzw[idx], axis=1, keepdims=True)
+        dp = np.linalg.norm(np.diff(arm.position[idx], axis=0), axis=1)
+        dr = np.degrees(quat_angle_between(q[:-1], q[1:]))  # sign-invariant: q and -q are one rotation
         n_steps += dp.size
-        rates.append(NS_PER_S / float(np.median(np.diff(arm.t_ns))))
+        rates.append(NS_PER_S / float(np.median(np.diff(t))))
         i, j = int(np.argmax(dp)), int(np.argmax(dr))
         if dp[i] > best_p[0] or best_p[1] is None:
-            best_p = (float(dp[i]), name, i + 1, float(arm.t_ns[i + 1] - arm.t_ns[0]) / NS_PER_S)
+            best_p = (float(dp[i]), name, int(idx[i + 1]), float(t[i + 1] - arm.t_ns[0]) / NS_PER_S)
         if dr[j] > best_r[0] or best_r[1] is None:
-            best_r = (float(dr[j]), name, j + 1, float(arm.t_ns[j + 1] - arm.t_ns[0]) / NS_PER_S)
+            best_r = (float(dr[j]), name, int(idx[j + 1]), float(t[j + 1] - arm.t_ns[0]) / NS_PER_S)
     return ContinuityMeasures(best_p[0], best_r[0], best_p[1], best_p[2], best_p[3], best_r[1], best_r[2], best_r[3],
                               float(np.median(rates)) if rates else 0.0, n_steps)
 

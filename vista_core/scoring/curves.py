@@ -16,11 +16,13 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from pydantic import BaseModel, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
 class GCurve(BaseModel):
     """Parameters of g; ``d_*`` in the curve's unit (mm or deg)."""
+
+    model_config = ConfigDict(allow_inf_nan=False)
 
     d_min: float = Field(ge=0)
     d_max: float
@@ -53,6 +55,8 @@ def rotation_curve() -> GCurve:
 
 class CollisionMap(BaseModel):
     """s_sr from the minimum link-link distance (m): 0 at <= d_col_min, 100 at >= d_col_max."""
+
+    model_config = ConfigDict(allow_inf_nan=False)
 
     d_col_min: float = Field(0.005, ge=0)
     d_col_max: float = Field(0.045)

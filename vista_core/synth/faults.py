@@ -17,8 +17,9 @@ import numpy as np
 from vista_core.episode import NS_PER_S, ArmTrack, CameraStream, Episode
 from vista_core.episode import IndexedFrames as SubsetFrames
 
-ALL_WRITERS = ("fastumi_hdf5", "fastumi_session", "slam_csv", "umi_zarr", "lerobot_v21", "lerobot_v30")
-TIMED = ("fastumi_hdf5", "fastumi_session", "slam_csv", "lerobot_v21")
+ALL_WRITERS = ("fastumi_hdf5", "fastumi_hdf5_hands", "fastumi_session", "slam_csv", "umi_zarr", "lerobot_v21", "lerobot_v30",
+               "lerobot_umi")
+TIMED = ("fastumi_hdf5", "fastumi_session", "slam_csv", "lerobot_v21", "lerobot_umi")
 
 
 @dataclass(frozen=True)
@@ -247,8 +248,10 @@ def truncate_file(path: Path, rng: np.random.Generator) -> None:
     data = target.read_bytes()
     cut = int(len(data) * 0.6)
     if target.suffix in (".txt", ".csv"):
-        while cut < len(data) and data[cut - 1:cut] in (b"\n", b" ", b","):
-            cut += 1  # make sure the cut lands inside a record
+        # the cut leaves the last record with two fields, so it cannot parse as a whole row
+        line = data.rfind(b"\n", 0, cut) + 1
+        seps = [i for i in range(line, min(len(data), line + 400)) if data[i:i + 1] in (b" ", b",")]
+        cut = seps[1] if len(seps) > 1 else cut
     target.write_bytes(data[:cut])
 
 
@@ -309,16 +312,20 @@ FAULTS: dict[str, Fault] = {f.name: f for f in (
     Fault("non_monotonic", "timestamps_not_monotonic", TIMED),
     Fault("duplicate_timestamps", "timestamps_not_monotonic", TIMED),
     Fault("non_finite", "non_finite", ALL_WRITERS),
-    Fault("bad_quaternion", "bad_quaternion", ("fastumi_hdf5", "fastumi_session", "slam_csv", "lerobot_v21", "lerobot_v30")),
+    Fault("bad_quaternion", "bad_quaternion", ("fastumi_hdf5", "fastumi_hdf5_hands", "fastumi_session", "slam_csv", "lerobot_v21",
+                                               "lerobot_v30")),
     Fault("tracking_jump", "tracking_lost", ALL_WRITERS),
     Fault("too_short", "too_short", ALL_WRITERS),
-    Fault("missing_camera", "missing_stream", ("fastumi_hdf5", "fastumi_session", "slam_csv", "umi_zarr", "lerobot_v21")),
+    Fault("missing_camera", "missing_stream", ("fastumi_hdf5", "fastumi_hdf5_hands", "fastumi_session", "slam_csv", "umi_zarr",
+                                               "lerobot_v21", "lerobot_umi")),
     Fault("missing_gripper", "missing_stream", ("fastumi_hdf5", "fastumi_session", "umi_zarr")),
-    Fault("camera_frames_short", "video_frame_count", ("fastumi_session", "slam_csv", "lerobot_v21")),
-    Fault("camera_frames_short_array", "length_mismatch", ("fastumi_hdf5",)),
+    Fault("camera_frames_short", "video_frame_count", ("fastumi_session", "slam_csv", "lerobot_v21", "lerobot_umi")),
+    Fault("camera_frames_short_array", "length_mismatch", ("fastumi_hdf5", "fastumi_hdf5_hands")),
     Fault("arms_not_overlapping", "arms_not_overlapping", ("fastumi_hdf5", "fastumi_session"), dual_arm_only=True),
-    Fault("truncated_file", "unreadable_file", ("fastumi_hdf5", "fastumi_session", "slam_csv", "umi_zarr", "lerobot_v21"), level="file"),
-    Fault("corrupt_file", "unreadable_file", ("fastumi_hdf5", "umi_zarr"), level="file"),
-    Fault("undecodable_video", "video_unreadable", ("fastumi_session", "slam_csv", "lerobot_v21", "lerobot_v30"), level="file"),
+    Fault("truncated_file", "unreadable_file", ("fastumi_hdf5", "fastumi_hdf5_hands", "fastumi_session", "slam_csv", "umi_zarr",
+                                                "lerobot_v21", "lerobot_umi"), level="file"),
+    Fault("corrupt_file", "unreadable_file", ("fastumi_hdf5", "fastumi_hdf5_hands", "umi_zarr"), level="file"),
+    Fault("undecodable_video", "video_unreadable", ("fastumi_session", "slam_csv", "lerobot_v21", "lerobot_v30", "lerobot_umi"),
+          level="file"),
 )}
 EPISODE_FAULTS["camera_frames_short_array"] = camera_frames_short

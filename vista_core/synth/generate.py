@@ -22,9 +22,10 @@ from vista_core.synth.motion import keyframes_end, random_keyframes, sample_keyf
 from vista_core.synth.scene import FisheyeCamera, RenderedFrames, Scene
 from vista_core.synth.truth import write_sidecar
 
-WRITERS = ("fastumi_hdf5", "fastumi_session", "slam_csv", "umi_zarr", "lerobot_v21", "lerobot_v30")
+WRITERS = ("fastumi_hdf5", "fastumi_hdf5_hands", "fastumi_session", "slam_csv", "umi_zarr", "lerobot_v21", "lerobot_v30",
+           "lerobot_umi")
 #: formats that hold many episodes in one container
-MULTI_EPISODE = ("umi_zarr", "lerobot_v21", "lerobot_v30")
+MULTI_EPISODE = ("umi_zarr", "lerobot_v21", "lerobot_v30", "lerobot_umi")
 TASKS = ("pick up the cup and place it on the plate", "fold the towel", "put the block in the box",
          "wipe the table with the sponge", "hand the banana from one gripper to the other")
 
@@ -99,7 +100,12 @@ def _write(episodes: Sequence[Episode], writer: str, out_dir: Path, name: str, f
     if writer == "lerobot_v21":
         return lerobot.write_v21(episodes, out_dir / name, fps=int(round(fps)))
     if writer == "lerobot_v30":
-        return lerobot.write_v30(episodes, out_dir / name, fps=int(round(fps)))
+        lerobot.write_v30(episodes, out_dir / name, fps=int(round(fps)))
+        return out_dir / name
+    if writer == "lerobot_umi":
+        return lerobot.write_v21(episodes, out_dir / name, fps=int(round(fps)), convention="umi")
+    if writer == "fastumi_hdf5_hands":
+        return fastumi_hdf5.write_hands(ep, out_dir / f"{name}.hdf5", fps=fps)
     raise ValueError(f"unknown writer '{writer}'; known: {', '.join(WRITERS)}")
 
 
@@ -136,7 +142,8 @@ class MixedPlan:
 
 
 # (writer, episodes); single-episode writers hold one episode per container
-MIXED_LAYOUT = (("fastumi_hdf5", 8), ("fastumi_session", 6), ("slam_csv", 4), ("umi_zarr", 4), ("lerobot_v21", 4), ("lerobot_v30", 4))
+MIXED_LAYOUT = (("fastumi_hdf5", 6), ("fastumi_hdf5_hands", 2), ("fastumi_session", 6), ("slam_csv", 4), ("umi_zarr", 4),
+                ("lerobot_v21", 2), ("lerobot_umi", 2), ("lerobot_v30", 4))
 MIXED_FAULTS = (  # (writer, fault): ten distinct faults over single-episode and container formats
     ("fastumi_hdf5", "time_gap"), ("fastumi_hdf5", "non_finite"), ("fastumi_hdf5", "corrupt_file"),
     ("fastumi_session", "gripper_gap"), ("fastumi_session", "bad_quaternion"), ("fastumi_session", "arms_not_overlapping"),
@@ -155,7 +162,8 @@ def make_mixed_dataset(out: Path, *, seed: int = 0, config: SynthConfig = SynthC
     for writer, count in layout:
         pending = list(todo[writer])
         if writer in MULTI_EPISODE:
-            name = {"umi_zarr": "umi_dataset", "lerobot_v21": "lerobot_v21_dataset", "lerobot_v30": "lerobot_v30_dataset"}[writer]
+            name = {"umi_zarr": "umi_dataset", "lerobot_v21": "lerobot_v21_dataset", "lerobot_v30": "lerobot_v30_dataset",
+                    "lerobot_umi": "lerobot_umi_dataset"}[writer]
             eps = []
             for k in range(count):
                 ep = synth_episode(s := s + 1, SynthConfig(**{**config.__dict__, "arms": arms_for(writer, True)}))
