@@ -30,15 +30,16 @@ def select_and_export(params: ExportParameters) -> dict[str, Any]:
     record = {"selection_id": run_id, "policy": pol.policy, "threshold": pol.effective_threshold,
               "embodiment": pol.embodiment, "score_version": sv, "catalog": params.catalog,
               "episodes": [{"episode_id": s.episode_id, "content_hash": s.content_hash, "score": s.score} for s in selected]}
-    stats = {"run_id": run_id, "selected": len(selected), "exported": 0, "skipped": {}, "score_version": sv, "dataset": None}
+    stats = {"run_id": run_id, "selected": len(selected), "exported": 0, "skipped": {}, "score_version": sv, "dataset": None,
+             "datasets": {}}
     if selected:
         out = export_lerobot(selected, params.out, params.fps, record)
-        stats.update(dataset=out["dataset"], exported=len(out["written"]), skipped=out["skipped"])
+        stats.update(dataset=out["dataset"], datasets=out["datasets"], exported=len(out["written"]), skipped=out["skipped"])
         done = set(out["written"])
         write_part(params.catalog, "selections", [
             {"selection_id": run_id, "policy": pol.policy, "threshold": pol.effective_threshold, "embodiment": pol.embodiment,
              "score_version": sv, "episode_id": s.episode_id, "content_hash": s.content_hash, "score": s.score,
-             "dataset": stats["dataset"], "run_id": run_id, "selected_at": utcnow()} for s in selected if s.episode_id in done], run_id)
+             "dataset": out["written"][s.episode_id], "run_id": run_id, "selected_at": utcnow()} for s in selected if s.episode_id in done], run_id)
         for eid, why in out["skipped"].items():
             get_run_logger().warning("export skipped %s: %s", eid, why)
     get_run_logger().info("export: %s", stats)

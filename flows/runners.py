@@ -11,7 +11,8 @@ def ray_runner(address: str = "", num_cpus: int | None = None):
     from prefect.settings import get_current_settings
     from prefect_ray import RayTaskRunner
 
-    env = {k: v for k, v in os.environ.items() if k.startswith(("PREFECT_", "HF_", "VISTA_", "MUJOCO_"))}
+    # not VISTA_RUN_TOKEN: a cluster's own workers must never look like this run's (vista_cli.reaper)
+    env = {k: v for k, v in os.environ.items() if k.startswith(("PREFECT_", "HF_", "VISTA_", "MUJOCO_")) and k != "VISTA_RUN_TOKEN"}
     api = get_current_settings().api.url
     if api:
         env["PREFECT_API_URL"] = str(api)

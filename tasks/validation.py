@@ -62,11 +62,12 @@ def select_episodes(catalog: str, policy):
 @task(name="export-lerobot", cache_policy=NO_CACHE)
 def export_lerobot(selected, out: str, fps: int, selection: dict[str, Any]) -> dict[str, Any]:
     """Export the selected episodes; one that can no longer be read or written is skipped with its
-    reason and the rest are exported. Returns ``{"dataset", "written", "skipped"}``."""
+    reason and the rest are exported. Returns ``{"dataset", "datasets", "written", "skipped"}``."""
     from vista_core.catalog.export import export_lerobot as _export
 
     res = _export(_selected_episodes(selected), out, fps=fps, selection=selection)
-    return {"dataset": str(res.dataset) if res.dataset else None, "written": res.written, "skipped": res.skipped}
+    return {"dataset": str(res.dataset) if res.dataset else None, "datasets": {k: str(v) for k, v in res.datasets.items()},
+            "written": {k: str(v) for k, v in res.written.items()}, "skipped": res.skipped}
 
 
 def _selected_episodes(selected):

@@ -16,6 +16,7 @@ os.environ.setdefault("RAY_TMPDIR", str(_CACHE / "ray"))
 os.environ.setdefault("MPLCONFIGDIR", str(_CACHE / "mpl"))
 os.environ.setdefault("PREFECT_HOME", str(_CACHE / "prefect"))
 os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
+os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "120")  # a loaded 2-core machine
 os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
 
 REPO = Path(__file__).resolve().parents[1]

@@ -77,7 +77,9 @@ def test_hdf5_7d_and_single_arm(tmp_path):
     np.testing.assert_allclose(got8.arms["right"].position, ep.arms["right"].position)
 
 
-def test_hdf5_without_timestamps_needs_fps(tmp_path):
+def test_hdf5_without_timestamps_takes_the_layouts_rate_and_says_so(tmp_path):
+    """FastUMI's converters store no time: robot_*/root files are 20 Hz by the converter's default,
+    left_hand/right_hand files FastUMI's native 60 fps; --fps (or an fps attribute) wins."""
     import h5py
 
     from vista_core.formats import ReadOptions
@@ -87,10 +89,11 @@ def test_hdf5_without_timestamps_needs_fps(tmp_path):
     with h5py.File(p, "w") as f:
         q = np.zeros((40, 8)); q[:, 6] = 1.0
         f["observations/qpos"] = q
-    (fail,) = list(read_source(p))
-    assert precheck(fail).reasons == ["missing_stream"] and "--fps" in fail.detail
-    (ep,) = list(read_source(p, options=ReadOptions(fps=20.0)))
-    assert ep.arms["right"].t_ns[1] == 50_000_000
+    (ep,) = list(read_source(p))
+    assert ep.arms["right"].t_ns[1] == 50_000_000  # 20 Hz
+    assert any("20 fps" in n and "--fps" in n for n in precheck(ep).notes)
+    (ep,) = list(read_source(p, options=ReadOptions(fps=30.0)))
+    assert ep.arms["right"].t_ns[3] == 100_000_000 and not ep.metadata["reader_notes"]
 
 
 def test_session_any_arm_folder_names_and_units(tmp_path):

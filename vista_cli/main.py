@@ -410,7 +410,9 @@ def cmd_export(args: argparse.Namespace) -> int:
     if args.json:
         print(dumps(stats))
         return 0
-    print(f"selected {stats['selected']} episodes, exported {stats['exported']} -> {clean(stats['dataset'])}")
+    print(f"selected {stats['selected']} episodes, exported {stats['exported']}")
+    for arms, where in stats["datasets"].items():
+        print(f"  {arms:<11} -> {clean(where)}")
     for eid, why in stats["skipped"].items():
         print(f"  skipped {clean(eid)}: {clean(why)}")
     return 0
@@ -704,13 +706,13 @@ def build_parser() -> argparse.ArgumentParser:
     ig.add_argument("--wait-lock", type=number(minimum=0), default=600.0,
                     help="seconds to wait while another run writes the same catalog (default 600)")
     ig.add_argument("--json", action="store_true")
-    ig.set_defaults(func=cmd_ingest)
+    ig.set_defaults(func=cmd_ingest, starts_services=True)
 
     rs_ = sub.add_parser("rescore", help="new weights over a catalog from its raw measures (no replay)")
     rs_.add_argument("catalog")
     rs_.add_argument("--weights", required=True)
     rs_.add_argument("--json", action="store_true")
-    rs_.set_defaults(func=cmd_rescore)
+    rs_.set_defaults(func=cmd_rescore, starts_services=True)
 
     ex = sub.add_parser("export", help="select episodes by a threshold policy and export them as a LeRobot v3 dataset")
     ex.add_argument("catalog")
@@ -721,7 +723,7 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--score-version")
     ex.add_argument("--fps", type=number(int, minimum=1, maximum=1000), default=30, help="frame rate (Hz) of the exported dataset")
     ex.add_argument("--json", action="store_true")
-    ex.set_defaults(func=cmd_export)
+    ex.set_defaults(func=cmd_export, starts_services=True)
 
     sv = sub.add_parser("serve", help="serve every flow as a Prefect deployment (nightly ingest; UI-triggered re-runs)")
     sv.add_argument("--source", required=True, help="the raw-episode folder the nightly ingest reads")
@@ -729,7 +731,7 @@ def build_parser() -> argparse.ArgumentParser:
     sv.add_argument("--embodiment", default="rm75,acone,r1pro")
     sv.add_argument("--cron", default="0 2 * * *")
     sv.add_argument("--no-schedule", action="store_true")
-    sv.set_defaults(func=cmd_serve)
+    sv.set_defaults(func=cmd_serve, starts_services=True)
 
     ca = sub.add_parser("catalog", help="inspect a scored catalog (DuckDB)")
     csub = ca.add_subparsers(dest="catalog_command", required=True)
@@ -779,7 +781,7 @@ def build_parser() -> argparse.ArgumentParser:
     vb.add_argument("--ray-address", default="")
     vb.add_argument("--ray-num-cpus", type=number(int, minimum=1))
     vb.add_argument("--json", action="store_true")
-    vb.set_defaults(func=cmd_vqa_build)
+    vb.set_defaults(func=cmd_vqa_build, starts_services=True)
     vf = vsub.add_parser("fisheye", help="convert one perspective image with the paper's fisheye mapping")
     vf.add_argument("input")
     vf.add_argument("output")
@@ -796,7 +798,7 @@ def build_parser() -> argparse.ArgumentParser:
         ts.add_argument("--config", help="training YAML (e.g. examples/train/tiny.yaml)")
         ts.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key (repeatable)")
         ts.add_argument("--json", action="store_true", help="print the summary as one JSON line")
-        ts.set_defaults(func=cmd_train, stage=stage)
+        ts.set_defaults(func=cmd_train, stage=stage, starts_services=True)
     te = tsub.add_parser("example-data", help="generate the tiny example dataset (LeRobot + UMI-VQA)")
     te.add_argument("out")
     te.add_argument("--episodes", type=number(int, minimum=1), default=4)
@@ -811,7 +813,7 @@ def build_parser() -> argparse.ArgumentParser:
     tp.add_argument("--user", default="host")
     tp.add_argument("--password", help="Zenoh password (or $VISTA_ZENOH_PASSWORD)")
     tp.add_argument("--json", action="store_true")
-    tp.set_defaults(func=cmd_train_publish)
+    tp.set_defaults(func=cmd_train_publish, starts_services=True)
 
     dp = sub.add_parser("deploy", help="the deployment service over Zenoh: host, satellites, simulated robots")
     dsub = dp.add_subparsers(dest="deploy_cmd", required=True)
@@ -837,13 +839,19 @@ def build_parser() -> argparse.ArgumentParser:
     de = sub.add_parser("demo", help="the main job on the embedded defaults: sample episodes -> ingest_and_validate -> catalog + report")
     de.add_argument("--out", default="vista-out/demo", help="working folder")
     de.add_argument("--seed", type=int, default=0)
-    de.set_defaults(func=cmd_demo)
+    de.set_defaults(func=cmd_demo, starts_services=True)
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if getattr(args, "starts_services", False):  # Prefect's API server, a local Ray: none may outlive us
+        from vista_cli import reaper
+
+        reaper.install()
+        # Prefect's temporary API server can take longer than its default 20 s on a loaded machine
+        os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "120")
     try:
         return int(args.func(args) or 0)
     except UsageError as exc:

@@ -159,7 +159,7 @@ def write_video(path: str | Path, frames: Iterable[NDArray[np.uint8]], fps: floa
                 if codec in ("libx264", "h264"):
                     # x264's own log option: PyAV's Python log callback must stay off (it deadlocks
                     # threaded decoding when a codec context is freed)
-                    stream.options = {"crf": "18", "preset": "veryfast", "g": "30", "x264-params": "log-level=none"}
+                    stream.options = {"crf": "18", "preset": "veryfast", "g": "30", "x264-params": "log=-1"}
                 else:
                     stream.bit_rate = 4_000_000
             if frame.shape[0] % 2 or frame.shape[1] % 2:

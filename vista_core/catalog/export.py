@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 from dataclasses import dataclass
-from typing import Any, Iterable, Iterator
+from typing import Any, Iterable
 
 import numpy as np
 
@@ -64,11 +64,13 @@ def uniform_episode(ep: Episode, fps: float) -> Episode:
 
 @dataclass
 class ExportResult:
-    """What an export wrote: the dataset folder (None when nothing could be written), the episode
-    ids written, and ``{episode_id: reason}`` for each selected episode it had to skip."""
+    """What an export wrote: the main dataset folder (None when nothing could be written), every
+    dataset by arm layout, ``{episode_id: dataset}`` for each episode written (in order), and
+    ``{episode_id: reason}`` for each selected episode it had to skip."""
 
     dataset: Path | None
-    written: list[str]
+    datasets: dict[str, Path]
+    written: dict[str, Path]
     skipped: dict[str, str]
 
 
@@ -76,9 +78,13 @@ def export_lerobot(items: Iterable[Episode | LoadFailure], root: Path, *, fps: i
                    repo_id: str = "vista/export") -> ExportResult:
     """Write ``items`` (uniformised) as LeRobot v3.0 at ``root``.
 
-    An item that can no longer be read (a :class:`LoadFailure`), put on the uniform clock or
-    written is skipped and its reason recorded -- in the result and in ``meta/vista_selection.json``
-    -- and every other episode is exported.
+    A LeRobot dataset has one state layout, so episodes are grouped by their arms (and whether they
+    carry a gripper): the largest group (dual-arm data, usually) is written at ``root``, any other
+    beside it as ``<root>-<layout>`` (for example pose-only single-arm UMI SLAM episodes in
+    ``export-right-pose-only``). An item that can no longer be read (a
+    :class:`LoadFailure`), put on the uniform clock or written is skipped and its reason recorded --
+    in the result and in each dataset's ``meta/vista_selection.json`` -- and every other episode is
+    exported.
     """
     from vista_core.formats.lerobot import write_v30
 
@@ -86,25 +92,40 @@ def export_lerobot(items: Iterable[Episode | LoadFailure], root: Path, *, fps: i
     if root.exists():
         raise FileExistsError(f"{root} exists; export into a new folder")
     skipped: dict[str, str] = {}
-
-    def uniform() -> Iterator[Episode]:
-        for item in items:
-            if isinstance(item, LoadFailure):
-                skipped[item.episode_id] = f"{item.code}: {item.detail}"
-                continue
-            try:
-                yield uniform_episode(item, fps)
-            except Exception as exc:  # noqa: BLE001 - one episode never costs the others
-                skipped[item.episode_id] = f"cannot resample: {exc}"
+    groups: dict[str, list[Episode]] = {}
+    for item in items:
+        if isinstance(item, LoadFailure):
+            skipped[item.episode_id] = f"{item.code}: {item.detail}"
+            continue
+        try:
+            ep = uniform_episode(item, fps)
+        except Exception as exc:  # noqa: BLE001 - one episode never costs the others
+            skipped[item.episode_id] = f"cannot resample: {exc}"
+            continue
+        pose_only = all(a.gripper_width is None for a in ep.arms.values())
+        groups.setdefault("+".join(ep.arm_names) + ("+pose-only" if pose_only else ""), []).append(ep)
 
     def skip(ep: Episode, exc: Exception) -> None:
         skipped[ep.episode_id] = f"cannot write: {type(exc).__name__}: {exc}"
 
-    try:
-        written = write_v30(uniform(), root, fps=fps, repo_id=repo_id, on_skip=skip)
-    except NotRepresentable:  # not one episode could be written
-        return ExportResult(None, [], skipped)
-    record = {**selection, "skipped": [{"episode_id": k, "reason": v} for k, v in sorted(skipped.items())],
-              "exported": written}
-    (root / "meta" / "vista_selection.json").write_text(json.dumps(record, indent=1, default=str))
-    return ExportResult(root, written, skipped)
+    datasets: dict[str, Path] = {}
+    written: dict[str, list[str]] = {}
+    order = sorted(groups, key=lambda k: (-len(groups[k]), k))
+    for k, arms in enumerate(order):
+        where = root if k == 0 else root.with_name(f"{root.name}-{arms.replace('+', '-')}")
+        if where.exists():
+            for ep in groups[arms]:
+                skipped[ep.episode_id] = f"cannot write: {where} exists"
+            continue
+        try:
+            written[arms] = write_v30(groups[arms], where, fps=fps, repo_id=repo_id, on_skip=skip)
+        except NotRepresentable:  # not one episode of the group could be written
+            continue
+        datasets[arms] = where
+    for arms, where in datasets.items():
+        record = {**selection, "layout": arms, "exported": written[arms],
+                  "skipped": [{"episode_id": e, "reason": r} for e, r in sorted(skipped.items())],
+                  "datasets": {a: str(p) for a, p in datasets.items()}}
+        (where / "meta" / "vista_selection.json").write_text(json.dumps(record, indent=1, default=str))
+    main = datasets.get(order[0]) if order else None
+    return ExportResult(main, datasets, {e: datasets[a] for a in order if a in datasets for e in written[a]}, skipped)

@@ -16,8 +16,9 @@ The layout is detected from the file's structure, not from one fixed key:
   ``left_hand``/``right_hand``, as that converter stores them) or one JPEG/PNG per frame as variable-length uint8 (or zero-padded
   ``(T, L)`` uint8 rows), decoded with OpenCV's ``imdecode``.
 - **time**: a ``timestamps`` dataset (s, or int ns), else an ``fps`` attribute, else
-  ``ReadOptions.fps``; the ``left_hand``/``right_hand`` layout has neither and is FastUMI's native
-  60 fps.
+  ``ReadOptions.fps``, else the layout's default, with a reader note: 60 fps for
+  ``left_hand``/``right_hand`` (the converter keeps FastUMI's native rate), 20 Hz for ``robot_*`` and
+  root files (FastUMI's own converter and recorder default). Real converter output stores no time.
 
 Hostile files: every dataset's declared size is checked against what the file stores before
 anything is read (a 66 KB file declaring 10 million samples is ``unreadable_file`` at once), and no
@@ -41,8 +42,11 @@ _ROBOT_GROUPS = {"robot_0": "left", "robot_1": "right"}
 _POSE_KEYS = ("observations/qpos", "observations/state")
 _TIME_KEYS = ("timestamps", "observations/timestamps", "timestamp")
 _FPS_ATTRS = ("fps", "frequency", "frame_rate", "control_freq")
-#: FastUMI's native rate; the left_hand/right_hand converter layout stores no time at all
+#: rates assumed when a file stores no time (no timestamps dataset, no fps attribute, no --fps):
+#: the left_hand/right_hand converter keeps FastUMI's native 60 fps; FastUMI's own converter and
+#: recorder write robot_*/root files at 20 Hz by default (60 fps video, every third frame)
 HANDS_FPS = 60.0
+CONVERTER_FPS = 20.0
 
 
 class _Bad(Exception):
@@ -153,8 +157,8 @@ def _arm_groups(f) -> list[tuple[str, str]]:
     return list(hands.items())
 
 
-def _read_arm(f, prefix: str, path: Path, opts: ReadOptions, fps_default: float | None, bgr_default: bool):
-    """-> (ArmTrack, {cam: H5Frames}, pose_dim, pose_key); raises :class:`_Bad`."""
+def _read_arm(f, prefix: str, path: Path, opts: ReadOptions, fps_default: float, bgr_default: bool, notes: list[str]):
+    """-> (ArmTrack, {cam: H5Frames}, pose_dim, pose_key); raises :class:`_Bad`; appends to ``notes``."""
     g = f[prefix] if prefix else f
     loc = f"/{prefix}/" if prefix else "/"
     key = next((k for k in _POSE_KEYS if k in g), None)
@@ -182,9 +186,11 @@ def _read_arm(f, prefix: str, path: Path, opts: ReadOptions, fps_default: float 
         t_ns = raw.astype(np.int64) if np.issubdtype(raw.dtype, np.integer) else seconds_to_ns(raw)
         break
     if t_ns is None:
-        fps = _attr_fps(g) or _attr_fps(f) or opts.fps or fps_default
+        fps = _attr_fps(g) or _attr_fps(f) or opts.fps
         if fps is None:
-            raise _Bad("missing_stream", "no timestamps dataset and no fps attribute; pass --fps")
+            fps = fps_default
+            notes.append(f"no timestamps dataset and no fps attribute: read at {fps:g} fps, the layout's default "
+                         f"(pass --fps if it was converted at another rate)")
         t_ns = uniform_timestamps_ns(n, fps)
     gripper = None
     if qpos.shape[1] == 8:
@@ -233,10 +239,11 @@ def read(path: Path, episode_id: str, opts: ReadOptions) -> Iterator[LoadResult]
         arms: dict[str, ArmTrack] = {}
         cameras: dict[str, CameraStream] = {}
         pose_dim, pose_key = 0, ""
+        notes: list[str] = []
         try:
             for prefix, arm_name in groups:
                 hands = layout == "hand_groups"
-                arm, cams, dim, pose_key = _read_arm(f, prefix, path, opts, HANDS_FPS if hands else None, not hands)
+                arm, cams, dim, pose_key = _read_arm(f, prefix, path, opts, HANDS_FPS if hands else CONVERTER_FPS, not hands, notes)
                 arms[arm_name] = arm
                 pose_dim = max(pose_dim, dim)
                 for cam, frames in cams.items():
@@ -254,7 +261,7 @@ def read(path: Path, episode_id: str, opts: ReadOptions) -> Iterator[LoadResult]
             arms=arms,
             cameras=cameras,
             task=task,
-            metadata={"qpos_dim": pose_dim, "layout": layout, "pose_key": pose_key},
+            metadata={"qpos_dim": pose_dim, "layout": layout, "pose_key": pose_key, "reader_notes": list(dict.fromkeys(notes))},
         )
 
 

@@ -98,7 +98,8 @@ class StateLayout:
         for arm, cols in self.arms.items():
             rot = state[:, cols["rot"]]
             quat = rotvec_to_quat(rot) if cols["kind"] == "rotvec" else rot
-            out[arm] = ArmTrack(t_ns=t_ns, position=state[:, cols["pos"]], quat_xyzw=quat, gripper_width=state[:, cols["gripper"]])
+            grip = state[:, cols["gripper"]] if cols["gripper"] is not None else None
+            out[arm] = ArmTrack(t_ns=t_ns, position=state[:, cols["pos"]], quat_xyzw=quat, gripper_width=grip)
         return out
 
 
@@ -157,11 +158,12 @@ def layout_from_names(names: list[str], single_arm: str) -> StateLayout | None:
     out: dict[str, dict[str, Any]] = {}
     for arm, slot in arms.items():
         kind = "quat" if len(slot["quat"]) == 4 and not slot["rotvec"] else "rotvec" if len(slot["rotvec"]) == 3 and not slot["quat"] else None
-        if len(slot["pos"]) != 3 or kind is None or len(slot["gripper"]) != 1:
+        if len(slot["pos"]) != 3 or kind is None or len(slot["gripper"]) > 1:
             raise StateLayoutError(f"{arm or 'the'} arm's names give {len(slot['pos'])} position, {len(slot['quat'])} quaternion, "
-                                   f"{len(slot['rotvec'])} axis-angle and {len(slot['gripper'])} gripper components; need 3 + (4 or 3) + 1")
+                                   f"{len(slot['rotvec'])} axis-angle and {len(slot['gripper'])} gripper components; "
+                                   f"need 3 + (4 or 3) + (1 or 0)")
         out[arm or single_arm] = {"pos": [slot["pos"][k] for k in range(3)], "kind": kind,
-                                  "rot": [slot[kind][k] for k in range(len(slot[kind]))], "gripper": slot["gripper"][0]}
+                                  "rot": [slot[kind][k] for k in range(len(slot[kind]))], "gripper": slot["gripper"].get(0)}
     return StateLayout("names", out)
 
 
@@ -368,36 +370,45 @@ def _arm_order(episode: Episode, convention: str) -> list[str]:
     return sorted(names, key=lambda a: _UMI_ROBOT[a]) if convention == "umi" else names
 
 
+def has_gripper(episode: Episode) -> bool:
+    """Every arm has a gripper stream (False when none has: a pose-only episode, e.g. SLAM csv)."""
+    grips = {a.gripper_width is not None for a in episode.arms.values()}
+    if len(grips) > 1:
+        raise NotRepresentable("one LeRobot state row holds a gripper for every arm or for none")
+    return grips == {True}
+
+
 def state_matrix(episode: Episode, convention: str = "vista") -> np.ndarray:
     """Episode -> state rows on the shared pose clock: ``(N, 16)`` / ``(N, 8)`` (vista) or
-    ``(N, 14)`` / ``(N, 7)`` (umi: position, rotation vector, gripper per arm, robot0 first)."""
+    ``(N, 14)`` / ``(N, 7)`` (umi: position, rotation vector, gripper per arm, robot0 first); without
+    the gripper columns for a pose-only episode."""
     from vista_core.rotations import quat_to_rotvec
 
     order = _arm_order(episode, convention)
+    grip = has_gripper(episode)
     ref = episode.arms[order[0]].t_ns
     blocks = []
     for name in order:
         arm = episode.arms[name]
-        if arm.gripper_width is None:
-            raise NotRepresentable("the UMI LeRobot convention needs a gripper per arm")
-        if not (np.array_equal(arm.t_ns, ref) and arm.gripper_shares_pose_clock):
+        if not (np.array_equal(arm.t_ns, ref) and (not grip or arm.gripper_shares_pose_clock)):
             raise NotRepresentable("LeRobot rows need every stream on one clock")
         n = arm.n_samples
-        if arm.position.shape[0] != n or arm.quat_xyzw.shape[0] != n or arm.gripper_width.shape[0] != n:
+        if arm.position.shape[0] != n or arm.quat_xyzw.shape[0] != n or (grip and arm.gripper_width.shape[0] != n):
             raise NotRepresentable("LeRobot rows need equal-length streams")
         rot = quat_to_rotvec(arm.quat_xyzw) if convention == "umi" else arm.quat_xyzw
-        blocks.append(np.concatenate([arm.position, rot, arm.gripper_width[:, None]], axis=1))
+        blocks.append(np.concatenate([arm.position, rot] + ([arm.gripper_width[:, None]] if grip else []), axis=1))
     return np.concatenate(blocks, axis=1)
 
 
 def _state_names(episode: Episode, convention: str) -> Any:
     order = _arm_order(episode, convention)
+    grip = has_gripper(episode)
     if convention == "umi":
-        comps = ["x", "y", "z", "rx", "ry", "rz", "gripper"]
+        comps = ["x", "y", "z", "rx", "ry", "rz"] + (["gripper"] if grip else [])
         if len(order) == 1:
             return [comps]  # umi2lerobot nests the list
         return [f"robot{_UMI_ROBOT[a]}_{c}" for a in order for c in comps]
-    return [n for a in order for n in STATE_NAMES_16 if n.startswith(a[0] + "_")]
+    return [n for a in order for n in STATE_NAMES_16 if n.startswith(a[0] + "_") and (grip or not n.endswith("gripper"))]
 
 
 def camera_feature(arm: str, convention: str) -> str:
@@ -407,7 +418,7 @@ def camera_feature(arm: str, convention: str) -> str:
 def _features(episode: Episode, shape: tuple[int, int, int] | None, fps: int, codec: str,
               convention: str = "vista") -> dict[str, Any]:
     names = _state_names(episode, convention)
-    dim = (7 if convention == "umi" else 8) * len(episode.arm_names)
+    dim = len(_flat_names(names) or [])
     feats: dict[str, Any] = {
         STATE_KEY: {"dtype": "float32", "shape": (dim,), "names": names},
         ACTION_KEY: {"dtype": "float32", "shape": (dim,), "names": names},
@@ -520,6 +531,8 @@ def write_v30(episodes: Iterable[Episode], root: Path, *, fps: int, repo_id: str
                             raise NotRepresentable(f"{key} frames are {tuple(imgs.shape[1:])}, the dataset's {want}")
                     if set(frames) != {k for k in ds.meta.features if k.startswith(IMAGE_PREFIX)}:
                         raise NotRepresentable(f"cameras {sorted(frames)} differ from the dataset's")
+                    if tuple(ds.meta.features[STATE_KEY]["shape"]) != (state.shape[1],):
+                        raise NotRepresentable(f"a {state.shape[1]}-D state in a dataset of {ds.meta.features[STATE_KEY]['shape']}")
             except Exception as exc:
                 if on_skip is None:
                     raise

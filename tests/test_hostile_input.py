@@ -1,0 +1,282 @@
+"""Hostile and careless input: each case gets its specific reason (or a one-line refusal, exit 2),
+and nothing good is lost. The ingest/export end of these cases is in test_hostile_e2e.py."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vista_core.catalog.query import QueryRefused, query, summary
+from vista_core.catalog.store import Catalog, CatalogError, CatalogLocked
+from vista_core.formats import ReadOptions, read_source
+from vista_core.precheck import precheck
+from vista_core.synth.generate import SynthConfig, synth_episode, write_episodes
+
+VISTA = str(Path(sys.executable).parent / "vista")
+CFG = SynthConfig(image_size=16, n_waypoints=1, fps=30.0)
+
+
+def run(*args, **kw):
+    return subprocess.run([VISTA, *map(str, args)], capture_output=True, text=True, timeout=600, **kw)
+
+
+def one_line_usage_error(proc, *needles):
+    assert proc.returncode == 2, (proc.returncode, proc.stdout[-500:], proc.stderr[-2000:])
+    assert proc.stderr.strip().count("\n") == 0 and "Traceback" not in proc.stderr, proc.stderr
+    for n in needles:
+        assert n in proc.stderr, proc.stderr
+
+
+def strict_json(text: str):
+    """json.loads that refuses NaN/Infinity (what other languages' parsers do)."""
+    def bad(x):
+        raise ValueError(f"non-standard JSON constant {x}")
+    return json.loads(text, parse_constant=bad)
+
+
+# ------------------------------------------------------------------------------- readers
+
+
+def test_empty_or_header_only_clamp_file_is_missing_stream(tmp_path):
+    ep = synth_episode(1, CFG)
+    for k, content in enumerate(("", "# timestamp width_mm\n")):
+        path = write_episodes([ep], "fastumi_session", tmp_path, f"s{k}", fps=30)
+        (path / "right_hand/Clamp_Data/clamp_data_tum.txt").write_text(content)
+        (fail,) = read_source(path)
+        r = precheck(fail)
+        assert r.reasons == ["missing_stream"] and "no gripper samples" in r.details[0]
+        assert ("empty file" if not content else "header only") in r.details[0]
+
+
+def test_hdf5_declaring_ten_million_samples_is_refused_cheaply(tmp_path):
+    """66 KB on disk, 10 million samples declared: refused before anything is allocated."""
+    import h5py
+
+    p = tmp_path / "episode_0.hdf5"
+    with h5py.File(p, "w") as f:
+        f.create_dataset("observations/qpos", shape=(10_000_000, 8), dtype="f8", chunks=(1024, 8))
+        f["observations/qpos"][:10] = 1.0
+        f.create_dataset("observations/images/front", shape=(10_000_000, 64, 64, 3), dtype="u1", chunks=(1, 64, 64, 3))
+    assert p.stat().st_size < 200_000
+    tracemalloc.start()
+    (fail,) = read_source(p)
+    r = precheck(fail)
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    assert r.reasons == ["unreadable_file"] and "10000000" in r.details[0]
+    assert peak < 300e6, f"peak {peak / 1e6:.0f} MB"
+    # declared within the limit but not stored: refused by the stored-chunk check, same budget
+    q = tmp_path / "episode_1.hdf5"
+    with h5py.File(q, "w") as f:
+        f.create_dataset("observations/qpos", shape=(900_000, 8), dtype="f8", chunks=(1024, 8))
+        f["observations/qpos"][:10] = 1.0
+    tracemalloc.start()
+    (fail,) = read_source(q)
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    assert fail.code == "unreadable_file" and "stores 1 of its 879 chunks" in fail.detail and peak < 300e6
+
+
+@pytest.mark.filterwarnings("ignore:Duplicate name")  # this test rewrites an entry of the zip in place
+def test_zarr_with_decreasing_episode_ends_is_unreadable(tmp_path):
+    import zarr
+
+    path = write_episodes([synth_episode(k, CFG) for k in range(3)], "umi_zarr", tmp_path, "d", fps=30)
+    store = zarr.ZipStore(str(path), mode="a")
+    zarr.open_group(store)["meta/episode_ends"][:] = np.array([300, 153, 347])
+    store.close()
+    items = list(read_source(path))
+    assert len(items) == 1 and items[0].code == "unreadable_file"
+    assert "[300, 153, 347]" in items[0].detail and "ReplayBuffer" in items[0].detail
+
+
+@pytest.mark.parametrize("fps", [0, -30, "abc", None, float("nan")])
+def test_lerobot_non_positive_or_non_numeric_fps(tmp_path, fps):
+    path = write_episodes([synth_episode(1, CFG)], "lerobot_v21", tmp_path, "ds", fps=30)
+    info = json.loads((path / "meta/info.json").read_text())
+    info["fps"] = fps
+    (path / "meta/info.json").write_text(json.dumps(info))
+    (fail,) = read_source(path)
+    assert fail.code == "unreadable_file" and "fps" in fail.detail
+
+
+def test_read_options_refuse_bad_numbers():
+    for bad in (0, -1, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="positive number"):
+            ReadOptions(fps=bad)
+
+
+def test_every_other_quaternion_negated_gives_the_same_scores(tmp_path):
+    """q and -q are one rotation: continuity, the pre-check's angular speed, alignment (SLERP) and
+    the replay give the same numbers when every other sample's sign is flipped."""
+    from vista_core.embodiment import load_robot
+    from vista_core.replay.engine import score_episode
+
+    ep = synth_episode(4, SynthConfig(image_size=16, n_waypoints=1, fps=30.0, arms=("right",)))
+    flipped = synth_episode(4, SynthConfig(image_size=16, n_waypoints=1, fps=30.0, arms=("right",)))
+    q = flipped.arms["right"].quat_xyzw.copy()
+    q[1::2] *= -1
+    flipped.arms["right"].quat_xyzw = q
+    assert precheck(ep).passed and precheck(flipped).passed
+    emb = load_robot("rm75")
+    a, b = score_episode(ep, emb), score_episode(flipped, emb)
+    for k in ("s_tc", "s_sr", "s_ef", "S"):
+        assert getattr(a, k) == pytest.approx(getattr(b, k), abs=1e-9), k
+    assert a.raw.max_track_rot_err_deg == pytest.approx(b.raw.max_track_rot_err_deg, abs=1e-9)
+    # the export writes them sign-continuous
+    from vista_core.catalog.export import uniform_episode
+
+    u = uniform_episode(flipped, 30).arms["right"].quat_xyzw
+    assert np.all(np.sum(u[1:] * u[:-1], axis=1) > 0)
+
+
+# ------------------------------------------------------------------------------- CLI
+
+
+def test_explicit_input_nothing_reads_is_exit_2(tmp_path):
+    (tmp_path / "notes.txt").write_text("hello")
+    one_line_usage_error(run("precheck", tmp_path / "notes.txt"), "no supported episode format", "--format")
+    one_line_usage_error(run("precheck", tmp_path), "no supported episode format", "slam_csv")
+    one_line_usage_error(run("score", tmp_path, "--embodiment", "rm75"), "no supported episode format")
+    one_line_usage_error(run("ingest", tmp_path, "--catalog", tmp_path / "cat"), "no supported episode format")
+    assert not (tmp_path / "cat").exists()  # refused before anything started
+
+
+def test_numbers_that_are_not_numbers_are_usage_errors(tmp_path):
+    src = tmp_path / "raw"
+    assert run("synth", src, "--episodes", "1", "--size", "16", "--waypoints", "1").returncode == 0
+    one_line_usage_error(run("score", src, "--embodiment", "rm75", "--control-hz", "0"), "--control-hz")
+    one_line_usage_error(run("score", src, "--embodiment", "rm75", "--control-hz", "nan"), "not a finite number")
+    one_line_usage_error(run("score", src, "--embodiment", "rm75", "--weights", "nan,1,1"), "--weights")
+    one_line_usage_error(run("score", src, "--embodiment", "rm75", "--weights", "1,1"), "three numbers")
+    one_line_usage_error(run("precheck", src, "--fps", "-5"), "--fps")
+    one_line_usage_error(run("precheck", src, "--state-layout", "euler9"), "unknown --state-layout")
+    one_line_usage_error(run("export", tmp_path / "nocat", "--out", tmp_path / "o"), "no catalog")
+    one_line_usage_error(run("scoer", src), "invalid choice")
+
+
+def test_score_json_is_standard_json(tmp_path):
+    src = tmp_path / "raw"
+    assert run("synth", src, "--episodes", "1", "--size", "16", "--waypoints", "1").returncode == 0
+    assert run("synth", src, "--episodes", "1", "--size", "16", "--waypoints", "1", "--fault", "time_gap",
+               "--name", "gap").returncode == 0
+    proc = run("score", src, "--embodiment", "rm75", "--json")
+    assert proc.returncode == 0, proc.stderr
+    rows = strict_json(proc.stdout)
+    assert {r["episode_id"]: r["S"] is None for r in rows} == {"episode_0.hdf5": False, "gap_0.hdf5": True}
+    assert all(r["S_cross"] is None for r in rows if r["episode_id"] == "gap_0.hdf5")
+    pre = strict_json(run("precheck", src, "--json").stdout)
+    assert len(pre) == 2
+
+
+def test_control_characters_in_names_cannot_forge_lines(tmp_path):
+    src = tmp_path / "raw"
+    assert run("synth", src, "--episodes", "1", "--size", "16", "--waypoints", "1",
+               "--name", "evil\nok   fake_episode.hdf5").returncode == 0
+    proc = run("precheck", src)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    assert not any(line.startswith("ok   fake_episode") for line in lines)
+    assert any("evil\\nok" in line for line in lines)
+
+
+# ------------------------------------------------------------------------------- catalog
+
+
+def _rows(n=2):
+    from datetime import datetime, timezone
+
+    t = datetime(2026, 1, 1, tzinfo=timezone.utc)
+    return [{"episode_id": f"e{k}", "source": "/x", "format": "fastumi_hdf5", "content_hash": f"h{k}", "arms": ["right"],
+             "n_samples": 100, "duration_s": 3.3, "precheck_passed": True, "reasons": [], "details": [], "notes": [],
+             "read_options": None, "s_tc": 99.0, "max_step_pos_m": 0.001, "max_step_rot_deg": 0.1, "sample_hz": 30.0,
+             "run_id": "r", "ingested_at": t} for k in range(n)]
+
+
+def test_append_refuses_missing_unknown_keys_and_nan(tmp_path):
+    cat = Catalog(tmp_path)
+    rows = _rows()
+    with pytest.raises(CatalogError, match="missing keys \\['sample_hz'\\]"):
+        cat.append("episodes", [{k: v for k, v in rows[0].items() if k != "sample_hz"}], "r")
+    with pytest.raises(CatalogError, match="unknown keys \\['S'\\]"):
+        cat.append("episodes", [{**rows[0], "S": 1.0}], "r")
+    with pytest.raises(CatalogError, match="non-finite"):
+        cat.append("episodes", [{**rows[0], "s_tc": float("nan")}], "r")
+    assert cat.parts("episodes") == []  # nothing half-written
+    cat.append("episodes", rows, "r")
+    assert cat.read("episodes").num_rows == 2
+
+
+def test_query_reads_the_catalog_and_nothing_else(tmp_path):
+    cat = Catalog(tmp_path / "cat")
+    cat.append("episodes", _rows(), "r")
+    assert query(cat, "SELECT count(*) AS n FROM episodes").to_pylist() == [{"n": 2}]
+    assert query(cat, "EXPLAIN SELECT * FROM scores").num_rows >= 1
+    forged = (tmp_path / "cat/scores/part-99990101T000000000000-forged00-00000000.parquet").as_posix()
+    for sql in ("SELECT * FROM read_csv('/etc/passwd')",
+                f"COPY (SELECT * FROM episodes) TO '{forged}'",
+                "ATTACH '/tmp/other.duckdb' AS o",
+                "INSTALL httpfs", "LOAD httpfs",
+                "CREATE TABLE t AS SELECT 1",
+                "SET enable_external_access = true",
+                "SELECT 1; SELECT 2"):
+        with pytest.raises(Exception) as info:
+            query(cat, sql)
+        assert isinstance(info.value, QueryRefused) or "disabled by configuration" in str(info.value), (sql, info.value)
+    assert not Path(forged).exists() and len(cat.parts("scores")) == 0
+    # through the CLI: one line, exit 2
+    for sql in ("SELECT * FROM read_csv('/etc/passwd')", f"COPY (SELECT 1) TO '{forged}'", "ATTACH 'x.db'", "LOAD httpfs"):
+        proc = run("catalog", "query", tmp_path / "cat", sql)
+        one_line_usage_error(proc, "query refused")
+        assert "root:" not in proc.stdout
+    ok = run("catalog", "query", tmp_path / "cat", "SELECT episode_id FROM episodes ORDER BY 1")
+    assert ok.returncode == 0 and ok.stdout.split() == ["episode_id", "e0", "e1"]
+
+
+def test_truncated_part_is_quarantined_and_the_rest_reads(tmp_path):
+    cat = Catalog(tmp_path / "cat")
+    good = cat.append("episodes", _rows(2), "r1")
+    bad = cat.append("episodes", [{**_rows(3)[2]}], "r2")
+    data = bad.read_bytes()
+    bad.write_bytes(data[: len(data) // 2])
+    cat2 = Catalog(tmp_path / "cat")
+    assert cat2.read("episodes").num_rows == 2  # good rows untouched
+    s = summary(cat2)
+    assert [q["part"] for q in s["quarantined"]] == [bad.name] and "footer" in s["quarantined"][0]["reason"]
+    assert good.exists() and not bad.exists() and (tmp_path / "cat/quarantine/episodes" / bad.name).exists()
+    proc = run("catalog", "summary", tmp_path / "cat")
+    assert proc.returncode == 0 and "quarantined parts: 1" in proc.stdout, proc.stderr
+    # a part with foreign columns (a forged file) is quarantined too
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    pq.write_table(pa.table({"episode_id": ["x"], "evil": [1]}), tmp_path / "cat/episodes/part-zzz.parquet")
+    assert Catalog(tmp_path / "cat").read("episodes").num_rows == 2
+    assert len(summary(Catalog(tmp_path / "cat"))["quarantined"]) == 2
+
+
+def test_catalog_lock_serialises_and_detects_stale_locks(tmp_path):
+    cat = Catalog(tmp_path)
+    seen = []
+    with cat.lock("run A"):
+        with pytest.raises(CatalogLocked, match="run A"):
+            with Catalog(tmp_path).lock("run B", wait_s=0.6, on_wait=seen.append):
+                pass
+    assert seen and seen[0]["owner"] == "run A"
+    with Catalog(tmp_path).lock("run C"):  # released: free again
+        pass
+    # a lock left by a dead process is stale and taken over
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    (tmp_path / ".lock").write_text(json.dumps({"owner": "crashed", "pid": dead.pid, "host": os.uname().nodename,
+                                                "since": "2026-01-01", "token": "x"}))
+    with Catalog(tmp_path).lock("run D", wait_s=0):
+        assert json.loads((tmp_path / ".lock").read_text())["owner"] == "run D"
+    assert not (tmp_path / ".lock").exists()
