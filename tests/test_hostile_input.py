@@ -159,6 +159,10 @@ def test_numbers_that_are_not_numbers_are_usage_errors(tmp_path):
     one_line_usage_error(run("precheck", src, "--fps", "-5"), "--fps")
     one_line_usage_error(run("precheck", src, "--state-layout", "euler9"), "unknown --state-layout")
     one_line_usage_error(run("export", tmp_path / "nocat", "--out", tmp_path / "o"), "no catalog")
+    Catalog(tmp_path / "cat")
+    one_line_usage_error(run("rescore", tmp_path / "cat", "--weights", "nan,1,1"), "--weights", "finite")
+    one_line_usage_error(run("export", tmp_path / "cat", "--out", tmp_path / "o", "--threshold", "inf"), "--threshold")
+    assert not list((tmp_path / "cat").glob("scores/*"))  # nothing written
     one_line_usage_error(run("scoer", src), "invalid choice")
 
 

@@ -80,6 +80,14 @@ class AlignmentSpec(BaseModel):
     single_arm: str = "right"
 
 
+class NamedHome(BaseModel):
+    """An alternative home (for example the authors' published one), selectable by name so a
+    published setting can be reproduced; joints not listed keep the default home."""
+
+    home: dict[str, float] = Field(description="joint -> position (rad or m)")
+    description: str = ""
+
+
 class EmbodimentSpec(BaseModel):
     name: str
     description: str = ""
@@ -91,6 +99,7 @@ class EmbodimentSpec(BaseModel):
     controller: list[ControllerGroup]
     collision: CollisionSpec
     alignment: AlignmentSpec = AlignmentSpec()
+    homes: dict[str, NamedHome] = Field(default_factory=dict, description="named alternative homes (e.g. 'paper')")
     table_height_m: float = Field(0.0, description="height of the work surface in the robot frame")
     sources: str = ""
 
@@ -295,6 +304,30 @@ class Embodiment:
     def home_tcp(self, arm: str) -> tuple[np.ndarray, np.ndarray]:
         d = self.make_data()
         return self.site_pose(d, self.arms[arm].ee_site_id)
+
+    @property
+    def home_names(self) -> list[str]:
+        """``default`` (the model's home) and the spec's named alternatives."""
+        return ["default", *self.spec.homes]
+
+    def with_home(self, name: str) -> "Embodiment":
+        """This robot with home ``name`` (``default`` or one of ``spec.homes``): same model, its home
+        joints replaced -- what alignment, IK posture and the simulation start from."""
+        import copy
+
+        if name == "default":
+            return self
+        if name not in self.spec.homes:
+            raise EmbodimentError(f"{self.name}: no home '{name}' (known: {', '.join(self.home_names)})")
+        out = copy.copy(self)
+        q = self.home_qpos.copy()
+        for j, v in self.spec.homes[name].home.items():
+            q[self.model.jnt_qposadr[self._joint_id(j)]] = v
+        out.home_qpos = q
+        out.home_name = name
+        return out
+
+    home_name = "default"
 
     def gripper_qpos(self, arm: str, width_m: float) -> np.ndarray:
         """Finger joint positions for an opening ``width_m`` (clipped to the gripper's range)."""

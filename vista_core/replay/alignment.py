@@ -35,6 +35,34 @@ class ArmTargets:
     gripper_m: np.ndarray | None
 
 
+@dataclass(frozen=True)
+class Placement:
+    """A rigid placement of the whole demonstration on top of the home alignment: a yaw about the
+    robot's vertical axis through the pivot (the mean of the driven arms' first TCP positions),
+    then a translation, in the robot frame (m, degrees). Both arms move together, so their relative
+    pose is the demonstration's. ``Placement()`` is the home placement (the paper's rule)."""
+
+    offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    yaw_deg: float = 0.0
+
+    @property
+    def is_home(self) -> bool:
+        return not any(self.offset_m) and not self.yaw_deg
+
+    def apply(self, arms: dict[str, "ArmTargets"]) -> dict[str, "ArmTargets"]:
+        if self.is_home:
+            return arms
+        pivot = np.mean([a.position[0] for a in arms.values()], axis=0)
+        Rz = Rotation.from_euler("z", self.yaw_deg, degrees=True)
+        off = np.asarray(self.offset_m, float)
+        out = {}
+        for name, a in arms.items():
+            pos = pivot + Rz.apply(a.position - pivot) + off
+            quat = (Rz * Rotation.from_quat(wxyz_to_xyzw(a.quat_wxyz))).as_quat()
+            out[name] = ArmTargets(position=pos, quat_wxyz=xyzw_to_wxyz(quat), gripper_m=a.gripper_m)
+        return out
+
+
 @dataclass
 class AlignedTrajectory:
     t_s: np.ndarray  # (T,) seconds from the first tick
@@ -77,8 +105,14 @@ def usable_gripper(arm: ArmTrack, grid_ns: np.ndarray) -> np.ndarray | None:
     return resample(arm.gripper_t_ns[:k][ok], arm.gripper_width[:k][ok][:, None], grid_ns)[:, 0]
 
 
-def align(ep: Episode, emb: Embodiment, control_hz: float = 50.0) -> AlignedTrajectory:
-    """Desired robot TCP poses at ``control_hz`` for every arm the episode drives."""
+def align(ep: Episode, emb: Embodiment, control_hz: float = 50.0, placement: Placement | None = None,
+          time_scale: float = 1.0) -> AlignedTrajectory:
+    """Desired robot TCP poses at ``control_hz`` for every arm the episode drives.
+
+    ``placement`` moves the whole demonstration rigidly (:class:`Placement`); ``time_scale`` k >= 1
+    plays it k times slower (the retimed demonstration: same path, every time stamp times k)."""
+    if not time_scale > 0:
+        raise ValueError(f"time_scale must be > 0, got {time_scale}")
     al = emb.spec.alignment
     if len(ep.arms) == 1:
         mapping = {al.single_arm: ep.arm_names[0]}
@@ -94,7 +128,7 @@ def align(ep: Episode, emb: Embodiment, control_hz: float = 50.0) -> AlignedTraj
     end = min(int(t[0][-1]) for t in tracks.values())
     if end <= start:
         raise ValueError("the driven arms share no time span")
-    step = NS_PER_S / control_hz
+    step = NS_PER_S / control_hz / time_scale  # in the recording's time
     n = int(np.floor((end - start) / step)) + 1
     grid = start + np.round(np.arange(n) * step).astype(np.int64)
     A = Rotation.from_quat(wxyz_to_xyzw(np.asarray(al.axes_wxyz, float)))
@@ -116,4 +150,5 @@ def align(ep: Episode, emb: Embodiment, control_hz: float = 50.0) -> AlignedTraj
             if src.gripper_normalized and emb.arms[robot_arm].gripper is not None:
                 grip = grip * emb.arms[robot_arm].gripper.max_width_m
         arms[robot_arm] = ArmTargets(position=p, quat_wxyz=xyzw_to_wxyz(R.as_quat()), gripper_m=grip)
-    return AlignedTrajectory(t_s=(grid - grid[0]) / NS_PER_S, control_hz=control_hz, arms=arms, source_arms=mapping)
+    arms = (placement or Placement()).apply(arms)
+    return AlignedTrajectory(t_s=np.arange(n) / control_hz, control_hz=control_hz, arms=arms, source_arms=mapping)
