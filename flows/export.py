@@ -20,6 +20,7 @@ class ExportParameters(BaseModel):
     out: str = Field(description="new folder for the LeRobot dataset")
     selection: SelectionPolicy = Field(default_factory=SelectionPolicy)
     fps: int = Field(30, gt=0, description="frame rate of the exported dataset")
+    retime: bool = Field(False, description="write each episode slowed by its retime factor (from an ingest with retiming)")
 
 
 @flow(name="select_and_export")
@@ -29,11 +30,13 @@ def select_and_export(params: ExportParameters) -> dict[str, Any]:
     pol = params.selection
     record = {"selection_id": run_id, "policy": pol.policy, "threshold": pol.effective_threshold,
               "embodiment": pol.embodiment, "score_version": sv, "catalog": params.catalog,
-              "episodes": [{"episode_id": s.episode_id, "content_hash": s.content_hash, "score": s.score} for s in selected]}
+              "score": pol.score,
+              "episodes": [{"episode_id": s.episode_id, "content_hash": s.content_hash, "score": s.score,
+                            "retime_factor": s.retime_factor if params.retime else None} for s in selected]}
     stats = {"run_id": run_id, "selected": len(selected), "exported": 0, "skipped": {}, "score_version": sv, "dataset": None,
              "datasets": {}}
     if selected:
-        out = export_lerobot(selected, params.out, params.fps, record)
+        out = export_lerobot(selected, params.out, params.fps, {**record, "retimed": params.retime}, params.retime)
         stats.update(dataset=out["dataset"], datasets=out["datasets"], exported=len(out["written"]), skipped=out["skipped"])
         done = set(out["written"])
         write_part(params.catalog, "selections", [

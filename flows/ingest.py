@@ -25,6 +25,7 @@ from vista_core.catalog.store import Catalog
 from vista_core.formats import ReadOptions
 from vista_core.precheck import PrecheckConfig
 from vista_core.replay.engine import ReplayParams
+from vista_core.replay.verdict import VerdictParams
 from vista_core.scoring.aggregate import ScoreParams
 
 
@@ -41,6 +42,7 @@ class IngestParameters(BaseModel):
     scoring: ScoreParams = Field(default_factory=ScoreParams, description="weights, g curves, collision thresholds")
     precheck: PrecheckConfig = Field(default_factory=PrecheckConfig)
     replay: ReplayParams = Field(default_factory=ReplayParams)
+    verdict: VerdictParams = Field(default_factory=VerdictParams, description="placement (home / search / fixed) and retiming")
     batch_size: int = Field(25, ge=1, description="episodes per Ray task (each task costs ~0.35 s of orchestration here)")
     ray_address: str = Field("", description="Ray cluster address; empty = a local Ray")
     ray_num_cpus: int | None = Field(None, description="CPUs for a local Ray (default: all)")
@@ -82,10 +84,10 @@ def _ingest_locked(params: IngestParameters, run_id: str, catalog: Catalog, opts
     futures = []
     n_todo = 0
     for emb in params.embodiments:
-        rh = ingest.replay_hash(emb, params.replay)
+        rh = ingest.replay_hash(emb, params.replay, params.verdict)
         todo = [by_id[e] for e, h in passed.items() if (h, emb, rh) not in scored]
         n_todo += len(todo)
-        futures += [score_batch.submit(b, emb, params.replay, params.scoring, run_id, diag, params.catalog, opts)
+        futures += [score_batch.submit(b, emb, params.replay, params.scoring, run_id, diag, params.catalog, opts, params.verdict)
                     for b in _chunks(todo, params.batch_size)]
     n_scored = 0
     if sys.stderr.isatty() and futures:  # a progress bar for people at a terminal

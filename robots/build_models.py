@@ -199,20 +199,26 @@ def rm75_arm(side: str, base_pos, base_quat) -> Body:
 
 
 # Mount (our choice, the authors' is unpublished): both arms upright on the table top, bases 0.50 m
-# apart (y = +-0.25) at x = 0; the table top is z = 0 of the robot frame. Home: TCP 0.42 m in front
-# of the bases, 0.25 m above the table, pointing down -- room for >= 0.15 m in every direction.
+# apart (y = +-0.25) at x = 0; the table top is z = 0 of the robot frame. Home: TCP 0.35 m in front
+# of the bases, 0.35 m above the table, 5 cm inboard, tool 30 deg forward of straight down -- chosen
+# by a search over home TCPs for the most room (tests/test_robot_room.py sweeps it: >= 0.20 m along
+# +-x, +-y, +-z at home orientation, no joint limit, collision or singularity in the way).
 RM75_BASE_Y = 0.25
 RM75_RISER = 0.15  # arm bases stand on a riser this high above the table top (m)
-RM75_HOME_TCP = (0.45, 0.25, 0.25)  # left arm; right mirrored in y (m, robot frame; table top z = 0)
+RM75_HOME_TCP = (0.35, 0.20, 0.35)  # left arm; right mirrored in y (m, robot frame; table top z = 0)
 RM75_HOME_TILT = np.radians(30.0)  # tool axis tilted forward from straight down
+# the authors' home (SPEC §6), for the named "paper" home; it only makes sense on their (unpublished) mount
+RM75_PAPER_HOME = {"left": [0.045, -2.149, -1.145, 1.352, -0.586, 1.940, -0.548],
+                   "right": [-0.045, -2.149, 1.145, 1.352, 0.586, 1.940, -1.511]}
 
 
-def solve_home(xml: str, site: str, joints: list[str], target_pos, target_wxyz, seeds) -> list[float]:
-    """Joint values putting ``site`` at the target pose, preferring mid-range joints.
-
-    Least squares on position (m) and orientation error (rad, weighted 0.3 m/rad) plus a small
-    pull towards mid-range; the best of several seeds (largest margin to the limits) wins.
-    """
+def home_candidates(xml: str, site: str, joints: list[str], target_pos, target_wxyz, seeds, *,
+                    random_seeds: int = 0) -> list[tuple[float, float, np.ndarray]]:
+    """Distinct joint solutions putting ``site`` at the target pose, as ``(margin to the nearest
+    joint limit (rad), smallest singular value of the site's 6 x n Jacobian, q)``, most manipulable
+    first. From ``seeds`` plus ``random_seeds`` uniform ones (seeded deterministically); each by
+    least squares on position (m) and orientation error (rad, weighted 0.3 m/rad) plus a small pull
+    towards mid-range."""
     import mujoco
     from scipy.optimize import least_squares
 
@@ -220,6 +226,7 @@ def solve_home(xml: str, site: str, joints: list[str], target_pos, target_wxyz, 
     d = mujoco.MjData(m)
     jid = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in joints]
     adr = [m.jnt_qposadr[j] for j in jid]
+    dof = [m.jnt_dofadr[j] for j in jid]
     lo, hi = m.jnt_range[jid, 0], m.jnt_range[jid, 1]
     sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, site)
     target_wxyz = np.asarray(target_wxyz, float)
@@ -233,16 +240,48 @@ def solve_home(xml: str, site: str, joints: list[str], target_pos, target_wxyz, 
         mujoco.mju_subQuat(err, target_wxyz, cur)
         return np.concatenate([d.site_xpos[sid] - target_pos, 0.3 * err, 1e-3 * (q - (lo + hi) / 2) / (hi - lo)])
 
-    best = None
-    for seed in seeds:
+    def smallest_singular(q):
+        d.qpos[adr] = q
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+        mujoco.mj_jacSite(m, d, jp, jr, sid)
+        return float(np.linalg.svd(np.vstack([jp, jr])[:, dof], compute_uv=False)[min(5, len(dof) - 1)])
+
+    rng = np.random.default_rng(0)
+    starts = list(seeds) + [lo + (hi - lo) * (0.15 + 0.7 * rng.random(len(lo))) for _ in range(random_seeds)]
+    found: list[tuple[float, float, np.ndarray]] = []
+    for seed in starts:
         sol = least_squares(residual, seed, bounds=(lo, hi))
-        pose_err = np.linalg.norm(residual(sol.x)[:6])
-        margin = float(np.min(np.minimum(sol.x - lo, hi - sol.x)))
-        if pose_err < 1e-4 and (best is None or margin > best[0]):
-            best = (margin, sol.x)
-    if best is None:
+        if np.linalg.norm(residual(sol.x)[:6]) < 1e-4 and not any(np.abs(sol.x - f[2]).max() < 0.05 for f in found):
+            found.append((float(np.min(np.minimum(sol.x - lo, hi - sol.x))), smallest_singular(sol.x), sol.x))
+    if not found:
         raise RuntimeError(f"no home found for {site} at {target_pos}")
-    return [round(float(v), 6) for v in best[1]]
+    return sorted(found, key=lambda f: (-round(f[1], 3), -f[0]))
+
+
+def solve_home(xml: str, site: str, joints: list[str], target_pos, target_wxyz, seeds) -> list[float]:
+    """The candidate with the largest margin to the joint limits (a non-redundant arm)."""
+    best = max(home_candidates(xml, site, joints, target_pos, target_wxyz, seeds), key=lambda f: f[0])
+    return [round(float(v), 6) for v in best[2]]
+
+
+def _clearance_at_home(name: str, xml: str) -> float:
+    """Smallest self-collision distance (m) of robot ``name`` built as ``xml`` (loaded as the
+    pipeline loads it, from a temporary folder)."""
+    import tempfile
+
+    import yaml
+
+    from vista_core.embodiment import load_embodiment
+
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp) / name
+        folder.mkdir()
+        (folder / "model.xml").write_text(xml)
+        (folder / "embodiment.yaml").write_text(yaml.safe_dump(SPECS[name](), sort_keys=False))
+        emb = load_embodiment(folder)
+        return float(emb.min_pair_distance(emb.make_data(), cutoff=1.0)[0])
 
 
 def build_rm75(home: dict[str, list[float]] | None = None) -> str:
@@ -254,8 +293,18 @@ def build_rm75(home: dict[str, list[float]] | None = None) -> str:
         seeds = [np.array(v) for v in ([0, 0.6, 0, 1.6, 0, 0.9, 0], [0, -0.6, 0, -1.6, 0, -0.9, 0], [0.5, 0.8, -0.5, 1.2, 0.3, 1.0, 0],
                                         [-0.5, -0.8, 0.5, -1.2, -0.3, -1.0, 0])]
         x, y, z = RM75_HOME_TCP
-        home = {"left": solve_home(zero, "left_tcp", [f"left_joint_{i}" for i in range(1, 8)], (x, y, z), down, seeds),
-                "right": solve_home(zero, "right_tcp", [f"right_joint_{i}" for i in range(1, 8)], (x, -y, z), down, seeds)}
+        # of the redundant arm's postures at this TCP: the most manipulable one that is >= 0.3 rad from
+        # every joint limit and >= 45 mm from every self-collision pair (where s_sr starts to drop); a
+        # posture near a singularity makes every demonstration look velocity-limited. The right arm is
+        # the mirror image (joints 1, 3, 5, 7 negated).
+        for margin, _, q in home_candidates(zero, "left_tcp", [f"left_joint_{i}" for i in range(1, 8)], (x, y, z), down, seeds,
+                                            random_seeds=200):
+            mirror = q * np.array([-1, 1, -1, 1, -1, 1, -1])
+            home = {"left": [round(float(v), 6) for v in q], "right": [round(float(v), 6) for v in mirror]}
+            if margin >= 0.3 and _clearance_at_home("rm75", build_rm75(home)) >= 0.045:
+                break
+        else:
+            raise RuntimeError("no rm75 home with 0.3 rad joint margin and 45 mm clearance")
     plate = Body("mount_plate", pos=(0, 0, 0), geoms=[box((-0.05, 0, RM75_RISER / 2), (0.12, 0.40, RM75_RISER / 2), rgba="0.35 0.35 0.4 1")])
     left = rm75_arm("left", (0, RM75_BASE_Y, RM75_RISER), None)
     right = rm75_arm("right", (0, -RM75_BASE_Y, RM75_RISER), None)
@@ -280,7 +329,12 @@ X5_OFFSETS = [(0, 0, 0.0603), (0.02, 0, 0.0402), (-0.264, 0, 0), (0.245, 0, 0.05
 X5_AXES = [(0, 0, 1), (0, 1, 0), (0, -1, 0), (0, -1, 0), (0, 0, -1), (1, 0, 0)]
 X5_LIMITS = [(-2.094, PI), (0.0, 3.665), (0.0, 3.24), (-1.671, 1.671), (-1.671, 1.671), (-2.094, 2.094)]
 X5_TCP = 0.1424  # gripper centre beyond link6 along its x axis (SPEC §6)
-X5_HOME = [0.0, 0.652, 0.221, 0.433, 0.0, 0.0]  # the authors' home
+X5_PAPER_HOME = [0.0, 0.652, 0.221, 0.433, 0.0, 0.0]  # the authors' home (SPEC §6): the named "paper" home
+# ours: TCP 0.40 m in front of the torso, 0.15 m above the table (z = 0.90), in front of each base,
+# gripper pointing forward and 30 deg down -- the authors' folded home leaves 7-8 cm of room
+# backwards and downwards; this one >= 0.25 m every way (the room sweep, tests/test_robot_room.py)
+ACONE_HOME_TCP = (0.40, 0.25, 0.90)
+ACONE_HOME_TILT = np.radians(30.0)
 X5_RADII = [0.035, 0.035, 0.03, 0.028, 0.028]  # capsule radius of link1..link5 (link6 is the gripper)
 
 
@@ -307,14 +361,22 @@ def x5_arm(side: str, base_pos) -> Body:
     return chain(links)
 
 
-def build_acone() -> str:
+def build_acone(home: dict[str, list[float]] | None = None) -> str:
+    if home is None:
+        zero = build_acone({"left": [0.0, 1.0, 1.0, 0.0, 0.0, 0.0], "right": [0.0, 1.0, 1.0, 0.0, 0.0, 0.0]})
+        # rotation about y by the tilt: tool x (link6 x) = (cos tilt, 0, -sin tilt)
+        down = (float(np.cos(ACONE_HOME_TILT / 2)), 0.0, float(np.sin(ACONE_HOME_TILT / 2)), 0.0)
+        seeds = [np.array(X5_PAPER_HOME), np.array([0.0, 1.4, 0.8, 0.1, 0.0, 0.0]), np.array([0.0, 1.0, 0.5, 0.3, 0.0, 0.0])]
+        x, y, z = ACONE_HOME_TCP
+        home = {side: solve_home(zero, f"{side}_tcp", [f"{side}_joint{i}" for i in range(1, 7)], (x, sign * y, z), down, seeds)
+                for side, sign in (("left", 1.0), ("right", -1.0))}
     base = Body("base_link", pos=(0, 0, 0), geoms=[box((-0.05, 0, 0.25), (0.25, 0.25, 0.25), rgba="0.3 0.3 0.33 1")])
     torso = Body("torso", pos=(0, 0, ACONE_TORSO_Z), geoms=[box((-0.08, 0, -0.25), (0.07, 0.17, 0.25), rgba="0.35 0.35 0.4 1")])
     base.children.append(torso)
     torso.children += [x5_arm("left", (-0.016, 0.25, -0.035)), x5_arm("right", (-0.016, -0.25, -0.035))]
     order, key = [], {}
     for side in ("left", "right"):
-        add_arm_keys(order, key, side, [f"{side}_joint{i + 1}" for i in range(6)], X5_HOME, 0.044)
+        add_arm_keys(order, key, side, [f"{side}_joint{i + 1}" for i in range(6)], home[side], 0.044)
     return mjcf("acone", [base], key, order,
                 "ARX AC One: dual ARX X5 6-DoF arms (link offsets of arx5-interface's X5.urdf) on a torso at 0.80 m;\n"
                 "arm bases at (-0.016, +-0.25, -0.035) m from the torso body; parallel grippers 0-0.044 m per finger.")
@@ -351,8 +413,13 @@ R1_ARM = {  # per side: base offset in torso_link4, then 7 (pos, axis, range)
 }
 R1_GRIPPER = (-0.0295, 0, -0.16065)  # *_gripper_link in arm_link7 (SPEC §6)
 R1_TCP_DEPTH = 0.07  # fingertip centre below *_gripper_link along its -z (m), our choice
-R1_HOME_TORSO = [-0.55, 1.45, 0.9, 0.0]
-R1_HOME_ARM = [0.0, 0.0, 0.0, -1.5706, 0.0, 0.0, 0.0]
+R1_HOME_TORSO = [-0.55, 1.45, 0.9, 0.0]  # the authors' torso home (SPEC §6), kept: base CoM inside the wheels
+R1_PAPER_HOME_ARM = [0.0, 0.0, 0.0, -1.5706, 0.0, 0.0, 0.0]  # the authors' arm home: the named "paper" home
+# ours (left arm; the right arm mirrored: joints about x and z negated): found by a search in joint space
+# for the most room -- the authors' home leaves 6-7 cm backwards and upwards; the R1 Pro's arm (wrist
+# pitch only +-60 deg) allows about 0.18 m every way at best, with the elbow a little out to the side
+R1_HOME_ARM_LEFT = [-0.0513, 0.8599, -0.154, -1.3775, 1.1489, 0.3413, -0.644]
+R1_MIRROR = np.array([1, -1, -1, 1, -1, 1, -1])
 # boxes equal to Galaxea's box collision meshes (link frame, centre/half extents)
 R1_BOXES: dict[str, list[Geom]] = {  # centre, half extents, quat wxyz (link frame)
     "base_link": [box((-0.06432, -0.00242, 0.21267), (0.16892, 0.157, 0.09596), quat=(0.036203, -0.703029, -0.710175, -0.009503))],
@@ -403,7 +470,8 @@ def build_r1pro() -> str:
     order = [n for n, *_ in R1_TORSO]
     key = dict(zip(order, R1_HOME_TORSO))
     for side in ("left", "right"):
-        add_arm_keys(order, key, side, [f"{side}_arm_joint{i + 1}" for i in range(7)], R1_HOME_ARM, 0.05)
+        arm_home = np.array(R1_HOME_ARM_LEFT) * (R1_MIRROR if side == "right" else 1)
+        add_arm_keys(order, key, side, [f"{side}_arm_joint{i + 1}" for i in range(7)], arm_home, 0.05)
     return mjcf("r1pro", [base], key, order,
                 "Galaxea R1 Pro with the base fixed: 4-DoF torso + two 7-DoF arms (offsets of Galaxea's public URDF,\n"
                 "Apache-2.0), box collision geometry equal to Galaxea's collision boxes, parallel grippers 0-0.05 m per finger.")
@@ -450,6 +518,9 @@ def spec_rm75() -> dict:
             "model": "model.xml", "arms": arms, "velocity_limits": vel, "controller": ctrl,
             "collision": _collision(groups, others=("base",)), "table_height_m": 0.0,
             "alignment": {"axes_wxyz": [1, 0, 0, 0], "base_offset_m": [0, 0, 0], "single_arm": "right"},
+            "homes": {"paper": {"description": "the authors' published home (SPEC §6); on this mount it puts each gripper "
+                                               "0.2 m inboard of its own base, pointing down",
+                                "home": {f"{s}_joint_{i + 1}": v for s in ("left", "right") for i, v in enumerate(RM75_PAPER_HOME[s])}}},
             "sources": "kinematics: RealMan RM75-B modified DH (Apache-2.0); gripper: Robotiq 2F-85 stroke; mount and home: ours"}
 
 
@@ -469,6 +540,8 @@ def spec_acone() -> dict:
             # bodies >= 4 joints apart are checked within an arm (link1-link4 is a fixed near pair)
             "collision": _collision(groups, others=("torso",), min_joint_gap=4), "table_height_m": 0.75,
             "alignment": {"axes_wxyz": [1, 0, 0, 0], "base_offset_m": [0, 0, 0], "single_arm": "right"},
+            "homes": {"paper": {"description": "the authors' published home per arm [0, 0.652, 0.221, 0.433, 0, 0] (SPEC §6)",
+                                "home": {f"{s}_joint{i + 1}": v for s in ("left", "right") for i, v in enumerate(X5_PAPER_HOME)}}},
             "sources": "kinematics: arx5-interface X5.urdf (MIT); limits, speeds and home: SPEC §6"}
 
 
@@ -489,6 +562,9 @@ def spec_r1pro() -> dict:
             "model": "model.xml", "arms": arms, "extra_joints": torso, "velocity_limits": vel, "controller": ctrl,
             "collision": _collision(groups, others=("torso", "base")), "table_height_m": 0.75,
             "alignment": {"axes_wxyz": [1, 0, 0, 0], "base_offset_m": [0, 0, 0], "single_arm": "right"},
+            "homes": {"paper": {"description": "the authors' published home: torso [-0.55, 1.45, 0.9, 0], arms [0, 0, 0, -1.5706, 0, 0, 0] "
+                                               "(SPEC §6)",
+                                "home": {f"{s}_arm_joint{i + 1}": v for s in ("left", "right") for i, v in enumerate(R1_PAPER_HOME_ARM)}}},
             "sources": "kinematics and collision boxes: Galaxea R1 Pro URDF (Apache-2.0); limits, speeds and home: SPEC §6"}
 
 

@@ -16,6 +16,7 @@ from vista_core.catalog.store import Catalog
 from vista_core.formats import ReadOptions
 from vista_core.precheck import PrecheckConfig
 from vista_core.replay.engine import ReplayParams
+from vista_core.replay.verdict import VerdictParams
 from vista_core.scoring.aggregate import ScoreParams
 
 
@@ -32,10 +33,11 @@ def precheck_batch(refs: list[ingest.EpisodeRef], config: PrecheckConfig, run_id
 
 @task(name="score-batch", cache_policy=NO_CACHE, retries=2, retry_delay_seconds=2)
 def score_batch(refs: list[ingest.EpisodeRef], embodiment: str, replay: ReplayParams, score_params: ScoreParams,
-                run_id: str, diagnostics_dir: str | None, catalog: str, options: ReadOptions | None = None) -> int:
+                run_id: str, diagnostics_dir: str | None, catalog: str, options: ReadOptions | None = None,
+                verdict_params: VerdictParams | None = None) -> int:
     """Score one batch on one embodiment and write its rows as one atomic catalog part (so a
     finished batch survives whatever happens to the run after it); returns the rows written."""
-    rows = ingest.score_batch(refs, embodiment, replay, score_params, run_id, diagnostics_dir, options)
+    rows = ingest.score_batch(refs, embodiment, replay, score_params, run_id, diagnostics_dir, options, verdict_params)
     Catalog(catalog).append("scores", rows, run_id)
     return len(rows)
 
@@ -60,12 +62,15 @@ def select_episodes(catalog: str, policy):
 
 
 @task(name="export-lerobot", cache_policy=NO_CACHE)
-def export_lerobot(selected, out: str, fps: int, selection: dict[str, Any]) -> dict[str, Any]:
-    """Export the selected episodes; one that can no longer be read or written is skipped with its
-    reason and the rest are exported. Returns ``{"dataset", "datasets", "written", "skipped"}``."""
-    from vista_core.catalog.export import export_lerobot as _export
+def export_lerobot(selected, out: str, fps: int, selection: dict[str, Any], retime: bool = False) -> dict[str, Any]:
+    """Export the selected episodes (``retime``: each slowed by its retime factor); one that can no
+    longer be read or written is skipped with its reason and the rest are exported. Returns
+    ``{"dataset", "datasets", "written", "skipped"}``."""
+    from vista_core.catalog.export import export_lerobot as _export, slowed
 
-    res = _export(_selected_episodes(selected), out, fps=fps, selection=selection)
+    factors = {s.episode_id: (s.retime_factor or 1.0) if retime else 1.0 for s in selected}
+    items = (it if not hasattr(it, "arms") else slowed(it, factors.get(it.episode_id, 1.0)) for it in _selected_episodes(selected))
+    res = _export(items, out, fps=fps, selection=selection)
     return {"dataset": str(res.dataset) if res.dataset else None, "datasets": {k: str(v) for k, v in res.datasets.items()},
             "written": {k: str(v) for k, v in res.written.items()}, "skipped": res.skipped}
 

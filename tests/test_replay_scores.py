@@ -56,7 +56,8 @@ def test_slow_reachable_trajectory_scores_high(slow_results, name):
     _, res = slow_results
     r = res[name]
     assert r.s_ef >= 95.0, (r.s_ef, r.raw, r.cause)
-    assert r.s_sr == 100.0, (r.raw.min_collision_dist_m, r.min_collision_pair)
+    # rm75's elbow keeps ~43 mm between shoulder and forearm on this circle (s_sr 96): nothing closer
+    assert r.s_sr >= 90.0, (r.raw.min_collision_dist_m, r.min_collision_pair)
     assert r.n_ticks == 201 and r.control_hz == 50.0 and r.sample_hz == pytest.approx(60.0)
 
 
@@ -66,7 +67,8 @@ def test_trajectory_leaving_the_workspace_loses_fidelity(embodiments, name):
     ep = make_episode({"left": off, "right": off * [1, -1, 1]})
     r = score_episode(ep, embodiments[name])
     assert r.s_ef < 30.0, (r.s_ef, r.raw)
-    assert any(k in r.cause for k in ("position limit", "singularity", "out of reach", "velocity-limited")), r.cause
+    assert any(k in r.cause for k in ("position limit", "singularity", "out of reach", "velocity-limited",
+                                      "collision avoidance")), r.cause
 
 
 def crossing(seconds=3.0, reach=0.45):
@@ -94,14 +96,15 @@ def test_hands_through_each_other(embodiments, name):
 
 @pytest.mark.parametrize("name", ["rm75", "acone"])
 def test_speeding_up_loses_fidelity(embodiments, name):
-    """A 60 deg wrist turn over 1.5 s is tracked; played 5x faster it exceeds the joint speed limits."""
+    """A 60 deg wrist turn over 1.5 s is tracked; played 8x faster (5.6 rad/s at its peak, over every
+    wrist joint's limit) it is not."""
     n = int(1.5 * FPS) + 1
     s = np.linspace(0, 1, n)
     s = s * s * (3 - 2 * s)
     off = np.zeros((n, 3))
     rot = np.radians(60) * s
     slow = make_episode({"right": off}, rot_z_rad=rot)
-    fast = make_episode({"right": off}, fps=5 * FPS, rot_z_rad=rot)
+    fast = make_episode({"right": off}, fps=8 * FPS, rot_z_rad=rot)
     e = embodiments[name]
     rs, rf = score_episode(slow, e), score_episode(fast, e)
     assert rs.s_ef >= 95.0, (rs.s_ef, rs.raw)

@@ -238,7 +238,19 @@ def cmd_robots_list(args: argparse.Namespace) -> int:
 
 
 def cmd_robots_show(args: argparse.Namespace) -> int:
-    d = _load_robot(args.robot).describe()
+    from vista_core.replay.room import room
+
+    emb = _load_robot(args.robot)
+    if args.home not in emb.home_names:
+        raise UsageError(f"{emb.name} has no home '{args.home}' (known: {', '.join(emb.home_names)})")
+    emb = emb.with_home(args.home)
+    d = emb.describe()
+    d["home"], d["homes"] = args.home, emb.home_names
+    d["room_step_m"] = args.room_step
+    for arm in d["arms"]:
+        r = room(emb, arm["name"], step_m=args.room_step, max_m=0.30)
+        arm["room_m"] = {k: round(v, 4) for k, v in r.room_m.items()}
+        arm["room_limit"] = r.limit
     if args.json:
         print(dumps(d))
         return 0
@@ -249,6 +261,9 @@ def cmd_robots_show(args: argparse.Namespace) -> int:
         p, q = arm["home_tcp_pos"], arm["home_tcp_quat"]
         print(f"  arm {arm['name']}: ee_site {arm['ee_site']}; home TCP ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m, "
               f"quat wxyz ({q[0]:.3f}, {q[1]:.3f}, {q[2]:.3f}, {q[3]:.3f})")
+        print("    room to move at home orientation (m): " + "  ".join(
+            f"{k} {v:.3f}{'+' if arm['room_limit'][k] == 'max' else ''}" for k, v in arm["room_m"].items())
+            + f"   (limits: {', '.join(sorted(set(arm['room_limit'].values())))})")
     print(f"  {'joint':<30} {'range':>20} {'vel':>7} {'force':>7} {'kp':>7}")
     for j in d["joints"]:
         print(f"  {j['name']:<30} [{j['range'][0]:>8.4f}, {j['range'][1]:>8.4f}] {j['velocity_limit']:>7.2f} {j['force_limit']:>7.1f} {j['kp']:>7.0f}")
@@ -265,11 +280,6 @@ def cmd_robots_render(args: argparse.Namespace) -> int:
     out = render_home(e, Path(args.out), width=args.width, height=args.height)
     print(out)
     return 0
-
-
-SCORE_KEYS = ("s_tc", "s_sr", "s_ef", "S", "max_step_pos_m", "max_step_rot_deg", "min_collision_dist_m",
-              "min_collision_pair", "max_track_pos_err_m", "max_track_rot_err_deg", "control_hz", "n_ticks", "sample_hz",
-              "min_collision_t_s", "max_track_arm", "max_track_t_s")
 
 
 def _parse_weights(text: str | None):
@@ -291,13 +301,33 @@ def _parse_weights(text: str | None):
     return ScoreParams(weights=w)
 
 
+def _verdict_params(args: argparse.Namespace):
+    """Placement and retiming from ``--placement``, ``--placement-file``, ``--retime``."""
+    import json
+
+    from vista_core.replay.placement import RetimeParams
+    from vista_core.replay.verdict import VerdictParams
+
+    kw = {"placement": args.placement}
+    path = getattr(args, "placement_file", None)
+    if path:
+        try:
+            stored = json.loads(Path(path).read_text())
+            kw.update(placement="fixed", fixed_offset_m=tuple(float(x) for x in stored["offset_m"]),
+                      fixed_yaw_deg=float(stored["yaw_deg"]))
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise UsageError(f"--placement-file {clean(path)}: not a placement written by `vista placement --save` ({exc})") from None
+    try:
+        return VerdictParams(**kw, retime=RetimeParams(k_max=args.retime_max) if args.retime else None)
+    except ValueError as exc:
+        raise UsageError(str(exc).splitlines()[-1]) from None
+
+
 def cmd_score(args: argparse.Namespace) -> int:
     from vista_core.formats import read_source
-    from vista_core.precheck import precheck
-    from vista_core.replay.diagnostics import write_diagnostics
-    from vista_core.replay.engine import ReplayParams, score_episode
+    from vista_core.ingest import score_item
+    from vista_core.replay.engine import ReplayParams
     from vista_core.replay.ik import IKParams
-    from vista_core.scoring.aggregate import cross_embodiment
 
     source = Path(args.source)
     _check_source(source, args.format)
@@ -306,41 +336,72 @@ def cmd_score(args: argparse.Namespace) -> int:
     embs = [_load_robot(n) for n in args.embodiment.split(",") if n]
     if not embs:
         raise UsageError("--embodiment needs at least one robot")
-    replay = ReplayParams(control_hz=args.control_hz, keep_diagnostics=bool(args.diagnostics),
-                          ik=IKParams(collision_avoidance=not args.no_collision_avoidance))
+    for e in embs:
+        if args.home not in e.home_names:
+            raise UsageError(f"{e.name} has no home '{args.home}' (known: {', '.join(e.home_names)})")
+    replay = ReplayParams(control_hz=args.control_hz, home=args.home, ik=IKParams(collision_avoidance=not args.no_collision_avoidance))
+    vp = _verdict_params(args)
     rows = []
     for item in _progress(read_source(source, args.format, options), desc="score"):
-        pre = precheck(item)
-        ep_rows = []
-        for emb in embs:
-            row = {"episode_id": pre.episode_id, "embodiment": emb.name, "precheck_passed": pre.passed, "reasons": pre.reasons}
-            if not pre.passed:
-                row.update({k: None for k in SCORE_KEYS}, cause=None)
-            else:
-                try:
-                    res = score_episode(item, emb, replay, params)
-                except Exception as exc:  # one broken replay never stops the batch
-                    row.update({k: None for k in SCORE_KEYS}, cause=None, error=f"{type(exc).__name__}: {exc}")
-                else:
-                    d = res.to_dict()
-                    row.update({k: d[k] for k in SCORE_KEYS}, cause=res.cause, weights=list(params.weights))
-                    if args.diagnostics:
-                        row["diagnostics"] = str(write_diagnostics(res, emb, Path(args.diagnostics)))
-            ep_rows.append(row)
-        scored = {r["embodiment"]: r["S"] for r in ep_rows if r.get("S") is not None}
-        s_cross = cross_embodiment(scored) if len(scored) == len(embs) else None
-        for r in ep_rows:
-            r["S_cross"] = s_cross
-        rows += ep_rows
+        rows += score_item(item, embs, replay, params, vp, diagnostics_dir=args.diagnostics)
     if args.json:
         print(dumps(rows))
     else:
         for r in rows:
             if r["S"] is None:
                 print(f"{clean(r['episode_id']):<40} {r['embodiment']:<7} not scored: {','.join(r['reasons']) or clean(r.get('error'))}")
-            else:
-                print(f"{clean(r['episode_id']):<40} {r['embodiment']:<7} s_tc {r['s_tc']:6.2f}  s_sr {r['s_sr']:6.2f}  "
-                      f"s_ef {r['s_ef']:6.2f}  S {r['S']:6.2f}  ({r['cause']})")
+                continue
+            extra = ""
+            if r["placement_mode"] == "search":
+                off = r["placement_offset_m"]
+                extra += (f"  S_home {r['S_home']:6.2f} -> S_placed {r['S_placed']:6.2f} at ({off[0]:+.2f}, {off[1]:+.2f}, "
+                          f"{off[2]:+.2f}) m, {r['placement_yaw_deg']:+.0f} deg")
+            if args.retime:
+                extra += (f"  retime x{r['retime_factor']:.2f} -> S {r['S_retimed']:6.2f}" if r["retime_factor"] is not None
+                          else "  retime: none reaches the target")
+            print(f"{clean(r['episode_id']):<40} {r['embodiment']:<7} s_tc {r['s_tc']:6.2f}  s_sr {r['s_sr']:6.2f}  "
+                  f"s_ef {r['s_ef']:6.2f}  S {r['S']:6.2f}  ({clean(r['cause'])}){extra}")
+    return 0
+
+
+def cmd_placement(args: argparse.Namespace) -> int:
+    """One placement for a whole set of episodes: the one passing the most at ``--threshold``."""
+    from vista_core.episode import Episode
+    from vista_core.formats import read_source
+    from vista_core.precheck import precheck
+    from vista_core.replay.engine import ReplayParams
+    from vista_core.replay.placement import PlacementParams, dataset_placement
+
+    source = Path(args.source)
+    _check_source(source, args.format)
+    emb = _load_robot(args.embodiment)
+    if args.home not in emb.home_names:
+        raise UsageError(f"{emb.name} has no home '{args.home}' (known: {', '.join(emb.home_names)})")
+    episodes = [item for item in read_source(source, args.format, _read_options(args))
+                if isinstance(item, Episode) and precheck(item).passed]
+    if not episodes:
+        raise UsageError(f"no episode under {clean(source)} passes the pre-check")
+    try:
+        pp = PlacementParams(box_m=args.box, yaw_deg=args.yaw)
+    except ValueError as exc:
+        raise UsageError(str(exc).splitlines()[-1]) from None
+    bar = _progress(range(len(episodes)), total=len(episodes), desc="replay at home and placed")
+    it = iter(bar) if bar is not None else None
+    res = dataset_placement(episodes, emb, args.threshold, ReplayParams(home=args.home), params=pp,
+                            progress=(lambda _: next(it, None)) if it is not None else None)
+    out = {"embodiment": emb.name, "home": args.home, **res.to_dict()}
+    if args.save:
+        Path(args.save).write_text(dumps(out))
+    if args.json:
+        print(dumps(out))
+        return 0
+    off = res.placement.offset_m
+    print(f"{res.n_episodes} episodes on {emb.name}, threshold S >= {args.threshold:g}")
+    print(f"  at home:        {res.pass_home} pass ({100 * res.pass_home / res.n_episodes:.0f} %)")
+    print(f"  at the placement ({off[0]:+.3f}, {off[1]:+.3f}, {off[2]:+.3f}) m, yaw {res.placement.yaw_deg:+.1f} deg: "
+          f"{res.pass_placed} pass ({100 * res.pass_placed / res.n_episodes:.0f} %)")
+    if args.save:
+        print(f"  saved to {clean(args.save)} (vista ingest --placement-file {clean(args.save)})")
     return 0
 
 
@@ -370,10 +431,11 @@ def cmd_ingest(args: argparse.Namespace) -> int:
     from flows.ingest import IngestParameters, ingest_and_validate
     from vista_core.catalog.store import CatalogLocked
 
+    vp = _verdict_params(args)
     params = IngestParameters(source=str(source.resolve()), catalog=str(Path(args.catalog).resolve()), embodiments=embs,
                               format=args.format, fps=opts.fps, state_layout=opts.state_layout, scoring=scoring,
                               batch_size=args.batch_size, ray_address=args.ray_address, ray_num_cpus=args.ray_num_cpus,
-                              diagnostics=args.diagnostics, lock_wait_s=args.wait_lock)
+                              diagnostics=args.diagnostics, lock_wait_s=args.wait_lock, verdict=vp)
     try:
         stats = ingest_and_validate(params)
     except CatalogLocked as exc:
@@ -402,11 +464,11 @@ def cmd_export(args: argparse.Namespace) -> int:
 
     try:
         policy = SelectionPolicy(policy=args.policy, threshold=args.threshold, embodiment=args.embodiment,
-                                 score_version=args.score_version)
+                                 score_version=args.score_version, score="S_retimed" if args.retime and args.score == "S" else args.score)
     except ValueError as exc:
         raise UsageError(str(exc).splitlines()[-1]) from None
     stats = select_and_export(ExportParameters(catalog=str(Path(args.catalog).resolve()), out=str(Path(args.out).resolve()),
-                                               selection=policy, fps=args.fps))
+                                               selection=policy, fps=args.fps, retime=args.retime))
     if args.json:
         print(dumps(stats))
         return 0
@@ -681,9 +743,29 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--weights", help="w1,w2,w3 (>= 0, summing to 3; default 1,1,1)")
     sc.add_argument("--control-hz", type=number(positive=True, maximum=10000), default=50.0, help="replay control rate (Hz)")
     sc.add_argument("--no-collision-avoidance", action="store_true")
+    sc.add_argument("--placement", choices=("home", "search"), default="home",
+                    help="home: the demonstration's start at the robot's home TCP (the paper's rule); search: the best rigid "
+                         "placement within +-0.25 m and +-60 deg (S_home, S_placed and the placement are reported)")
+    sc.add_argument("--home", default="default", help="which home the placement starts from ('paper': the authors')")
+    sc.add_argument("--retime", action="store_true", help="find the smallest slow-down (1..--retime-max) that makes s_ef reach 90")
+    sc.add_argument("--retime-max", type=number(minimum=1, maximum=20), default=3.0)
     sc.add_argument("--diagnostics", help="folder for per-tick Parquet diagnostics")
     sc.add_argument("--json", action="store_true")
     sc.set_defaults(func=cmd_score)
+
+    pl = sub.add_parser("placement", help="one placement of the demonstrations for a whole dataset (a fixed robot-and-table layout)")
+    pl.add_argument("source")
+    pl.add_argument("--embodiment", required=True, help="the robot")
+    pl.add_argument("--threshold", type=number(minimum=0, maximum=100), default=80.0, help="S an episode must reach to pass")
+    pl.add_argument("--box", type=number(minimum=0, maximum=1), default=0.25, help="search the start within +-BOX m of home")
+    pl.add_argument("--yaw", type=number(minimum=0, maximum=180), default=60.0, help="search yaw within +-YAW deg")
+    pl.add_argument("--home", default="default")
+    pl.add_argument("--format")
+    pl.add_argument("--fps", type=number(positive=True))
+    pl.add_argument("--state-layout")
+    pl.add_argument("--save", help="write the placement as JSON (for vista ingest --placement-file)")
+    pl.add_argument("--json", action="store_true")
+    pl.set_defaults(func=cmd_placement)
 
     pr = sub.add_parser("plot-replay", help="plot a replay's diagnostics: desired vs reached, errors, scores")
     pr.add_argument("diagnostics", help="a Parquet file written by `vista score --diagnostics`")
@@ -703,6 +785,11 @@ def build_parser() -> argparse.ArgumentParser:
     ig.add_argument("--ray-address", default="", help="Ray cluster address (default: a local Ray)")
     ig.add_argument("--ray-num-cpus", type=number(int, minimum=1))
     ig.add_argument("--diagnostics", action="store_true")
+    ig.add_argument("--placement", choices=("home", "search"), default="home",
+                    help="home (the paper's rule) or search: the best rigid placement per episode (S_home and S_placed kept)")
+    ig.add_argument("--placement-file", help="one stored dataset placement for every episode (from `vista placement --save`)")
+    ig.add_argument("--retime", action="store_true", help="also find each episode's retime factor (smallest slow-down to s_ef 90)")
+    ig.add_argument("--retime-max", type=number(minimum=1, maximum=20), default=3.0)
     ig.add_argument("--wait-lock", type=number(minimum=0), default=600.0,
                     help="seconds to wait while another run writes the same catalog (default 600)")
     ig.add_argument("--json", action="store_true")
@@ -721,6 +808,10 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--threshold", type=number(minimum=0, maximum=100), help="default 40 on S_cross (pretrain) / 80 on S (finetune)")
     ex.add_argument("--embodiment", help="target robot (finetune)")
     ex.add_argument("--score-version")
+    ex.add_argument("--score", choices=("S", "S_home", "S_placed", "S_retimed"), default="S",
+                    help="which score the threshold applies to (default S: the placement asked for at ingest)")
+    ex.add_argument("--retime", action="store_true",
+                    help="write each episode slowed by its retime factor (needs an ingest with --retime; thresholds S_retimed)")
     ex.add_argument("--fps", type=number(int, minimum=1, maximum=1000), default=30, help="frame rate (Hz) of the exported dataset")
     ex.add_argument("--json", action="store_true")
     ex.set_defaults(func=cmd_export, starts_services=True)
@@ -750,8 +841,11 @@ def build_parser() -> argparse.ArgumentParser:
     rl = rsub.add_parser("list", help="the robots on the search path")
     rl.add_argument("--json", action="store_true")
     rl.set_defaults(func=cmd_robots_list)
-    rs = rsub.add_parser("show", help="arms, joints, limits, home TCP poses, collision pairs")
+    rs = rsub.add_parser("show", help="arms, joints, limits, home TCP poses and the room to move around them, collision pairs")
     rs.add_argument("robot", help="a robot name or a robot folder")
+    rs.add_argument("--home", default="default", help="which home ('paper': the authors' published one)")
+    rs.add_argument("--room-step", type=number(minimum=0.001, maximum=0.05), default=0.005,
+                    help="step (m) of the room sweep (up to 0.30 m per direction; 0.001 is the tests' resolution)")
     rs.add_argument("--json", action="store_true")
     rs.set_defaults(func=cmd_robots_show)
     rr = rsub.add_parser("render", help="render the robot at home to a PNG (offscreen)")

@@ -17,7 +17,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Iterable
 
-from vista_core.catalog.schema import RAW_MEASURES
+from vista_core.catalog.schema import RAW_MEASURES, REPLAY_RAW
 from vista_core.catalog.store import utcnow
 from vista_core.embodiment import load_robot
 from vista_core.episode import Episode, LoadFailure
@@ -25,7 +25,8 @@ from vista_core.formats import FORMATS, ReadOptions, discover, episode_id_for
 from vista_core.formats.base import guarded
 from vista_core.precheck import PrecheckConfig, precheck
 from vista_core.replay.diagnostics import write_diagnostics
-from vista_core.replay.engine import SCORER_VERSION, ReplayParams, score_episode
+from vista_core.replay.engine import SCORER_VERSION, ReplayParams
+from vista_core.replay.verdict import VerdictParams, verdict
 from vista_core.scoring.aggregate import RawMeasures, ScoreParams, rescore
 from vista_core.scoring.continuity import continuity_measures, continuity_score
 
@@ -70,13 +71,18 @@ def load_refs(refs: Iterable[EpisodeRef], options: ReadOptions | None = None):
             yield ref, LoadFailure(ref.episode_id, container, fmt, "unreadable_file", "episode no longer in its container")
 
 
-def replay_hash(embodiment: str, replay: ReplayParams) -> str:
-    """Hash of what a replay result depends on: the robot's files, replay parameters, scorer."""
+def replay_hash(embodiment: str, replay: ReplayParams, verdict_params: VerdictParams | None = None) -> str:
+    """Hash of what a replay result depends on: the robot's files, replay parameters, placement and
+    retiming asked for, scorer."""
     from vista_core.embodiment import resolve_robot
 
     folder = resolve_robot(embodiment)
     files = {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.iterdir()) if p.is_file()}
-    return _hash({"files": files, "replay": replay.model_dump(exclude={"keep_diagnostics"}), "scorer": SCORER_VERSION})
+    key = {"files": files, "replay": replay.model_dump(exclude={"keep_diagnostics"}), "scorer": SCORER_VERSION}
+    vp = verdict_params or VerdictParams()
+    if vp != VerdictParams():  # the home placement without retiming keeps the key it always had
+        key["verdict"] = vp.model_dump()
+    return _hash(key)
 
 
 def score_version(params: ScoreParams) -> str:
@@ -112,40 +118,91 @@ def precheck_batch(refs: list[EpisodeRef], config: PrecheckConfig, run_id: str,
     return rows
 
 
+def _no_scores(replay: ReplayParams) -> dict[str, Any]:
+    """The score columns of a row that has no replay (pre-check failed, or the replay failed)."""
+    return {**{k: None for k in RAW_MEASURES}, "s_tc": None, "s_sr": None, "s_ef": None, "S": None,
+            "min_collision_pair": None, "cause": None, "control_hz": replay.control_hz, "n_ticks": None, "diagnostics": None,
+            "S_home": None, "S_placed": None, "placement_offset_m": None, "placement_yaw_deg": None, "retime_factor": None,
+            "S_retimed": None, "home_raw": None, "placed_raw": None, "retimed_raw": None}
+
+
 def score_row(item: Episode, emb, replay: ReplayParams, score_params: ScoreParams, *, replay_hash: str,
-              run_id: str, diagnostics_dir: str | None = None) -> dict[str, Any]:
-    """One score-table row for ``item`` on ``emb``. A replay that raises, or measures something
-    non-finite, is contained: the row says why in ``error`` and every score is null."""
+              run_id: str, diagnostics_dir: str | None = None, verdict_params: VerdictParams | None = None,
+              continuity=None) -> dict[str, Any]:
+    """One score-table row for ``item`` on ``emb`` (the one scoring path: flows and ``vista score``).
+    A replay that raises, or measures something non-finite, is contained: the row says why in
+    ``error`` and every score is null."""
+    vp = verdict_params or VerdictParams()
+    if bool(diagnostics_dir) != replay.keep_diagnostics:
+        replay = replay.model_copy(update={"keep_diagnostics": bool(diagnostics_dir)})
     base = {"episode_id": item.episode_id, "content_hash": item.content_hash(), "embodiment": emb.name,
             "replay_hash": replay_hash, "score_version": score_version(score_params), "scorer_version": SCORER_VERSION,
-            "weights": list(score_params.weights), "run_id": run_id, "scored_at": utcnow()}
-    empty = {**{k: None for k in RAW_MEASURES}, "s_tc": None, "s_sr": None, "s_ef": None, "S": None,
-             "min_collision_pair": None, "cause": None, "control_hz": replay.control_hz, "n_ticks": None, "diagnostics": None}
+            "weights": list(score_params.weights), "run_id": run_id, "scored_at": utcnow(), "placement_mode": vp.placement}
+    empty = _no_scores(replay)
     try:
-        res = score_episode(item, emb, replay, score_params)
+        v = verdict(item, emb, replay, score_params, vp, continuity=continuity)
+        res = v.score
         values = [getattr(res.raw, k) for k in RAW_MEASURES] + [res.s_tc, res.s_sr, res.s_ef, res.S]
-        if not all(math.isfinite(float(v)) for v in values):
-            raise FloatingPointError(f"the replay measured non-finite values ({', '.join(f'{v:g}' for v in values)})")
+        if not all(math.isfinite(float(x)) for x in values):
+            raise FloatingPointError(f"the replay measured non-finite values ({', '.join(f'{x:g}' for x in values)})")
         diag = str(write_diagnostics(res, emb, Path(diagnostics_dir))) if diagnostics_dir else None
     except Exception as exc:  # noqa: BLE001 - one broken replay never stops the batch
         return {**base, **empty, "error": f"{type(exc).__name__}: {exc}"[:2000]}
+
+    def raw_of(r):
+        return None if r is None else [getattr(r.raw, k) for k in REPLAY_RAW]
+
+    retimed = res if v.retime_factor == 1.0 else v.retimed
     return {**base, **{k: getattr(res.raw, k) for k in RAW_MEASURES},
             "s_tc": res.s_tc, "s_sr": res.s_sr, "s_ef": res.s_ef, "S": res.S, "min_collision_pair": res.min_collision_pair,
-            "cause": res.cause, "control_hz": res.control_hz, "n_ticks": res.n_ticks, "diagnostics": diag, "error": None}
+            "cause": res.cause, "control_hz": res.control_hz, "n_ticks": res.n_ticks, "diagnostics": diag, "error": None,
+            "S_home": v.S_home, "S_placed": v.S_placed, "placement_offset_m": list(v.placement.offset_m),
+            "placement_yaw_deg": v.placement.yaw_deg, "retime_factor": v.retime_factor, "S_retimed": v.S_retimed,
+            "home_raw": raw_of(v.home), "placed_raw": raw_of(res) if v.S_placed is not None else None,
+            "retimed_raw": raw_of(retimed)}
+
+
+def score_item(item: Episode | LoadFailure, embs: list, replay: ReplayParams, score_params: ScoreParams,
+               verdict_params: VerdictParams | None = None, *, diagnostics_dir: str | None = None, run_id: str = "cli",
+               config: PrecheckConfig | None = None) -> list[dict[str, Any]]:
+    """Pre-check one episode, then score rows on every embodiment (continuity computed once), each
+    with the pre-check outcome, the sample rate and S_cross (null unless every robot scored)."""
+    from vista_core.scoring.aggregate import cross_embodiment
+
+    pre = precheck(item, config)
+    cont = continuity_measures(item) if pre.passed and isinstance(item, Episode) else None
+    rows = []
+    for emb in embs:
+        if cont is None:
+            row = {"episode_id": pre.episode_id, "embodiment": emb.name, **_no_scores(replay), "error": None,
+                   "placement_mode": (verdict_params or VerdictParams()).placement}
+        else:
+            row = score_row(item, emb, replay, score_params, replay_hash=replay_hash(emb.root, replay, verdict_params),
+                            run_id=run_id, diagnostics_dir=diagnostics_dir, verdict_params=verdict_params, continuity=cont)
+        row.update(precheck_passed=pre.passed, reasons=pre.reasons, sample_hz=cont.sample_hz if cont else None)
+        rows.append(row)
+    scored = {r["embodiment"]: r["S"] for r in rows if r.get("S") is not None}
+    s_cross = cross_embodiment(scored) if len(scored) == len(embs) else None
+    for r in rows:
+        r["S_cross"] = s_cross
+    return rows
 
 
 def score_batch(refs: list[EpisodeRef], embodiment: str, replay: ReplayParams, score_params: ScoreParams, run_id: str,
-                diagnostics_dir: str | None = None, options: ReadOptions | None = None) -> list[dict[str, Any]]:
+                diagnostics_dir: str | None = None, options: ReadOptions | None = None,
+                verdict_params: VerdictParams | None = None) -> list[dict[str, Any]]:
     """Score-table rows for ``refs`` (pre-check-passed episodes) on one embodiment."""
     emb = load_robot(embodiment)
-    rh = replay_hash(embodiment, replay)
-    params = replay.model_copy(update={"keep_diagnostics": bool(diagnostics_dir)})
-    return [score_row(item, emb, params, score_params, replay_hash=rh, run_id=run_id, diagnostics_dir=diagnostics_dir)
+    rh = replay_hash(embodiment, replay, verdict_params)
+    return [score_row(item, emb, replay, score_params, replay_hash=rh, run_id=run_id, diagnostics_dir=diagnostics_dir,
+                      verdict_params=verdict_params)
             for _, item in load_refs(refs, options) if isinstance(item, Episode)]
 
 
 def rescore_table(table, params: ScoreParams, run_id: str):
-    """New score rows (a pyarrow Table in the scores schema) from existing rows' raw measures, vectorised."""
+    """New score rows (a pyarrow Table in the scores schema) from existing rows' raw measures,
+    vectorised: S and its three scores, and S_home / S_placed / S_retimed from their replays' raws."""
+    import numpy as np
     import pyarrow as pa
 
     from vista_core.catalog.schema import SCORES
@@ -154,12 +211,25 @@ def rescore_table(table, params: ScoreParams, run_id: str):
     cols = {k: table.column(k).to_numpy(zero_copy_only=False) for k in RAW_MEASURES}
     new = rescore_arrays(*(cols[k] for k in RAW_MEASURES), params)
     n = table.num_rows
-    out = table.select(SCORES.names)
+    out = table.select([f for f in SCORES.names if f in table.column_names])
+    for f in SCORES:
+        if f.name not in out.column_names:
+            out = out.append_column(f, pa.nulls(n, f.type))
+    out = out.select(SCORES.names)
+
+    def again(name: str) -> pa.Array:
+        raws = out.column(f"{name}_raw").to_pylist()
+        have = np.array([r is not None for r in raws], dtype=bool)
+        vals = np.array([r if r is not None else [np.nan] * 3 for r in raws], dtype=np.float64).reshape(n, 3)
+        S = rescore_arrays(cols["max_step_pos_m"], cols["max_step_rot_deg"], vals[:, 0], vals[:, 1], vals[:, 2], params)["S"]
+        return pa.array(np.where(have, S, 0.0), pa.float64(), mask=~have)
+
     updates = {"score_version": pa.array([score_version(params)] * n, pa.string()),
                "weights": pa.array([list(params.weights)] * n, pa.list_(pa.float64())),
                "run_id": pa.array([run_id] * n, pa.string()),
                "scored_at": pa.array([utcnow()] * n, pa.timestamp("us", tz="UTC")),
-               **{k: pa.array(v, pa.float64()) for k, v in new.items()}}
+               **{k: pa.array(v, pa.float64()) for k, v in new.items()},
+               "S_home": again("home"), "S_placed": again("placed"), "S_retimed": again("retimed")}
     for name, arr in updates.items():
         out = out.set_column(out.schema.get_field_index(name), name, arr)
     return out.cast(SCORES)

@@ -139,4 +139,20 @@ alignment:
   - 0
   - 0
   single_arm: right
+homes:
+  paper:
+    description: "the authors' published home per arm [0, 0.652, 0.221, 0.433, 0, 0] (SPEC \xA76)"
+    home:
+      left_joint1: 0.0
+      left_joint2: 0.652
+      left_joint3: 0.221
+      left_joint4: 0.433
+      left_joint5: 0.0
+      left_joint6: 0.0
+      right_joint1: 0.0
+      right_joint2: 0.652
+      right_joint3: 0.221
+      right_joint4: 0.433
+      right_joint5: 0.0
+      right_joint6: 0.0
 sources: "kinematics: arx5-interface X5.urdf (MIT); limits, speeds and home: SPEC \xA76"

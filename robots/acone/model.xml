@@ -107,6 +107,6 @@ arm bases at (-0.016, +-0.25, -0.035) m from the torso body; parallel grippers 0
     </body>
   </worldbody>
   <keyframe>
-    <key name="home" qpos="0 0.652 0.221 0.433 0 0 0.044 0.044 0 0.652 0.221 0.433 0 0 0.044 0.044"/>
+    <key name="home" qpos="-0.00373 1.43613 0.763649 0.148874 -0.003231 -0.001865 0.044 0.044 -0.00373 1.43613 0.763649 0.148874 -0.003231 -0.001865 0.044 0.044"/>
   </keyframe>
 </mujoco>

@@ -172,4 +172,22 @@ alignment:
   - 0
   - 0
   single_arm: right
+homes:
+  paper:
+    description: "the authors' published home: torso [-0.55, 1.45, 0.9, 0], arms [0, 0, 0, -1.5706, 0, 0, 0] (SPEC \xA76)"
+    home:
+      left_arm_joint1: 0.0
+      left_arm_joint2: 0.0
+      left_arm_joint3: 0.0
+      left_arm_joint4: -1.5706
+      left_arm_joint5: 0.0
+      left_arm_joint6: 0.0
+      left_arm_joint7: 0.0
+      right_arm_joint1: 0.0
+      right_arm_joint2: 0.0
+      right_arm_joint3: 0.0
+      right_arm_joint4: -1.5706
+      right_arm_joint5: 0.0
+      right_arm_joint6: 0.0
+      right_arm_joint7: 0.0
 sources: "kinematics and collision boxes: Galaxea R1 Pro URDF (Apache-2.0); limits, speeds and home: SPEC \xA76"

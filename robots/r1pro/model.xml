@@ -130,6 +130,6 @@ Apache-2.0), box collision geometry equal to Galaxea's collision boxes, parallel
     </body>
   </worldbody>
   <keyframe>
-    <key name="home" qpos="-0.55 1.45 0.9 0 0 0 0 -1.5706 0 0 0 0.05 0.05 0 0 0 -1.5706 0 0 0 0.05 0.05"/>
+    <key name="home" qpos="-0.55 1.45 0.9 0 -0.0513 0.8599 -0.154 -1.3775 1.1489 0.3413 -0.644 0.05 0.05 -0.0513 -0.8599 0.154 -1.3775 -1.1489 0.3413 0.644 0.05 0.05"/>
   </keyframe>
 </mujoco>

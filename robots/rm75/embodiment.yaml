@@ -150,4 +150,23 @@ alignment:
   - 0
   - 0
   single_arm: right
+homes:
+  paper:
+    description: "the authors' published home (SPEC \xA76); on this mount it puts each gripper 0.2 m inboard of its own base,\
+      \ pointing down"
+    home:
+      left_joint_1: 0.045
+      left_joint_2: -2.149
+      left_joint_3: -1.145
+      left_joint_4: 1.352
+      left_joint_5: -0.586
+      left_joint_6: 1.94
+      left_joint_7: -0.548
+      right_joint_1: -0.045
+      right_joint_2: -2.149
+      right_joint_3: 1.145
+      right_joint_4: 1.352
+      right_joint_5: 0.586
+      right_joint_6: 1.94
+      right_joint_7: -1.511
 sources: 'kinematics: RealMan RM75-B modified DH (Apache-2.0); gripper: Robotiq 2F-85 stroke; mount and home: ours'

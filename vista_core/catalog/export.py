@@ -24,6 +24,21 @@ from vista_core.replay.alignment import resample, resample_quat, usable_gripper,
 from vista_core.rotations import continuous_hemisphere
 
 
+def slowed(ep: Episode, k: float) -> Episode:
+    """``ep`` played ``k`` times slower: every time stamp (pose, gripper, frames) times ``k``, the
+    same samples and frames -- a retimed demonstration."""
+    if k == 1.0:
+        return ep
+    arms = {name: ArmTrack(t_ns=np.round(a.t_ns * k).astype(np.int64), position=a.position, quat_xyzw=a.quat_xyzw,
+                           gripper_width=a.gripper_width,
+                           gripper_t_ns=None if a.gripper_t_ns is None else np.round(a.gripper_t_ns * k).astype(np.int64),
+                           gripper_normalized=a.gripper_normalized, tracking_ok=a.tracking_ok)
+            for name, a in ep.arms.items()}
+    cams = {key: CameraStream(frames=c.frames, t_ns=np.round(c.t_ns * k).astype(np.int64), intrinsics=c.intrinsics)
+            for key, c in ep.cameras.items()}
+    return Episode(ep.episode_id, ep.source, ep.format, arms, cams, ep.task, {**ep.metadata, "retime_factor": k})
+
+
 def uniform_episode(ep: Episode, fps: float) -> Episode:
     """``ep`` on a uniform clock at ``fps`` (see module doc); raises ValueError when it cannot be."""
     tracks = {name: usable_track(a) for name, a in ep.arms.items()}

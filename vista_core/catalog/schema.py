@@ -11,8 +11,13 @@
     re-scoring depends on), scorer_version, weights (list), raw measures (max_step_pos_m,
     max_step_rot_deg, min_collision_dist_m, max_track_pos_err_m, max_track_rot_err_deg),
     s_tc, s_sr, s_ef, S, min_collision_pair (list), cause, control_hz, n_ticks, diagnostics
-    (path or null), error (why the replay could not run: then every score is null), run_id,
-    scored_at (UTC)
+    (path or null), error (why the replay could not run: then every score is null),
+    placement_mode ("home" | "search" | "fixed"), S_home (the home placement's S), S_placed (the
+    best placement's, searched; or the fixed one's), placement_offset_m ([x, y, z] robot frame) and
+    placement_yaw_deg of the placement S describes, retime_factor and S_retimed (null when not
+    asked or unreachable), home_raw / placed_raw / retimed_raw ([min_collision_dist_m,
+    max_track_pos_err_m, max_track_rot_err_deg] of each replay, so re-scoring covers them too),
+    run_id, scored_at (UTC). S, s_sr and s_ef describe the placement that was asked for.
 ``selections`` -- one row per selected episode of an export:
     selection_id, policy ("pretrain" | "finetune"), threshold, embodiment (finetune target or
     null), score_version, episode_id, content_hash, score (S_cross or S), dataset (path),
@@ -48,8 +53,14 @@ SCORES = pa.schema([
     ("s_tc", pa.float64()), ("s_sr", pa.float64()), ("s_ef", pa.float64()), ("S", pa.float64()),
     ("min_collision_pair", pa.list_(pa.string())), ("cause", pa.string()),
     ("control_hz", pa.float64()), ("n_ticks", pa.int64()), ("diagnostics", pa.string()), ("error", pa.string()),
+    ("placement_mode", pa.string()), ("S_home", pa.float64()), ("S_placed", pa.float64()),
+    ("placement_offset_m", pa.list_(pa.float64())), ("placement_yaw_deg", pa.float64()),
+    ("retime_factor", pa.float64()), ("S_retimed", pa.float64()),
+    *[(f"{k}_raw", pa.list_(pa.float64())) for k in ("home", "placed", "retimed")],
     ("run_id", pa.string()), ("scored_at", pa.timestamp("us", tz="UTC")),
 ])
+#: per replay kept for re-scoring S_home / S_placed / S_retimed: [min_collision_dist_m, max_track_pos_err_m, max_track_rot_err_deg]
+REPLAY_RAW = ("min_collision_dist_m", "max_track_pos_err_m", "max_track_rot_err_deg")
 
 SELECTIONS = pa.schema([
     ("selection_id", pa.string()), ("policy", pa.string()), ("threshold", pa.float64()), ("embodiment", pa.string()),

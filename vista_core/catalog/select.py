@@ -4,7 +4,10 @@
   embodiments) is at least ``threshold`` (default 40), so broadly feasible motions stay in.
 - ``finetune``: strict, one robot -- keep episodes whose S on ``embodiment`` is at least
   ``threshold`` (default 80).
-Both use one score version (default: the most recent one written).
+Both use one score version (default: the most recent one written). ``score`` says which score
+is thresholded: ``S`` (the placement asked for at ingest), ``S_home`` (the paper's rule),
+``S_placed`` (the searched placement) or ``S_retimed`` (after retiming; an export with ``retime``
+then writes the slowed episodes).
 """
 
 from __future__ import annotations
@@ -19,8 +22,12 @@ from vista_core.catalog.store import Catalog
 
 
 class SelectionPolicy(BaseModel):
-    policy: Literal["pretrain", "finetune"] = "pretrain"
     model_config = ConfigDict(allow_inf_nan=False)
+
+    policy: Literal["pretrain", "finetune"] = "pretrain"
+    score: Literal["S", "S_home", "S_placed", "S_retimed"] = Field(
+        "S", description="which score is thresholded: S (the placement asked for at ingest), S_home (the paper's rule), "
+                         "S_placed (the searched placement) or S_retimed (after retiming)")
 
     threshold: float | None = Field(None, ge=0, le=100, description="default 40 (pretrain) / 80 (finetune)")
     embodiment: str | None = Field(None, description="the target robot (finetune)")
@@ -45,6 +52,7 @@ class Selected:
     format: str
     score: float
     read_options: str | None = None  # JSON of the reader settings the episode was ingested with
+    retime_factor: float | None = None  # the slow-down that makes it executable (pretrain: the largest over robots)
 
 
 def latest_score_version(catalog: Catalog) -> str | None:
@@ -57,15 +65,17 @@ def select(catalog: Catalog, policy: SelectionPolicy) -> tuple[list[Selected], s
     sv = policy.score_version or latest_score_version(catalog)
     if sv is None:
         return [], None
-    if policy.policy == "pretrain":
-        sql = """SELECT e.episode_id, e.content_hash, e.source, e.format, c.S_cross, e.read_options FROM cross_scores c
-                 JOIN episodes e USING (content_hash) WHERE c.score_version = ? AND e.precheck_passed AND c.S_cross >= ?
-                 ORDER BY e.episode_id"""
+    col = f's."{policy.score}"'
+    if policy.policy == "pretrain":  # S_cross: the mean over the embodiments scored, each with a score
+        sql = f"""SELECT e.episode_id, e.content_hash, e.source, e.format, avg({col}), e.read_options, max(s.retime_factor)
+                  FROM scores s JOIN episodes e USING (content_hash) WHERE s.score_version = ? AND e.precheck_passed
+                  GROUP BY e.episode_id, e.content_hash, e.source, e.format, e.read_options
+                  HAVING count({col}) = count(*) AND avg({col}) >= ? ORDER BY e.episode_id"""
         args = [sv, policy.effective_threshold]
     else:
-        sql = """SELECT e.episode_id, e.content_hash, e.source, e.format, s.S, e.read_options FROM scores s
-                 JOIN episodes e USING (content_hash) WHERE s.score_version = ? AND s.embodiment = ? AND e.precheck_passed
-                 AND s.S >= ? ORDER BY e.episode_id"""
+        sql = f"""SELECT e.episode_id, e.content_hash, e.source, e.format, {col}, e.read_options, s.retime_factor FROM scores s
+                  JOIN episodes e USING (content_hash) WHERE s.score_version = ? AND s.embodiment = ? AND e.precheck_passed
+                  AND {col} >= ? ORDER BY e.episode_id"""
         args = [sv, policy.embodiment, policy.effective_threshold]
     rows = using(catalog, lambda con: con.execute(sql, args).fetchall())
     return [Selected(*r) for r in rows], sv

@@ -72,7 +72,10 @@ def write_diagnostics(result, emb, folder: Path) -> Path:
 
 
 def plot_replay(parquet: Path, out: Path, params: ScoreParams | None = None) -> Path:
-    """Desired vs reached TCP position per axis and arm, tracking errors, and the score timeline."""
+    """A replay at a glance: per arm, desired vs reached TCP position per axis, the tracking errors,
+    and every joint's position and velocity utilisation (1 = at its limit: the joint named in a
+    "velocity-limited" or "joint limit" cause stands out); across both arms, the self-collision
+    distance with the closest pair named where it is closest, and the per-tick scores."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -84,35 +87,62 @@ def plot_replay(parquet: Path, out: Path, params: ScoreParams | None = None) -> 
     meta = json.loads(table.schema.metadata[b"vista"])
     t = table.column("t_s").to_numpy()
     arms = meta["arms"]
-    fig, axes = plt.subplots(5, len(arms), figsize=(6 * len(arms), 11), sharex=True, squeeze=False)
+    names = table.column_names
+    fig = plt.figure(figsize=(6.5 * len(arms), 15))
+    grid = fig.add_gridspec(7, len(arms), height_ratios=[1, 1, 1, 1, 1.4, 1.2, 1.1])
     for j, a in enumerate(arms):
         for i, c in enumerate(("x", "y", "z")):
-            ax = axes[i, j]
+            ax = fig.add_subplot(grid[i, j])
             ax.plot(t, table.column(f"{a}_desired_{c}").to_numpy(), label="desired", color="tab:blue")
             ax.plot(t, table.column(f"{a}_reached_{c}").to_numpy(), label="reached", color="tab:orange", ls="--")
             ax.set_ylabel(f"{a} {c} (m)")
-        axes[0, j].legend(loc="best", fontsize=8)
-        axes[0, j].set_title(f"{a} arm")
+            if i == 0:
+                ax.legend(loc="best", fontsize=8)
+                ax.set_title(f"{a} arm")
+        ax = fig.add_subplot(grid[3, j])
         pe = table.column(f"{a}_pos_err_m").to_numpy()
         re_ = table.column(f"{a}_rot_err_deg").to_numpy()
-        axes[3, j].plot(t, 1000 * pe, color="tab:red", label="position (mm)")
-        axes[3, j].plot(t, re_, color="tab:purple", label="rotation (deg)")
-        axes[3, j].set_ylabel("tracking error")
-        axes[3, j].legend(loc="best", fontsize=8)
-        s_ef_t = np.minimum(p.pos_curve(1000 * pe), p.rot_curve(re_))
-        s_sr_t = p.collision(table.column("min_pair_distance_m").to_numpy())
-        axes[4, j].plot(t, s_ef_t, label="fidelity g(err)")
-        axes[4, j].plot(t, s_sr_t, label="self-collision")
-        axes[4, j].set_ylim(-5, 105)
-        axes[4, j].set_ylabel("score")
-        axes[4, j].set_xlabel("time (s)")
-        axes[4, j].legend(loc="best", fontsize=8)
+        ax.plot(t, 1000 * pe, color="tab:red", label="position (mm)")
+        ax.plot(t, re_, color="tab:purple", label="rotation (deg)")
+        ax.set_ylabel("tracking error")
+        ax.legend(loc="best", fontsize=8)
+        ax = fig.add_subplot(grid[4, j])
+        joints = [n[len("vel_util_"):] for n in names if n.startswith("vel_util_") and n[len("vel_util_"):].startswith(a)]
+        colors = plt.cm.tab10(np.linspace(0, 1, max(len(joints), 1)))
+        for col, jn in zip(colors, joints):
+            ax.plot(t, table.column(f"vel_util_{jn}").to_numpy(), color=col, lw=1.2, label=jn.replace(f"{a}_", ""))
+            ax.plot(t, table.column(f"pos_util_{jn}").to_numpy(), color=col, lw=0.8, ls=":")
+        ax.axhline(1.0, color="k", lw=0.8)
+        ax.set_ylim(0, 1.1)
+        ax.set_ylabel("joint utilisation\n(solid: speed, dotted: position)")
+        ax.legend(loc="upper left", fontsize=7, ncol=2)
+    ax = fig.add_subplot(grid[5, :])
+    dist = table.column("min_pair_distance_m").to_numpy()
+    pairs = table.column("min_pair").to_pylist()
+    ax.plot(t, 1000 * dist, color="tab:green", label="closest self-collision pair")
+    ax.axhline(1000 * p.collision.d_col_max, color="tab:green", ls=":", lw=0.8)
+    ax.axhline(1000 * p.collision.d_col_min, color="tab:red", ls=":", lw=0.8)
+    k = int(np.argmin(dist))
+    if pairs[k]:
+        ax.annotate(pairs[k].replace("|", " - "), (t[k], 1000 * dist[k]), xytext=(10, 15), textcoords="offset points",
+                    arrowprops={"arrowstyle": "->"}, fontsize=9)
+    ax.set_ylabel("distance (mm)")
+    ax.legend(loc="upper right", fontsize=8)
+    ax = fig.add_subplot(grid[6, :])
+    for a in arms:
+        pe, re_ = table.column(f"{a}_pos_err_m").to_numpy(), table.column(f"{a}_rot_err_deg").to_numpy()
+        ax.plot(t, np.minimum(p.pos_curve(1000 * pe), p.rot_curve(re_)), label=f"{a} fidelity g(err)")
+    ax.plot(t, p.collision(dist), label="self-collision")
+    ax.set_ylim(-5, 105)
+    ax.set_ylabel("score")
+    ax.set_xlabel("time (s)")
+    ax.legend(loc="lower left", fontsize=8)
     s = meta["scores"]
     fig.suptitle(f"{meta['episode_id']} on {meta['embodiment']}: s_tc {s['s_tc']:.1f}  s_sr {s['s_sr']:.1f}  "
-                 f"s_ef {s['s_ef']:.1f}  S {s['S']:.1f}\nworst tracking: {meta['cause']}", fontsize=10)
+                 f"s_ef {s['s_ef']:.1f}  S {s['S']:.1f}\ncause: {meta['cause']}", fontsize=10)
     fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=90)
+    fig.savefig(out, dpi=80)
     plt.close(fig)
     return out

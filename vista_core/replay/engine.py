@@ -20,19 +20,22 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from vista_core.embodiment import Embodiment
 from vista_core.episode import Episode
-from vista_core.replay.alignment import align
+from vista_core.replay.alignment import Placement, align
+from vista_core.replay.collisions import CollisionMonitor
 from vista_core.replay.ik import IKParams, TickIK
 from vista_core.replay.sim import JointServoSim
 from vista_core.scoring.aggregate import RawMeasures, ScoreParams, rescore
-from vista_core.scoring.continuity import continuity_measures
+from vista_core.scoring.continuity import ContinuityMeasures, continuity_measures
 
-SCORER_VERSION = "replay-1"
+SCORER_VERSION = "replay-2"  # settled start, all-pair avoidance + clearance, daqp QP, diagnosed causes
 
 
 class ReplayParams(BaseModel):
     model_config = ConfigDict(allow_inf_nan=False)
 
     control_hz: float = Field(50.0, gt=0)
+    home: str = Field("default", description="which home of the robot the demonstration is placed at ('paper': the authors')")
+    settle: bool = Field(True, description="start from the first targets solved to convergence (not from the home joints)")
     physics_hz: float = Field(500.0, gt=0)
     ik: IKParams = Field(default_factory=IKParams)
     collision_cutoff_m: float = Field(0.1, gt=0, description="distances beyond this are not resolved")
@@ -74,64 +77,97 @@ def _rot_err_deg(q_des: np.ndarray, xmat: np.ndarray) -> float:
     return float(np.degrees(2.0 * np.arccos(min(1.0, dot))))
 
 
-class _CollisionMonitor:
-    """Minimum distance over the self-collision pairs, with a bounding-sphere prefilter."""
-
-    def __init__(self, emb: Embodiment, cutoff: float):
-        self.m, self.pairs, self.cutoff = emb.model, np.asarray(emb.collision_pairs, dtype=int).reshape(-1, 2), cutoff
-        self.rbound = emb.model.geom_rbound
-        self.fromto = np.zeros(6)
-
-    def __call__(self, model, data) -> tuple[float, int]:
-        a, b = self.pairs[:, 0], self.pairs[:, 1]
-        centre = np.linalg.norm(data.geom_xpos[a] - data.geom_xpos[b], axis=1) - self.rbound[a] - self.rbound[b]
-        best, where = self.cutoff, -1
-        for k in np.flatnonzero(centre < self.cutoff):
-            dist = mujoco.mj_geomDistance(model, data, int(a[k]), int(b[k]), self.cutoff, self.fromto)
-            if dist < best:
-                best, where = dist, int(k)
-        return best, where
-
-
-def _cause(emb: Embodiment, arm: str, q: np.ndarray, q_prev: np.ndarray, tick_s: float, ik_ok: bool,
-           collision_margin: float, min_dist: float, data) -> str:
+def _joint_limits(emb: Embodiment, arm: str) -> tuple[np.ndarray, np.ndarray]:
     m = emb.model
+    jid = m.dof_jntid[emb.arms[arm].dof_adr]
+    return m.jnt_range[jid, 0], m.jnt_range[jid, 1]
+
+
+def _at_limit(emb: Embodiment, arm: str, q: np.ndarray) -> list[str]:
+    lo, hi = _joint_limits(emb, arm)
+    qa = q[emb.arms[arm].qpos_adr]
     a = emb.arms[arm]
-    jid = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in a.joint_names]
-    lo, hi = m.jnt_range[jid, 0], m.jnt_range[jid, 1]
-    qa = q[a.qpos_adr]
-    at_limit = [a.joint_names[i] for i in range(len(jid)) if min(qa[i] - lo[i], hi[i] - qa[i]) < np.radians(1.0)]
-    if at_limit:
-        return f"joint at position limit: {', '.join(at_limit)}"
-    v = np.abs(q - q_prev)[a.qpos_adr] / tick_s
-    vmax = emb.velocity_limit[a.dof_adr]
-    fast = [a.joint_names[i] for i in range(len(jid)) if v[i] >= 0.98 * vmax[i]]
-    if fast:
-        return f"velocity-limited: {', '.join(fast)}"
-    if min_dist < collision_margin + 0.002:
-        return "collision avoidance active"
+    return [a.joint_names[i] for i in range(len(qa)) if min(qa[i] - lo[i], hi[i] - qa[i]) < np.radians(1.0)]
+
+
+def _smallest_singular(emb: Embodiment, arm: str, q: np.ndarray) -> float:
+    m = emb.model
+    d = mujoco.MjData(m)
+    d.qpos[:] = q
+    mujoco.mj_kinematics(m, d)
+    mujoco.mj_comPos(m, d)
     jac_p, jac_r = np.zeros((3, m.nv)), np.zeros((3, m.nv))
-    mujoco.mj_jacSite(m, data, jac_p, jac_r, a.ee_site_id)
-    sv = np.linalg.svd(np.vstack([jac_p, jac_r])[:, a.dof_adr], compute_uv=False)
-    if sv[-1] < 0.02:
-        return f"near singularity (smallest singular value {sv[-1]:.3f})"
-    if not ik_ok:
-        return "target out of reach (IK did not converge)"
-    return "tracking lag (controller bandwidth)"
+    mujoco.mj_jacSite(m, d, jac_p, jac_r, emb.arms[arm].ee_site_id)
+    sv = np.linalg.svd(np.vstack([jac_p, jac_r])[:, emb.arms[arm].dof_adr], compute_uv=False)
+    return float(sv[min(5, len(sv) - 1)])
+
+
+def diagnose(emb: Embodiment, arm: str, t_s: float, target: tuple[np.ndarray, np.ndarray], q: np.ndarray,
+             q_cmds: np.ndarray, k: int, tick_s: float, ik: TickIK, static_ik: TickIK, min_dist: float,
+             collision_margin: float, pos_err_m: float, rot_err_deg: float) -> str:
+    """The true cause of the worst-tracked tick ``k`` (arm ``arm`` at ``t_s``).
+
+    The target is first re-solved quasi-statically (no velocity limit, to convergence) from the
+    configuration the replay had: if even that leaves a residual (> 5 mm or > 2 deg) the target is
+    **out of reach** of the arm from there (what blocks it -- a joint limit, the collision
+    constraint, a singularity -- is named). Otherwise the target was reachable and the replay lost
+    it dynamically: **velocity-limited** (joints at their per-tick budget in the ticks before),
+    **near singularity**, **collision avoidance**, **joint limit**, or else **tracking lag** of
+    the joint controller.
+    """
+    where = f"{arm} arm at t={t_s:.2f}s"
+    if pos_err_m <= 0.005 and rot_err_deg <= 1.0:
+        return f"tracked within 5 mm / 1 deg (worst: {1000 * pos_err_m:.1f} mm, {rot_err_deg:.2f} deg, {where})"
+    res = static_ik.solve({arm: target}, q, max_iters=60)
+    if res.pos_err_m[arm] > 0.005 or np.degrees(res.rot_err_rad[arm]) > 2.0:
+        blocks = _at_limit(emb, arm, res.q)
+        detail = [f"joint limit {', '.join(blocks)}"] if blocks else []
+        if static_ik.collision_active():
+            detail.append("collision constraint")
+        if _smallest_singular(emb, arm, res.q) < 0.02:
+            detail.append("singular")
+        return (f"out of reach: {where}, {1000 * res.pos_err_m[arm]:.0f} mm / {np.degrees(res.rot_err_rad[arm]):.0f} deg short "
+                f"even without a time limit" + (f" ({'; '.join(detail)})" if detail else ""))
+    a = emb.arms[arm]
+    lo = max(0, k - 5)
+    dq = np.abs(np.diff(q_cmds[lo:k + 2], axis=0))[:, a.qpos_adr] / tick_s  # commanded joint speeds
+    vmax = emb.velocity_limit[a.dof_adr]
+    fast = [a.joint_names[i] for i in range(len(vmax)) if dq.shape[0] and dq[:, i].max() >= 0.98 * vmax[i]]
+    if fast:
+        return f"velocity-limited: {', '.join(fast)} ({where})"
+    if _smallest_singular(emb, arm, q) < 0.02:
+        return f"near singularity ({where})"
+    if min_dist < collision_margin + 0.002:
+        return f"collision avoidance active ({where})"
+    limits = _at_limit(emb, arm, q)
+    if limits:
+        return f"joint at position limit: {', '.join(limits)} ({where})"
+    return f"tracking lag (controller bandwidth) ({where})"
 
 
 def score_episode(ep: Episode, emb: Embodiment, params: ReplayParams | None = None,
-                  score_params: ScoreParams | None = None) -> EpisodeScore:
-    """Replay ``ep`` on ``emb`` once and score it (the episode must have passed the pre-check)."""
+                  score_params: ScoreParams | None = None, *, placement: Placement | None = None,
+                  time_scale: float = 1.0, continuity: ContinuityMeasures | None = None) -> EpisodeScore:
+    """Replay ``ep`` on ``emb`` once and score it (the episode must have passed the pre-check).
+
+    ``placement`` places the demonstration rigidly (default: at home, the paper's rule);
+    ``time_scale`` k plays it k times slower (retiming). The replay starts from a settled
+    configuration: the first targets solved quasi-statically to convergence from home before the
+    clock starts, so the first ticks measure the demonstration, not an approach to it.
+    ``continuity``: s_tc's raw measures when the caller has them already (they do not depend on the
+    robot).
+    """
     p = params or ReplayParams()
     t0 = time.perf_counter()
-    cont = continuity_measures(ep)
-    traj = align(ep, emb, p.control_hz)
+    emb = emb.with_home(p.home)
+    cont = continuity or continuity_measures(ep)
+    traj = align(ep, emb, p.control_hz, placement=placement, time_scale=time_scale)
     arms = list(traj.arms)
     tick_s = 1.0 / p.control_hz
     ik = TickIK(emb, arms, tick_s, p.ik)
+    static_ik = TickIK(emb, arms, tick_s, p.ik, velocity_limited=False)
     sim = JointServoSim(emb, p.control_hz, p.physics_hz)
-    monitor = _CollisionMonitor(emb, p.collision_cutoff_m)
+    monitor = CollisionMonitor(emb, p.collision_cutoff_m)
     T = len(traj.t_s)
     pos_err = np.zeros((T, len(arms)))
     rot_err = np.zeros((T, len(arms)))
@@ -140,9 +176,19 @@ def score_episode(ep: Episode, emb: Embodiment, params: ReplayParams | None = No
     q_hist = np.zeros((T, emb.model.nq)) if p.keep_diagnostics else None
     reached = {a: np.zeros((T, 7)) for a in arms} if p.keep_diagnostics else None
     ik_ok = np.zeros(T, bool)
-    q_cmds = np.zeros((T + 1, emb.model.nq))  # commanded joint targets; row 0 = home
+    q_cmds = np.zeros((T + 1, emb.model.nq))  # commanded joint targets; row 0 = the settled start
     q_cmds[0] = emb.home_qpos
     t_ik = t_phys = t_col = 0.0
+    s = time.perf_counter()
+    if p.settle:
+        first = {a: (traj.arms[a].position[0], traj.arms[a].quat_wxyz[0]) for a in arms}
+        q_cmds[0] = static_ik.solve(first, emb.home_qpos, max_iters=200).q
+        for a in arms:
+            g = traj.arms[a].gripper_m
+            if g is not None and emb.arms[a].gripper is not None:
+                q_cmds[0][emb.arms[a].gripper_qpos_adr] = emb.gripper_qpos(a, g[0])
+        sim.reset(q_cmds[0])
+    t_settle = time.perf_counter() - s
     for k in range(T):
         targets = {a: (traj.arms[a].position[k], traj.arms[a].quat_wxyz[k]) for a in arms}
         s = time.perf_counter()
@@ -176,14 +222,13 @@ def score_episode(ep: Episode, emb: Embodiment, params: ReplayParams | None = No
     sp = score_params or ScoreParams()
     per_tick = np.minimum(sp.pos_curve(1000 * pos_err), sp.rot_curve(rot_err))  # (T, arms)
     kw = int(np.argmin(per_tick.min(axis=1)))
-    arm_w = arms[int(np.argmin(per_tick[kw]))]
-    tw, qw, qpw = traj.t_s[kw], q_cmds[kw + 1], q_cmds[kw]
-    # the cause is judged on the state at the worst tick (re-created for the Jacobian)
-    dw = mujoco.MjData(emb.model)
-    dw.qpos[:] = qw
-    mujoco.mj_kinematics(emb.model, dw)
-    mujoco.mj_comPos(emb.model, dw)
-    cause = _cause(emb, arm_w, qw, qpw, tick_s, bool(ik_ok[kw]), p.ik.collision_min_distance_m, float(min_dist[kw]), dw)
+    iw = int(np.argmin(per_tick[kw]))
+    arm_w = arms[iw]
+    s = time.perf_counter()
+    cause = diagnose(emb, arm_w, float(traj.t_s[kw]), (traj.arms[arm_w].position[kw], traj.arms[arm_w].quat_wxyz[kw]),
+                     q_cmds[kw + 1], q_cmds, kw, tick_s, ik, static_ik, float(min_dist[kw]), p.ik.collision_min_distance_m,
+                     float(pos_err[kw, iw]), float(rot_err[kw, iw]))
+    t_diag = time.perf_counter() - s
     kc = int(np.argmin(min_dist))
     raw = RawMeasures(cont.max_step_pos_m, cont.max_step_rot_deg, float(min_dist.min()),
                       float(pos_err.max()), float(rot_err.max()))
@@ -193,7 +238,7 @@ def score_episode(ep: Episode, emb: Embodiment, params: ReplayParams | None = No
     if p.keep_diagnostics:
         names = {i: "|".join(emb.pair_names(tuple(emb.collision_pairs[i]))) for i in set(pair_idx.tolist()) if i >= 0}
         diag = {"t_s": traj.t_s, "min_pair_distance_m": min_dist, "min_pair": np.array([names.get(int(i), "") for i in pair_idx]),
-                "ik_converged": ik_ok, "qpos": q_hist}
+                "ik_converged": ik_ok, "qpos": q_hist, "q_cmd": q_cmds[1:]}
         for i, a in enumerate(arms):
             diag[f"{a}_desired"] = np.concatenate([traj.arms[a].position, traj.arms[a].quat_wxyz], axis=1)
             diag[f"{a}_reached"] = reached[a]
@@ -204,8 +249,8 @@ def score_episode(ep: Episode, emb: Embodiment, params: ReplayParams | None = No
         episode_id=ep.episode_id, embodiment=emb.name, s_tc=sc.s_tc, s_sr=sc.s_sr, s_ef=sc.s_ef, S=sc.S, raw=raw,
         control_hz=p.control_hz, n_ticks=T, sample_hz=cont.sample_hz,
         min_collision_pair=list(pair) if pair else None, min_collision_t_s=float(traj.t_s[kc]),
-        max_track_arm=arm_w, max_track_t_s=float(tw), cause=cause,
-        timing_s={"total": total, "ik": t_ik, "physics": t_phys, "collision": t_col,
-                  "bookkeeping": total - t_ik - t_phys - t_col},
+        max_track_arm=arm_w, max_track_t_s=float(traj.t_s[kw]), cause=cause,
+        timing_s={"total": total, "ik": t_ik, "physics": t_phys, "collision": t_col, "settle": t_settle,
+                  "diagnose": t_diag, "bookkeeping": total - t_ik - t_phys - t_col - t_settle - t_diag},
         diagnostics=diag,
     )

@@ -43,6 +43,7 @@ def sweep(emb: Embodiment, arm: str, direction: str, *, step_m: float = 0.001, m
     """Room (m) along ``direction`` for ``arm`` and the limiting reason (see module doc)."""
     import mujoco
 
+    from vista_core.replay.collisions import CollisionMonitor
     from vista_core.replay.ik import IKParams, TickIK
 
     q0 = emb.home_qpos.copy() if q_home is None else np.asarray(q_home, float).copy()
@@ -55,6 +56,7 @@ def sweep(emb: Embodiment, arm: str, direction: str, *, step_m: float = 0.001, m
     jid = [emb.model.dof_jntid[i] for i in a.dof_adr]
     lo, hi = emb.model.jnt_range[jid, 0], emb.model.jnt_range[jid, 1]
     jac_p, jac_r = np.zeros((3, emb.model.nv)), np.zeros((3, emb.model.nv))
+    monitor = CollisionMonitor(emb, 0.05)
     n = int(round(max_m / step_m))
     for k in range(1, n + 1):
         target = p_home + u * (k * step_m)
@@ -66,7 +68,7 @@ def sweep(emb: Embodiment, arm: str, direction: str, *, step_m: float = 0.001, m
         if err > tol_m:
             at_limit = np.any(np.minimum(qa - lo, hi - qa) < 1e-3)
             return (k - 1) * step_m, "joint limit" if at_limit else ("collision" if ik.collision_active() else "reach")
-        dist, _ = emb.min_pair_distance(d, cutoff=0.05)
+        dist, _ = monitor(emb.model, d)
         if dist < min_clearance_m:
             return (k - 1) * step_m, "collision"
         mujoco.mj_comPos(emb.model, d)

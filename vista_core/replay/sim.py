@@ -34,6 +34,13 @@ class JointServoSim:
         self.q_target = emb.home_qpos.copy()
         self.tick_s = 1.0 / control_hz
 
+    def reset(self, q: np.ndarray) -> None:
+        """Start at rest at ``q`` (full qpos vector), holding it."""
+        self.data.qpos[:] = q
+        self.data.qvel[:] = 0.0
+        self.q_target = np.asarray(q, float).copy()
+        mujoco.mj_forward(self.model, self.data)
+
     def step_tick(self, q_new: np.ndarray) -> None:
         """Run one control tick towards joint targets ``q_new`` (full qpos vector)."""
         m, d = self.model, self.data

@@ -1,0 +1,125 @@
+"""Verdicts about the demonstration, not about where we put it (issue acceptance, known answers).
+
+- motions built in each robot's own joint space (within limits, <= 40 % of the velocity limits,
+  >= 3 cm self-clearance) and written as TCP paths by forward kinematics score s_ef >= 95 and
+  s_sr >= 50 on their robot; played 4x faster they fail the pre-check or score s_ef < 90;
+- a slow straight line of 0.15 m from home along each axis, both arms at once, scores s_ef >= 95;
+- a trajectory far beyond reach is "out of reach", the benchmark's +-8 cm one scores s_ef >= 95;
+- a demonstration moving out of the home's reach gets S_placed >= S_home + 30 from the placement
+  search (and S_placed >= S_home always);
+- one that is only too fast gets a retime factor in (1, 3.05] and S_retimed within 5 of its S.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import robots
+from vista_core.episode import ArmTrack, Episode, uniform_timestamps_ns
+from vista_core.precheck import PrecheckConfig, precheck
+from vista_core.replay.engine import score_episode
+from vista_core.replay.placement import RetimeParams
+from vista_core.replay.verdict import VerdictParams, verdict
+from vista_core.synth.feasible import faster, joint_space_motion
+
+ROBOTS = ("rm75", "acone", "r1pro")
+NO_CAMERA = PrecheckConfig(require_camera=False)  # these constructed episodes carry no video
+
+
+@pytest.fixture(scope="module")
+def embodiments():
+    return {n: robots.load(n) for n in ROBOTS}
+
+
+def line(direction, dist_m: float, speed_m_s: float, arms=("left", "right"), fps: float = 60.0) -> Episode:
+    """Both arms move ``dist_m`` along ``direction`` at ``speed_m_s`` (smooth start and stop)."""
+    seconds = dist_m / speed_m_s * 1.5  # the smoothstep's mean speed is 2/3 of its peak
+    n = int(seconds * fps) + 1
+    s = np.linspace(0, 1, n)
+    s = s * s * (3 - 2 * s)
+    out = {}
+    for arm in arms:
+        pos = np.array([0.4, 0.2 if arm == "left" else -0.2, 0.3]) + np.outer(s * dist_m, direction)
+        out[arm] = ArmTrack(t_ns=uniform_timestamps_ns(n, fps), position=pos, quat_xyzw=np.tile([0, 0, 0, 1.0], (n, 1)),
+                            gripper_width=np.full(n, 0.05))
+    return Episode("line", "mem", "synthetic", out)
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_motions_from_the_robots_own_joint_space_score_high_and_fail_fast(embodiments, name):
+    emb = embodiments[name]
+    for seed in (0, 1):
+        ep, _ = joint_space_motion(emb, seed, speed_frac=0.4, min_clearance_m=0.03)
+        assert precheck(ep, NO_CAMERA).passed
+        r = score_episode(ep, emb)
+        assert r.s_ef >= 95.0 and r.s_sr >= 50.0, (seed, r.s_ef, r.s_sr, r.raw, r.cause)
+        fast = faster(ep, 4.0)
+        pre = precheck(fast, NO_CAMERA)
+        rf = score_episode(fast, emb)
+        assert not pre.passed or rf.s_ef < 90.0, (seed, pre.reasons, rf.s_ef, rf.cause)
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_slow_lines_of_15_cm_from_home_are_executed(embodiments, name):
+    emb = embodiments[name]
+    for axis in range(3):
+        for sign in (1.0, -1.0):
+            d = np.zeros(3)
+            d[axis] = sign
+            r = score_episode(line(d, 0.15, 0.05), emb)
+            assert r.s_ef >= 95.0, (d, r.s_ef, r.raw, r.cause)
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_far_beyond_reach_is_out_of_reach_and_the_benchmark_trajectory_is_tracked(embodiments, name):
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from replay_throughput import trajectory
+
+    emb = embodiments[name]
+    rng = np.random.default_rng(3)
+    n = int(2.76 * 60) + 1
+    t = np.linspace(0, 1, n)
+    # a handheld-like path of a few cm, then five times larger: far beyond any arm's reach
+    small = np.stack([np.sin(2 * np.pi * (t * f + p)) for f, p in zip(rng.uniform(0.5, 1.5, 3), rng.uniform(0, 1, 3))], 1) * 0.1
+    big = Episode("x5", "mem", "synthetic", {"right": ArmTrack(t_ns=uniform_timestamps_ns(n, 60.0), position=5 * small,
+                                                               quat_xyzw=np.tile([0, 0, 0, 1.0], (n, 1)), gripper_width=np.full(n, 0.05))})
+    r = score_episode(big, emb)
+    assert "out of reach" in r.cause, r.cause
+    bench = score_episode(trajectory(12.0), emb)
+    assert bench.s_ef >= 95.0, (bench.s_ef, bench.cause)
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_placement_search_finds_where_the_demonstration_fits(embodiments, name):
+    from vista_core.replay.room import sweep
+
+    emb = embodiments[name]
+    reach, _ = sweep(emb, "left", "+x", step_m=0.005, max_m=0.5)
+    ep = line(np.array([1.0, 0.0, 0.0]), reach + 0.12, 0.1)  # 12 cm further out than the home has room for
+    v = verdict(ep, emb, params=VerdictParams(placement="search"))
+    assert v.S_placed >= v.S_home + 30.0, (v.S_home, v.S_placed, v.placement, v.home.cause, v.score.cause)
+    assert v.placement.offset_m[0] < -0.05  # moved back, towards the robot
+    assert v.score.S == v.S_placed and v.home.S == v.S_home
+    ok = line(np.array([0.0, 0.0, 1.0]), 0.1, 0.05)  # already fine at home
+    w = verdict(ok, emb, params=VerdictParams(placement="search"))
+    assert w.S_placed >= w.S_home and w.S_placed == w.score.S
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_retiming_repairs_a_demonstration_that_is_only_too_fast(embodiments, name):
+    emb = embodiments[name]
+    for seed in range(3, 30):
+        ep, _ = joint_space_motion(emb, seed, speed_frac=0.4, amplitude_rad=0.7)
+        orig = score_episode(ep, emb)
+        fast = faster(ep, 3.0)
+        v = verdict(fast, emb, params=VerdictParams(retime=RetimeParams()))
+        if orig.s_ef >= 95.0 and v.score.s_ef < 90.0:
+            break
+    else:
+        pytest.fail(f"no seed gives a demonstration that is only too fast on {name}")
+    assert v.retime_factor is not None and 1.0 < v.retime_factor <= 3.05, v.retime_factor
+    assert abs(v.S_retimed - orig.S) <= 5.0, (v.S_retimed, orig.S, v.retime_factor)

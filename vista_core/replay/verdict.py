@@ -1,0 +1,82 @@
+"""The verdict on one episode for one robot, as asked: placement (home, a fixed one, or searched)
+and optional retiming -- the one scoring path of ``vista score``, the flows and the benchmarks.
+
+``S``, ``s_sr``, ``s_ef`` and the raw measures describe the placement that was asked for;
+``S_home`` is always the home placement's (the paper's rule), ``S_placed`` the best placement's
+when searched (>= ``S_home``: home is a candidate), ``retime_factor`` / ``S_retimed`` the
+retiming's (None when not asked or when even ``k_max`` does not reach the target).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from vista_core.embodiment import Embodiment
+from vista_core.episode import Episode
+from vista_core.replay.alignment import Placement
+from vista_core.replay.engine import EpisodeScore, ReplayParams, score_episode
+from vista_core.replay.placement import PlacementParams, RetimeParams, retime, screener_for, search_placement
+from vista_core.scoring.aggregate import ScoreParams
+from vista_core.scoring.continuity import ContinuityMeasures, continuity_measures
+
+
+class VerdictParams(BaseModel):
+    """What is asked of a verdict beyond the replay settings."""
+
+    model_config = ConfigDict(allow_inf_nan=False)
+
+    placement: str = Field("home", pattern="^(home|search|fixed)$",
+                           description="home: the paper's rule; search: the best rigid placement; fixed: ``fixed_offset_m``/``fixed_yaw_deg``")
+    search: PlacementParams = Field(default_factory=PlacementParams)
+    fixed_offset_m: tuple[float, float, float] = Field((0.0, 0.0, 0.0), description="a stored dataset placement (m)")
+    fixed_yaw_deg: float = Field(0.0, ge=-180, le=180)
+    retime: RetimeParams | None = Field(None, description="find the slow-down that makes the demonstration executable")
+
+
+@dataclass
+class Verdict:
+    score: EpisodeScore  # the asked-for placement's replay
+    home: EpisodeScore  # the home placement's replay (the same object when asked for home)
+    placement: Placement
+    S_home: float
+    S_placed: float | None
+    retime_factor: float | None
+    retimed: EpisodeScore | None
+    n_screens: int = 0
+
+    @property
+    def S_retimed(self) -> float | None:
+        if self.retime_factor == 1.0:
+            return self.score.S
+        return self.retimed.S if self.retimed is not None else None
+
+
+def verdict(ep: Episode, emb: Embodiment, replay: ReplayParams | None = None, score_params: ScoreParams | None = None,
+            params: VerdictParams | None = None, *, continuity: ContinuityMeasures | None = None) -> Verdict:
+    """Replay ``ep`` on ``emb`` as ``params`` asks (see module doc)."""
+    rp = replay or ReplayParams()
+    vp = params or VerdictParams()
+    cont = continuity or continuity_measures(ep)
+    home = score_episode(ep, emb, rp, score_params, continuity=cont)
+    chosen, placement, S_placed, n_screens = home, Placement(), None, 0
+    if vp.placement == "fixed":
+        placement = Placement(tuple(vp.fixed_offset_m), vp.fixed_yaw_deg)
+        chosen = home if placement.is_home else score_episode(ep, emb, rp, score_params, placement=placement, continuity=cont)
+        S_placed = chosen.S
+    elif vp.placement == "search":
+        S_placed = home.S
+        if home.S < vp.search.good_enough:
+            screener = screener_for(ep, emb, rp.control_hz, vp.search.waypoints, score_params, rp.ik, rp.home)
+            found = search_placement(screener, vp.search)
+            n_screens = found.n_screens
+            if not found.best.is_home:
+                placed = score_episode(ep, emb, rp, score_params, placement=found.best, continuity=cont)
+                if placed.S > home.S:  # home is a candidate: never report worse than home
+                    chosen, placement, S_placed = placed, found.best, placed.S
+    factor, retimed = None, None
+    if vp.retime is not None:
+        factor, retimed = retime(lambda k: score_episode(ep, emb, rp, score_params, placement=placement, time_scale=k,
+                                                         continuity=cont), vp.retime, s_ef_at_1=chosen.s_ef)
+    return Verdict(chosen, home, placement, home.S, S_placed, factor, retimed, n_screens)
