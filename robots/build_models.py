@@ -559,7 +559,8 @@ def spec_r1pro() -> dict:
     for s in ("left", "right"):
         groups[f"{s}_arm"] = [f"{s}_arm_base_link"] + [f"{s}_arm_link{i}" for i in range(1, 8)] + [f"{s}_gripper_link"] + _finger_bodies(s)
     return {"name": "r1pro", "description": "Galaxea R1 Pro, base fixed: 4-DoF torso + two 7-DoF arms, parallel grippers",
-            "model": "model.xml", "arms": arms, "extra_joints": torso, "velocity_limits": vel, "controller": ctrl,
+            # whole-body: the torso moves with the arms (1.5 rad/s), as the robot does; its posture pulled to home
+            "model": "model.xml", "arms": arms, "extra_joints": torso, "ik_joints": list(torso), "velocity_limits": vel, "controller": ctrl,
             "collision": _collision(groups, others=("torso", "base")), "table_height_m": 0.75,
             "alignment": {"axes_wxyz": [1, 0, 0, 0], "base_offset_m": [0, 0, 0], "single_arm": "right"},
             "homes": {"paper": {"description": "the authors' published home: torso [-0.55, 1.45, 0.9, 0], arms [0, 0, 0, -1.5706, 0, 0, 0] "

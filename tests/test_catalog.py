@@ -23,7 +23,9 @@ def sc(h, emb, S, sv="v1", t=T0):
             "weights": [1.0, 1.0, 1.0], "max_step_pos_m": 0.01, "max_step_rot_deg": 1.0, "min_collision_dist_m": 0.05,
             "max_track_pos_err_m": 0.001, "max_track_rot_err_deg": 0.5, "s_tc": 100.0, "s_sr": 100.0, "s_ef": S, "S": S,
             "min_collision_pair": ["a", "b"], "cause": "x", "control_hz": 50.0, "n_ticks": 10, "diagnostics": None,
-            "error": None, "run_id": "r", "scored_at": t}
+            "error": None, "placement_mode": "home", "S_home": S, "S_placed": None, "placement_offset_m": [0.0, 0.0, 0.0],
+            "placement_yaw_deg": 0.0, "retime_factor": None, "S_retimed": None, "home_raw": [0.05, 0.001, 0.5],
+            "placed_raw": None, "retimed_raw": None, "run_id": "r", "scored_at": t}
 
 
 def test_empty_catalog_reads_and_summarises(tmp_path):

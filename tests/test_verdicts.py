@@ -98,7 +98,8 @@ def test_placement_search_finds_where_the_demonstration_fits(embodiments, name):
     from vista_core.replay.room import sweep
 
     emb = embodiments[name]
-    reach, _ = sweep(emb, "left", "+x", step_m=0.005, max_m=0.5)
+    reach, why = sweep(emb, "left", "+x", step_m=0.01, max_m=1.2)
+    assert why != "max"
     ep = line(np.array([1.0, 0.0, 0.0]), reach + 0.12, 0.1)  # 12 cm further out than the home has room for
     v = verdict(ep, emb, params=VerdictParams(placement="search"))
     assert v.S_placed >= v.S_home + 30.0, (v.S_home, v.S_placed, v.placement, v.home.cause, v.score.cause)
@@ -123,3 +124,57 @@ def test_retiming_repairs_a_demonstration_that_is_only_too_fast(embodiments, nam
         pytest.fail(f"no seed gives a demonstration that is only too fast on {name}")
     assert v.retime_factor is not None and 1.0 < v.retime_factor <= 3.05, v.retime_factor
     assert abs(v.S_retimed - orig.S) <= 5.0, (v.S_retimed, orig.S, v.retime_factor)
+
+
+def test_dataset_placement_passes_more_episodes_than_home(embodiments):
+    from vista_core.replay.engine import ReplayParams
+    from vista_core.replay.placement import dataset_placement
+    from vista_core.replay.room import sweep
+
+    emb = embodiments["acone"]
+    reach, _ = sweep(emb, "left", "+x", step_m=0.01, max_m=1.2)
+    eps = [line(np.array([1.0, 0.0, 0.0]), reach + extra, 0.1) for extra in (0.06, 0.12)]
+    res = dataset_placement(eps, emb, 80.0, ReplayParams())
+    assert res.pass_home == 0 and res.pass_placed == 2, res.to_dict()
+    assert res.placement.offset_m[0] < 0
+    d = res.to_dict()
+    assert d["pass_rate_home"] == 0.0 and d["pass_rate_placed"] == 1.0 and len(d["episodes"]) == 2
+
+
+def test_rescoring_covers_home_placed_and_retimed_scores():
+    import pyarrow as pa
+
+    from vista_core import ingest
+    from vista_core.catalog.schema import SCORES
+    from vista_core.scoring.aggregate import RawMeasures, ScoreParams, rescore
+
+    raw_home, raw_placed = [0.02, 0.03, 2.0], [0.05, 0.004, 0.5]
+    row = {f.name: None for f in SCORES}
+    row.update(episode_id="e", content_hash="h", embodiment="rm75", replay_hash="r", score_version="v", scorer_version="s",
+               weights=[1.0, 1.0, 1.0], max_step_pos_m=0.004, max_step_rot_deg=0.5, min_collision_dist_m=raw_placed[0],
+               max_track_pos_err_m=raw_placed[1], max_track_rot_err_deg=raw_placed[2], home_raw=raw_home, placed_raw=raw_placed,
+               retimed_raw=None, run_id="r", scored_at=None)
+    table = pa.Table.from_pylist([row], schema=SCORES)
+    params = ScoreParams(weights=(0.5, 2.0, 0.5))
+    out = ingest.rescore_table(table, params, "r2").to_pylist()[0]
+    want_home = rescore(RawMeasures(0.004, 0.5, *raw_home), params).S
+    want_placed = rescore(RawMeasures(0.004, 0.5, *raw_placed), params).S
+    assert out["S_home"] == pytest.approx(want_home, abs=1e-12) and out["S_placed"] == pytest.approx(want_placed, abs=1e-12)
+    assert out["S"] == pytest.approx(want_placed, abs=1e-12) and out["S_retimed"] is None
+
+
+def test_export_writes_a_retimed_episode_slowed_by_its_factor(tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from vista_core.catalog.export import export_lerobot, slowed
+    from vista_core.synth.generate import SynthConfig, synth_episode
+
+    ep = synth_episode(3, SynthConfig(image_size=16, n_waypoints=1, fps=30.0))
+    slow = slowed(ep, 2.0)
+    assert slow.duration_s == pytest.approx(2 * ep.duration_s, rel=1e-6)
+    np.testing.assert_array_equal(slow.arms["left"].position, ep.arms["left"].position)  # same samples, slower clock
+    a = export_lerobot([ep], tmp_path / "a", fps=30, selection={})
+    b = export_lerobot([slow], tmp_path / "b", fps=30, selection={})
+    na = LeRobotDataset("vista/export", root=a.dataset).num_frames
+    nb = LeRobotDataset("vista/export", root=b.dataset).num_frames
+    assert abs(nb - (2 * (na - 1) + 1)) <= 1, (na, nb)

@@ -93,7 +93,10 @@ class EmbodimentSpec(BaseModel):
     description: str = ""
     model: str = "model.xml"
     arms: dict[Literal["left", "right"], ArmSpec]
-    extra_joints: list[str] = Field(default_factory=list, description="actuated joints held at home (torso)")
+    extra_joints: list[str] = Field(default_factory=list, description="actuated joints besides the arms' (torso)")
+    ik_joints: list[str] = Field(default_factory=list,
+                                 description="of extra_joints, those the IK may move for any driven arm (a whole-body "
+                                             "torso); the others hold their home")
     home: dict[str, float] = Field(default_factory=dict, description="joint -> home position; others use the 'home' keyframe or 0")
     velocity_limits: dict[str, float] = Field(description="joint -> max speed (rad/s or m/s)")
     controller: list[ControllerGroup]
@@ -124,6 +127,9 @@ class EmbodimentSpec(BaseModel):
             raise ValueError(f"no controller group for joints {missing_ctrl}")
         if missing_vel:
             raise ValueError(f"no velocity limit for joints {missing_vel}")
+        stray = [j for j in self.ik_joints if j not in self.extra_joints]
+        if stray:
+            raise ValueError(f"ik_joints must be extra_joints: {stray}")
         unknown = [g for pair in self.collision.pairs for g in pair if g not in self.collision.groups]
         if unknown:
             raise ValueError(f"collision pairs name unknown groups {sorted(set(unknown))}")
@@ -176,6 +182,7 @@ class Embodiment:
                 ee_site_id=site, flange_site_id=flange if flange >= 0 else None,
                 gripper_qpos_adr=np.array([m.jnt_qposadr[j] for j in gids], dtype=int), gripper=arm.gripper,
             )
+        self.ik_dof_adr = np.array([m.jnt_dofadr[self._joint_id(j)] for j in spec.ik_joints], dtype=int)
         self.home_qpos = self._home()
         self.velocity_limit = np.full(m.nv, np.inf)
         for j, v in spec.velocity_limits.items():

@@ -44,6 +44,11 @@ extra_joints: &id001
 - torso_joint2
 - torso_joint3
 - torso_joint4
+ik_joints:
+- torso_joint1
+- torso_joint2
+- torso_joint3
+- torso_joint4
 velocity_limits:
   torso_joint1: 1.5
   torso_joint2: 1.5

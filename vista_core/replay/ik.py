@@ -14,8 +14,9 @@ qpsolvers each call, several times slower). The bounds are
 
 - joint range: ``0.95 (q_min - q) ≤ Δq ≤ 0.95 (q_max - q)`` (mink's ConfigurationLimit rule);
 - velocity: the *total* joint motion within the tick stays inside ``[-v_max T, v_max T]``
-  however many iterations it takes (``velocity_limited``; off for quasi-static sweeps); joints
-  of arms not driven (torso, fingers, an idle arm) do not move.
+  however many iterations it takes (``velocity_limited``; off for quasi-static sweeps). The
+  variables are the driven arms' joints plus the embodiment's ``ik_joints`` (a whole-body torso,
+  shared by both arms); fingers, an idle arm and other extra joints do not move.
 
 Collision avoidance (``|Δd| ≤ 0.85 (d - d_min)`` towards each other, mink's rule with Δq as the
 variable) covers every self-collision pair of the embodiment that involves a driven arm -- within
@@ -87,8 +88,9 @@ class TickIK:
         self.tasks = {a: mink.FrameTask(emb.spec.arms[a].ee_site, "site", position_cost=self.p.position_cost,
                                         orientation_cost=self.p.orientation_cost) for a in self.arms}
         self.home = home.copy()
-        # the QP's variables: the driven arms' dofs (everything else holds its target)
-        self.dofs = np.sort(np.concatenate([emb.arms[a].dof_adr for a in self.arms])).astype(int)
+        # the QP's variables: the driven arms' dofs and the embodiment's whole-body IK joints (a
+        # torso); everything else holds its target
+        self.dofs = np.sort(np.concatenate([emb.arms[a].dof_adr for a in self.arms] + [emb.ik_dof_adr])).astype(int)
         jid = m.dof_jntid[self.dofs]
         self.lo, self.hi = m.jnt_range[jid, 0].copy(), m.jnt_range[jid, 1].copy()
         self.limited = m.jnt_limited[jid].astype(bool)
