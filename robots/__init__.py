@@ -15,15 +15,17 @@ ROBOTS_DIR = Path(__file__).resolve().parent
 
 
 def available() -> list[str]:
-    """Names of the robots on the search path (the shipped ones, plus ``$VISTA_ROBOTS_PATH``)."""
-    return available_robots()
+    """Names of the robots on the search path (``$VISTA_ROBOTS_PATH``, then the shipped ones)."""
+    return available_robots([ROBOTS_DIR])
+
+
+def resolve(name_or_path: str | Path) -> Path:
+    """The folder of a robot given by name (``$VISTA_ROBOTS_PATH``, then the shipped ones) or folder."""
+    return resolve_robot(name_or_path, [ROBOTS_DIR])
 
 
 def load(name_or_path: str | Path) -> Embodiment:
     """A ready :class:`~vista_core.embodiment.Embodiment` (compiled model, arms, limits, pairs)."""
-    return load_robot(name_or_path)
-
-
-resolve = resolve_robot
+    return load_robot(name_or_path, [ROBOTS_DIR])
 
 __all__ = ["available", "load", "resolve", "Embodiment", "EmbodimentError", "ROBOTS_DIR"]

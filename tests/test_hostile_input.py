@@ -116,7 +116,7 @@ def test_read_options_refuse_bad_numbers():
 def test_every_other_quaternion_negated_gives_the_same_scores(tmp_path):
     """q and -q are one rotation: continuity, the pre-check's angular speed, alignment (SLERP) and
     the replay give the same numbers when every other sample's sign is flipped."""
-    from vista_core.embodiment import load_robot
+    import robots
     from vista_core.replay.engine import score_episode
 
     ep = synth_episode(4, SynthConfig(image_size=16, n_waypoints=1, fps=30.0, arms=("right",)))
@@ -125,7 +125,7 @@ def test_every_other_quaternion_negated_gives_the_same_scores(tmp_path):
     q[1::2] *= -1
     flipped.arms["right"].quat_xyzw = q
     assert precheck(ep).passed and precheck(flipped).passed
-    emb = load_robot("rm75")
+    emb = robots.load("rm75")
     a, b = score_episode(ep, emb), score_episode(flipped, emb)
     for k in ("s_tc", "s_sr", "s_ef", "S"):
         assert getattr(a, k) == pytest.approx(getattr(b, k), abs=1e-9), k

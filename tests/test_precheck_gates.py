@@ -23,7 +23,8 @@ def episode(arms=None, cameras=None, fmt="fastumi_hdf5"):
     arms = arms or {"right": arm()}
     if cameras is None:
         cameras = {f"{k}_wrist": CameraStream(ArrayFrames(np.zeros((a.n_samples, 4, 4, 3), np.uint8)), a.t_ns) for k, a in arms.items()}
-    return Episode("ep", "mem", fmt, arms, cameras)
+    # the reader says which streams its format holds: a SLAM csv has no gripper
+    return Episode("ep", "mem", fmt, arms, cameras, expects=("video",) if fmt == "slam_csv" else ("gripper", "video"))
 
 
 def reasons(ep, **cfg):

@@ -16,7 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from itertools import combinations
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, Sequence
 
 import numpy as np
 import yaml
@@ -401,40 +401,36 @@ class Embodiment:
 COLLISION_GEOM_GROUP = 3
 
 
-def robot_search_path() -> list[Path]:
-    """Folders holding robot folders: ``$VISTA_ROBOTS_PATH`` (os.pathsep-separated), then the
-    project's ``robots/`` assets (located without importing that package)."""
-    import importlib.util
+def robot_search_path(extra: Sequence[str | Path] = ()) -> list[Path]:
+    """Folders holding robot folders: ``$VISTA_ROBOTS_PATH`` (os.pathsep-separated), then ``extra``
+    (the caller's own robots, e.g. the project's ``robots/`` as ``robots.ROBOTS_DIR``). Nothing is
+    looked up by importing a package: the caller says where robots live."""
     import os
 
-    dirs = [Path(p) for p in os.environ.get("VISTA_ROBOTS_PATH", "").split(os.pathsep) if p]
-    spec = importlib.util.find_spec("robots")
-    if spec is not None and spec.submodule_search_locations:
-        dirs += [Path(p) for p in spec.submodule_search_locations]
-    return dirs
+    return [Path(p) for p in os.environ.get("VISTA_ROBOTS_PATH", "").split(os.pathsep) if p] + [Path(p) for p in extra]
 
 
-def available_robots() -> list[str]:
+def available_robots(extra: Sequence[str | Path] = ()) -> list[str]:
     names: set[str] = set()
-    for d in robot_search_path():
+    for d in robot_search_path(extra):
         names.update(p.parent.name for p in d.glob(f"*/{SPEC_FILE}"))
     return sorted(names)
 
 
-def resolve_robot(name_or_path: str | Path) -> Path:
+def resolve_robot(name_or_path: str | Path, extra: Sequence[str | Path] = ()) -> Path:
     """A robot folder: the given folder, or the first ``<dir>/<name>`` on the search path."""
     p = Path(name_or_path)
     if p.is_dir():
         return p
-    for d in robot_search_path():
+    for d in robot_search_path(extra):
         if (d / str(name_or_path) / SPEC_FILE).is_file():
             return d / str(name_or_path)
-    raise EmbodimentError(f"unknown robot '{name_or_path}': not a folder and not one of {', '.join(available_robots())}")
+    raise EmbodimentError(f"unknown robot '{name_or_path}': not a folder and not one of {', '.join(available_robots(extra))}")
 
 
-def load_robot(name_or_path: str | Path) -> Embodiment:
+def load_robot(name_or_path: str | Path, extra: Sequence[str | Path] = ()) -> Embodiment:
     """Load a robot by name (search path) or folder."""
-    return load_embodiment(resolve_robot(name_or_path))
+    return load_embodiment(resolve_robot(name_or_path, extra))
 
 
 def load_spec(folder: Path) -> EmbodimentSpec:
@@ -449,14 +445,20 @@ def load_spec(folder: Path) -> EmbodimentSpec:
 
 
 def load_embodiment(folder: str | Path) -> Embodiment:
-    """Load ``folder/embodiment.yaml`` and its model; add the position actuators it specifies."""
-    import mujoco
-
+    """Load ``folder/embodiment.yaml`` and its model; add the position actuators it specifies.
+    (Parsing and compiling take a few milliseconds -- 3 to 6 ms for the reference robots -- so
+    compiled models are not cached.)"""
     folder = Path(folder).resolve()
     spec = load_spec(folder)
     model_path = folder / spec.model
     if not model_path.is_file():
         raise EmbodimentError(f"{spec.name}: model file {model_path} not found")
+    return Embodiment(spec, folder, _compile(spec, folder, model_path))
+
+
+def _compile(spec: "EmbodimentSpec", folder: Path, model_path: Path):
+    import mujoco
+
     try:
         mspec = mujoco.MjSpec.from_file(str(model_path))
     except Exception as exc:
@@ -483,4 +485,4 @@ def load_embodiment(folder: str | Path) -> Embodiment:
         model = mspec.compile()
     except Exception as exc:
         raise EmbodimentError(f"{spec.name}: MuJoCo cannot compile {model_path.name}: {exc}") from exc
-    return Embodiment(spec, folder, model)
+    return model

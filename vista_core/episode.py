@@ -128,6 +128,9 @@ class Episode:
     cameras: dict[str, CameraStream] = field(default_factory=dict)
     task: str = ""
     metadata: dict[str, Any] = field(default_factory=dict)
+    #: streams besides the pose this episode's source format holds ("gripper", "video"): what the
+    #: pre-check requires (a SLAM csv has no gripper); readers set it
+    expects: tuple[str, ...] = ("gripper", "video")
 
     def __post_init__(self) -> None:
         unknown = set(self.arms) - set(ARM_NAMES)

@@ -21,7 +21,6 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from vista_core.episode import NS_PER_S, ArmTrack, CameraStream, Episode, LoadFailure
-from vista_core.formats import FORMATS
 from vista_core.rotations import quat_angle_between
 from vista_core.video import VideoError, VideoFrames
 
@@ -256,9 +255,8 @@ def _check_camera(f: _Findings, key: str, cam: CameraStream, cfg: PrecheckConfig
 def precheck_episode(ep: Episode, config: PrecheckConfig | None = None) -> PrecheckResult:
     """Run every gate on one episode (never raises on bad data)."""
     cfg = config or PrecheckConfig()
-    spec = FORMATS.get(ep.format)
-    carries_gripper = spec.carries_gripper if spec else True
-    carries_video = spec.carries_video if spec else True
+    carries_gripper = "gripper" in ep.expects
+    carries_video = "video" in ep.expects
     f = _Findings()
     if not ep.arms:
         f.add(Reason.MISSING_STREAM, "no arm pose stream")

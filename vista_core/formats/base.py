@@ -70,8 +70,8 @@ class FormatSpec:
 
     ``detect(path)`` says whether ``path`` (file or directory) is an instance of the format;
     ``read(path, episode_id, options)`` yields one result per episode and never raises for bad
-    input (it yields :class:`LoadFailure` instead). ``carries_gripper`` / ``carries_video`` tell the
-    pre-check which streams the format is expected to hold.
+    input (it yields :class:`LoadFailure` instead). ``carries_gripper`` / ``carries_video`` say
+    which streams the format holds (readers put them on each episode as ``expects``).
     """
 
     name: str
@@ -81,6 +81,9 @@ class FormatSpec:
     carries_gripper: bool = True
     carries_video: bool = True
     extensions: tuple[str, ...] = ()
+    #: ``list_ids(path, container_id, options)``: the container's episode ids from its index alone
+    #: (no arrays); None = one episode per container, under the container's id
+    list_ids: Callable[[Path, str, ReadOptions], Iterator[str]] | None = None
 
 
 def failure(episode_id: str, path: Path, fmt: str, code: str, detail: str) -> LoadFailure:

@@ -261,9 +261,14 @@ def _episodes_v21(root: Path) -> list[dict[str, Any]]:
         return sorted((json.loads(line) for line in fh if line.strip()), key=lambda r: r["episode_index"])
 
 
-def read(path: Path, episode_id: str, opts: ReadOptions) -> Iterator[LoadResult]:
-    import pyarrow.parquet as pq
+class _Bad(Exception):
+    def __init__(self, code: str, detail: str):
+        super().__init__(detail)
+        self.code = code
 
+
+def _metadata(path: Path, opts: ReadOptions) -> tuple[dict[str, Any], str, float, dict[str, Any], bool, list, "StateLayout", int]:
+    """(info, version, fps, features, is_v3, episodes, layout, state width); raises :class:`_Bad`."""
     try:
         info = json.loads((path / "meta" / "info.json").read_text())
         version = str(info.get("codebase_version", ""))
@@ -274,16 +279,33 @@ def read(path: Path, episode_id: str, opts: ReadOptions) -> Iterator[LoadResult]
         v3 = version.startswith("v3")
         episodes = _episodes_v3(path) if v3 else _episodes_v21(path)
     except Exception as exc:
-        yield failure(episode_id, path, NAME, "unreadable_file", f"{path.name}: bad LeRobot metadata: {type(exc).__name__}: {exc}")
-        return
+        raise _Bad("unreadable_file", f"{path.name}: bad LeRobot metadata: {type(exc).__name__}: {exc}") from None
     if STATE_KEY not in features:
-        yield failure(episode_id, path, NAME, "missing_stream", f"{path.name}: no '{STATE_KEY}' feature")
-        return
+        raise _Bad("missing_stream", f"{path.name}: no '{STATE_KEY}' feature")
     try:
         dim = int(features[STATE_KEY]["shape"][0])
         layout = resolve_layout(features[STATE_KEY], opts)
     except (StateLayoutError, KeyError, TypeError, ValueError, IndexError) as exc:
-        yield failure(episode_id, path, NAME, "unreadable_file", f"{path.name}: {exc}")
+        raise _Bad("unreadable_file", f"{path.name}: {exc}") from None
+    return info, version, fps, features, v3, episodes, layout, dim
+
+
+def list_ids(path: Path, episode_id: str, opts: ReadOptions) -> Iterator[str]:
+    """Episode ids from the episode metadata alone (the container's id when it cannot be read)."""
+    try:
+        episodes = _metadata(path, opts)[5]
+    except _Bad:
+        return iter([episode_id])
+    return iter([f"{episode_id}#{int(ep['episode_index']):06d}" for ep in episodes] or [episode_id])
+
+
+def read(path: Path, episode_id: str, opts: ReadOptions) -> Iterator[LoadResult]:
+    import pyarrow.parquet as pq
+
+    try:
+        info, version, fps, features, v3, episodes, layout, dim = _metadata(path, opts)
+    except _Bad as bad:
+        yield failure(episode_id, path, NAME, bad.code, str(bad))
         return
     arm_names = list(layout.arms)
     is_camera = lambda k: k.startswith(IMAGE_PREFIX) or k == "observation.image"  # noqa: E731 (v2.0: one image)
@@ -593,4 +615,4 @@ def _native_stderr_silenced():
         os.close(devnull)
 
 
-FORMAT = FormatSpec(name=NAME, is_dir_format=True, detect=detect, read=read)
+FORMAT = FormatSpec(name=NAME, is_dir_format=True, detect=detect, read=read, list_ids=list_ids)

@@ -159,7 +159,7 @@ def read(path: Path, episode_id: str, opts: ReadOptions) -> Iterator[LoadResult]
     if video.exists():
         cameras[f"{opts.single_arm}_wrist"] = CameraStream(frames=WindowFrames(VideoFrames(video), lead), t_ns=t_ns)
     yield Episode(episode_id=episode_id, source=str(path), format=NAME, arms={opts.single_arm: arm},
-                  cameras=cameras, task=opts.task,
+                  cameras=cameras, task=opts.task, expects=("video",),
                   metadata={"slam_lead_in_frames": lead, "keyframes": int(a[:, 4].sum()), "reader_notes": notes})
 
 

@@ -106,6 +106,20 @@ def read(path: Path, episode_id: str, opts: ReadOptions) -> Iterator[LoadResult]
         store.close()
 
 
+def list_ids(path: Path, episode_id: str, opts: ReadOptions) -> Iterator[str]:
+    """The episode ids from ``meta/episode_ends`` alone; the container's own id when its structure
+    is not one the reader accepts (the read then says why)."""
+    store, root = _open(path)
+    try:
+        ends = np.asarray(root["meta/episode_ends"][:], dtype=np.int64)
+        data = root["data"]
+        if _check_layout(ends, data, set(data.array_keys()), opts) or not ends.size:
+            return iter([episode_id])
+        return iter([f"{episode_id}#{k:04d}" for k in range(ends.size)])
+    finally:
+        store.close()
+
+
 class _Missing(Exception):
     pass
 
@@ -254,4 +268,4 @@ def _has(ep: Episode, stream: str) -> bool:
     return all(f"{a}_wrist" in ep.cameras for a in ep.arm_names)
 
 
-FORMAT = FormatSpec(name=NAME, is_dir_format=False, detect=detect, read=read, extensions=(".zarr.zip",))
+FORMAT = FormatSpec(name=NAME, is_dir_format=False, detect=detect, read=read, extensions=(".zarr.zip",), list_ids=list_ids)

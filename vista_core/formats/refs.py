@@ -1,0 +1,75 @@
+"""Episode references: what to read, without reading it.
+
+An :class:`EpisodeRef` (container path + format + episode id) is small and serialisable, so
+batches of them travel to remote workers. :func:`list_refs` lists every episode under a source
+cheaply -- a container's episode ids come from its index alone (a UMI zarr's ``episode_ends``, a
+LeRobot dataset's episode metadata; one id for single-episode files), no arrays are loaded --
+and :func:`load_refs` reads each container once for a batch, yielding every wanted episode (or
+its :class:`~vista_core.episode.LoadFailure`).
+
+A container whose index cannot be read is listed with its own id; reading it then yields the
+failure under that id, so nothing is silently dropped.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable, Iterator
+
+from vista_core.episode import Episode, LoadFailure
+from vista_core.formats import FORMATS, discover, episode_id_for
+from vista_core.formats.base import ReadOptions, guarded
+
+
+@dataclass(frozen=True)
+class EpisodeRef:
+    container: str
+    format: str
+    episode_id: str
+
+
+def list_refs(source: str | Path, format: str | None = None, options: ReadOptions | None = None) -> list[EpisodeRef]:
+    """Every episode under ``source`` (unreadable containers included: their failure is a ref too)."""
+    return list(iter_refs(source, format, options))
+
+
+def iter_refs(source: str | Path, format: str | None = None, options: ReadOptions | None = None) -> Iterator[EpisodeRef]:
+    source = Path(source)
+    base = source if source.is_dir() else source.parent
+    opts = options or ReadOptions()
+    for path, fmt in discover(source, format):
+        eid = episode_id_for(path, base)
+        spec = FORMATS[fmt]
+        try:
+            ids = list(spec.list_ids(path, eid, opts)) if spec.list_ids else [eid]
+        except Exception:  # noqa: BLE001 - the read will say what is wrong, under the container's id
+            ids = [eid]
+        for i in ids or [eid]:
+            yield EpisodeRef(str(path), fmt, i)
+
+
+def load_refs(refs: Iterable[EpisodeRef], options: ReadOptions | None = None) -> Iterator[tuple[EpisodeRef, Episode | LoadFailure]]:
+    """Yield (ref, Episode | LoadFailure), opening each container once; a wanted episode the
+    container no longer holds is a failure, and a container-level failure (listed under the
+    container's id) answers every ref of that container."""
+    by_container: dict[tuple[str, str], list[EpisodeRef]] = defaultdict(list)
+    for r in refs:
+        by_container[(r.container, r.format)].append(r)
+    for (container, fmt), group in by_container.items():
+        wanted = {r.episode_id: r for r in group}
+        path = Path(container)
+        first = group[0].episode_id.split("#")[0]
+        whole: LoadFailure | None = None
+        for item in guarded(fmt, path, first, FORMATS[fmt].read(path, first, options or ReadOptions())):
+            ref = wanted.pop(item.episode_id, None)
+            if ref is not None:
+                yield ref, item
+            elif isinstance(item, LoadFailure) and item.episode_id == first:
+                whole = item
+        for ref in wanted.values():
+            if whole is not None:  # the container itself failed: every listed episode fails with its reason
+                yield ref, LoadFailure(ref.episode_id, container, fmt, whole.code, whole.detail)
+            else:  # vanished since it was listed
+                yield ref, LoadFailure(ref.episode_id, container, fmt, "unreadable_file", "episode no longer in its container")
