@@ -1,14 +1,16 @@
 """``ingest_and_validate``: discover -> pre-check -> continuity -> replay scores -> catalog.
 
-Incremental and idempotent: an episode's row is written only when it is new or changed, and a
-(content hash, embodiment, replay hash) already scored is not replayed. Each scoring task writes
-its batch's rows as one catalog part, atomically, when it finishes, so an interrupted run keeps its
-finished batches and a re-run does only the rest. (The catalog folder must therefore be on storage
-the Ray workers share.)
+One task per batch of episodes reads each episode once: pre-check, continuity, the replay on every
+robot. Incremental and idempotent: an episode's row is written only when it is new or changed, and
+a (content hash, embodiment, replay hash) already scored is not replayed. Each task writes its
+batch's rows as catalog parts, atomically, when it finishes, so an interrupted run keeps its
+finished batches and a re-run does only the rest; the driver keeps counts only. (The catalog must
+be on storage every Ray worker reaches: a shared folder or an ``s3://`` URI.)
 """
 
 from __future__ import annotations
 
+import math
 import sys
 import uuid
 from typing import Any
@@ -18,8 +20,7 @@ from prefect.runtime import flow_run
 from pydantic import BaseModel, Field
 
 from flows.runners import ray_runner
-from tasks.validation import list_episodes, precheck_batch, score_batch, write_part, write_report
-from vista_core import ingest
+from tasks.validation import list_episodes, validate_batch, write_report
 from vista_core.catalog.query import known_state
 from vista_core.catalog.store import Catalog
 from vista_core.formats import ReadOptions
@@ -71,34 +72,34 @@ def _ingest(params: IngestParameters, run_id: str) -> dict[str, Any]:
 
 
 def _ingest_locked(params: IngestParameters, run_id: str, catalog: Catalog, opts: ReadOptions, log) -> dict[str, Any]:
+    import robots
+
     refs = list_episodes(params.source, params.format, opts)
-    known_eps, scored = known_state(catalog)
-    batches = _chunks(refs, params.batch_size)
-    pre = [precheck_batch.submit(b, params.precheck, run_id, params.scoring, opts) for b in batches]
-    rows = [r for f in pre for r in f.result()]
-    changed = [r for r in rows if known_eps.get(r["episode_id"]) != (r["content_hash"], r["precheck_passed"], tuple(r["reasons"]))]
-    write_part(params.catalog, "episodes", changed, run_id)
-    passed = {r["episode_id"]: r["content_hash"] for r in rows if r["precheck_passed"]}
-    by_id = {ref.episode_id: ref for ref in refs}
+    known = known_state(catalog)
+    folders = [str(robots.resolve(e)) for e in params.embodiments]
     diag = str(catalog.root / "diagnostics") if params.diagnostics else None
-    futures = []
-    n_todo = 0
-    for emb in params.embodiments:
-        rh = ingest.replay_hash(emb, params.replay, params.verdict)
-        todo = [by_id[e] for e, h in passed.items() if (h, emb, rh) not in scored]
-        n_todo += len(todo)
-        futures += [score_batch.submit(b, emb, params.replay, params.scoring, run_id, diag, params.catalog, opts, params.verdict)
-                    for b in _chunks(todo, params.batch_size)]
-    n_scored = 0
+    # at least ~8 tasks when there are few episodes, so every worker has work
+    size = max(1, min(params.batch_size, math.ceil(len(refs) / 8)))
+    futures = [validate_batch.submit(b, folders, params.precheck, params.replay, params.scoring, run_id,
+                                     {r.episode_id: known[r.episode_id] for r in b if r.episode_id in known},
+                                     opts, params.verdict, diag, params.catalog)
+               for b in _chunks(refs, size)]
     if sys.stderr.isatty() and futures:  # a progress bar for people at a terminal
         from tqdm import tqdm
 
-        futures = tqdm(futures, desc="replay batches", unit="batch", file=sys.stderr)
-    for f in futures:  # each batch wrote its own catalog part when it finished
-        n_scored += f.result()
-    stats = {"run_id": run_id, "catalog": str(catalog.root), "listed": len(refs), "episode_rows_written": len(changed),
-             "precheck_passed": len(passed), "precheck_failed": len(rows) - len(passed), "replays": n_scored,
-             "skipped_already_scored": len(passed) * len(params.embodiments) - n_todo}
+        futures = tqdm(futures, desc="episode batches", unit="batch", file=sys.stderr)
+    totals: dict[str, int] = {"listed": 0, "passed": 0, "episode_rows": 0, "replays": 0, "skipped": 0}
+    nodes: set[str] = set()
+    for f in futures:  # each batch wrote its own catalog parts when it finished; the driver keeps counts
+        c = f.result()
+        for k in totals:
+            totals[k] += c[k]
+        if c.get("node"):
+            nodes.add(c["node"])
+    stats = {"run_id": run_id, "catalog": str(catalog.root), "listed": totals["listed"],
+             "episode_rows_written": totals["episode_rows"], "precheck_passed": totals["passed"],
+             "precheck_failed": totals["listed"] - totals["passed"], "replays": totals["replays"],
+             "skipped_already_scored": totals["skipped"], "tasks": len(futures), "nodes_used": len(nodes)}
     stats["report"] = write_report(params.catalog, params.model_dump(mode="json"), run_id)
     log.info("ingest: %s", stats)
     return stats

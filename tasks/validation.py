@@ -25,21 +25,30 @@ def list_episodes(source: str, format: str | None = None, options: ReadOptions |
     return ingest.list_refs(source, format, options)
 
 
-@task(name="precheck-batch", cache_policy=NO_CACHE, retries=2, retry_delay_seconds=2)
-def precheck_batch(refs: list[ingest.EpisodeRef], config: PrecheckConfig, run_id: str, score_params: ScoreParams,
-                   options: ReadOptions | None = None) -> list[dict[str, Any]]:
-    return ingest.precheck_batch(refs, config, run_id, score_params, options)
+@task(name="validate-batch", cache_policy=NO_CACHE, retries=2, retry_delay_seconds=2)
+def validate_batch(refs: list[ingest.EpisodeRef], robot_folders: list[str], config: PrecheckConfig, replay: ReplayParams,
+                   score_params: ScoreParams, run_id: str, known: dict[str, ingest.Known], options: ReadOptions | None,
+                   verdict_params: VerdictParams | None, diagnostics_dir: str | None, catalog: str) -> dict[str, Any]:
+    """Pre-check, continuity and every robot's replay for one batch, each episode read once; the
+    batch's rows written as atomic catalog parts (so a finished batch survives whatever happens to
+    the run after it). Returns counts and the Ray node that ran it."""
+    res = ingest.validate_batch(refs, robot_folders, config, replay, score_params, run_id, known=known, options=options,
+                                verdict_params=verdict_params, diagnostics_dir=diagnostics_dir)
+    cat = Catalog(catalog)
+    cat.append("episodes", res.episode_rows, run_id)
+    cat.append("scores", res.score_rows, run_id)
+    return {"listed": res.listed, "passed": res.passed, "episode_rows": len(res.episode_rows),
+            "replays": len(res.score_rows), "skipped": res.skipped_replays, "node": _ray_node()}
 
 
-@task(name="score-batch", cache_policy=NO_CACHE, retries=2, retry_delay_seconds=2)
-def score_batch(refs: list[ingest.EpisodeRef], embodiment: str, replay: ReplayParams, score_params: ScoreParams,
-                run_id: str, diagnostics_dir: str | None, catalog: str, options: ReadOptions | None = None,
-                verdict_params: VerdictParams | None = None) -> int:
-    """Score one batch on one embodiment and write its rows as one atomic catalog part (so a
-    finished batch survives whatever happens to the run after it); returns the rows written."""
-    rows = ingest.score_batch(refs, embodiment, replay, score_params, run_id, diagnostics_dir, options, verdict_params)
-    Catalog(catalog).append("scores", rows, run_id)
-    return len(rows)
+def _ray_node() -> str | None:
+    """The Ray node id this task runs on (None outside Ray)."""
+    try:
+        import ray
+
+        return ray.get_runtime_context().get_node_id() if ray.is_initialized() else None
+    except Exception:  # noqa: BLE001 - not under Ray
+        return None
 
 
 @task(name="write-catalog-part", cache_policy=NO_CACHE, retries=2, retry_delay_seconds=1)

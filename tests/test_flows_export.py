@@ -26,12 +26,14 @@ def catalog(tmp_path_factory):
     cfg = SynthConfig(image_size=16, n_waypoints=1)
     write_episodes([synth_episode(300 + k, cfg) for k in range(4)], "lerobot_v21", root / "raw", "ds", fps=30.0)
     write_episodes([synth_episode(310, cfg)], "fastumi_session", root / "raw", "s0", fps=60.0)  # own clocks, 60 Hz
+    import robots
+
     refs = ingest.list_refs(root / "raw")
     cat = Catalog(root / "catalog")
-    sp = ScoreParams()
-    cat.append("episodes", ingest.precheck_batch(refs, PrecheckConfig(), "r1", sp), "r1")
-    for emb in ("rm75", "r1pro"):
-        cat.append("scores", ingest.score_batch(refs, emb, ReplayParams(), sp, "r1"), "r1")
+    res = ingest.validate_batch(refs, [str(robots.resolve(e)) for e in ("rm75", "r1pro")], PrecheckConfig(), ReplayParams(),
+                                ScoreParams(), "r1")
+    cat.append("episodes", res.episode_rows, "r1")
+    cat.append("scores", res.score_rows, "r1")
     return cat
 
 

@@ -14,7 +14,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from vista_core.ingest import list_refs
+from vista_core.formats.refs import list_refs
 from vista_core.rotations import quat_to_matrix
 from vista_core.synth.generate import SynthConfig, make_mixed_dataset
 from vista_core.synth.scene import FisheyeCamera, Scene, SceneObject

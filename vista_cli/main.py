@@ -213,19 +213,20 @@ def _num(v, width: int, digits: int = 1) -> str:
 
 
 def _load_robot(name: str):
-    from vista_core.embodiment import EmbodimentError, load_robot
+    import robots
+    from vista_core.embodiment import EmbodimentError
 
     try:
-        return load_robot(name)
+        return robots.load(name)
     except EmbodimentError as exc:
         raise UsageError(str(exc)) from None
 
 
 def cmd_robots_list(args: argparse.Namespace) -> int:
-    from vista_core.embodiment import available_robots
+    import robots
 
     rows = []
-    for name in available_robots():
+    for name in robots.available():
         e = _load_robot(name)
         rows.append({"name": name, "description": e.spec.description, "dof": e.dof, "arms": list(e.arms),
                      "n_collision_pairs": len(e.collision_pairs), "root": str(e.root)})
@@ -273,6 +274,8 @@ def cmd_robots_show(args: argparse.Namespace) -> int:
 def cmd_robots_render(args: argparse.Namespace) -> int:
     import os
 
+    if os.environ.pop("VISTA_MUJOCO_GL_DEFAULTED", None):  # inherited from a vista that did not render
+        os.environ.pop("MUJOCO_GL", None)
     os.environ.setdefault("MUJOCO_GL", "osmesa")  # headless CPU rendering; EGL where a GPU exists
     from vista_core.render import render_home
 
@@ -323,9 +326,18 @@ def _verdict_params(args: argparse.Namespace):
         raise UsageError(str(exc).splitlines()[-1]) from None
 
 
+def _ref_chunks(refs: list, jobs: int) -> list[list]:
+    """Refs in order, in chunks of about len/(4 jobs) (at least 1): enough chunks to balance the
+    workers, each a few episodes (a container's episodes stay together where they fall)."""
+    size = max(1, len(refs) // (4 * jobs))
+    return [refs[i:i + size] for i in range(0, len(refs), size)]
+
+
 def cmd_score(args: argparse.Namespace) -> int:
-    from vista_core.formats import read_source
-    from vista_core.ingest import score_item
+    from functools import partial
+
+    from vista_core.formats.refs import list_refs
+    from vista_core.ingest import score_refs
     from vista_core.replay.engine import ReplayParams
     from vista_core.replay.ik import IKParams
 
@@ -341,9 +353,25 @@ def cmd_score(args: argparse.Namespace) -> int:
             raise UsageError(f"{e.name} has no home '{args.home}' (known: {', '.join(e.home_names)})")
     replay = ReplayParams(control_hz=args.control_hz, home=args.home, ik=IKParams(collision_avoidance=not args.no_collision_avoidance))
     vp = _verdict_params(args)
-    rows = []
-    for item in _progress(read_source(source, args.format, options), desc="score"):
-        rows += score_item(item, embs, replay, params, vp, diagnostics_dir=args.diagnostics)
+    refs = list_refs(source, args.format, options)
+    folders = [str(e.root) for e in embs]
+    jobs = max(1, min(args.jobs or os.cpu_count() or 1, len(refs)))
+    chunks = _ref_chunks(refs, jobs)
+    work = partial(score_refs, robot_folders=folders, replay=replay, score_params=params, verdict_params=vp, options=options,
+                   diagnostics_dir=args.diagnostics)
+    results: list[list[dict]] = [[] for _ in chunks]
+    if jobs == 1:
+        for i in _progress(range(len(chunks)), total=len(chunks), desc="score"):
+            results[i] = work(chunks[i])
+    else:  # worker processes, forked from this one (models and imports already loaded)
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("fork")) as pool:
+            futures = {pool.submit(work, c): i for i, c in enumerate(chunks)}
+            for f in _progress(as_completed(futures), total=len(futures), desc=f"score ({jobs} jobs)"):
+                results[futures[f]] = f.result()
+    rows = [r for part in results for r in part]
     if args.json:
         print(dumps(rows))
     else:
@@ -743,6 +771,7 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--weights", help="w1,w2,w3 (>= 0, summing to 3; default 1,1,1)")
     sc.add_argument("--control-hz", type=number(positive=True, maximum=10000), default=50.0, help="replay control rate (Hz)")
     sc.add_argument("--no-collision-avoidance", action="store_true")
+    sc.add_argument("--jobs", type=number(int, minimum=1), help="worker processes (default: every core)")
     sc.add_argument("--placement", choices=("home", "search"), default="home",
                     help="home: the demonstration's start at the robot's home TCP (the paper's rule); search: the best rigid "
                          "placement within +-0.25 m and +-60 deg (S_home, S_placed and the placement are reported)")
@@ -940,6 +969,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.func is not cmd_robots_render and "MUJOCO_GL" not in os.environ:
+        # no OpenGL context needed: skip loading MuJoCo's windowing backend (a user's MUJOCO_GL wins)
+        os.environ.update(MUJOCO_GL="disable", VISTA_MUJOCO_GL_DEFAULTED="1")
     if getattr(args, "starts_services", False):  # Prefect's API server, a local Ray: none may outlive us
         from vista_cli import reaper
 

@@ -1,10 +1,16 @@
 """Batch-level steps of ``ingest_and_validate`` and ``rescore`` (pure: no Prefect, no Ray).
 
-Work is addressed by :class:`EpisodeRef` (container path + format + episode id), small and
-serialisable, so batches can travel to remote workers; each step re-opens its containers once per
-batch. What a replay depends on is hashed into ``replay_hash`` (the embodiment's files, the replay
-parameters, the scorer version); what re-scoring depends on into ``score_version`` (weights and
-curves). A (content_hash, embodiment, replay_hash) already in the catalog is never replayed again.
+Work is addressed by :class:`~vista_core.formats.refs.EpisodeRef` (container path + format +
+episode id), small and serialisable, so batches can travel to remote workers. One batch step
+(:func:`validate_batch`) reads each episode **once** -- pre-check, continuity (once), then the
+replay on every requested robot -- and returns the batch's episode and score rows; the caller
+writes them as catalog parts, so a driver only ever holds counts. What a replay depends on is
+hashed into ``replay_hash`` (the robot's files, the replay parameters, placement and retiming, the
+scorer version); what re-scoring depends on into ``score_version`` (weights and curves). A
+(content_hash, embodiment, replay_hash) already in the catalog is never replayed again.
+
+Robots are addressed by their folder (resolved by the caller, e.g. ``robots.resolve``): nothing
+here searches for a robots package.
 """
 
 from __future__ import annotations
@@ -12,17 +18,17 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-from collections import defaultdict
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
+from functools import lru_cache
 from pathlib import Path
 from typing import Any, Iterable
 
 from vista_core.catalog.schema import RAW_MEASURES, REPLAY_RAW
 from vista_core.catalog.store import utcnow
-from vista_core.embodiment import load_robot
+from vista_core.embodiment import Embodiment, load_embodiment
 from vista_core.episode import Episode, LoadFailure
-from vista_core.formats import FORMATS, ReadOptions, discover, episode_id_for
-from vista_core.formats.base import guarded
+from vista_core.formats import ReadOptions
+from vista_core.formats.refs import EpisodeRef, list_refs, load_refs
 from vista_core.precheck import PrecheckConfig, precheck
 from vista_core.replay.diagnostics import write_diagnostics
 from vista_core.replay.engine import SCORER_VERSION, ReplayParams
@@ -30,53 +36,30 @@ from vista_core.replay.verdict import VerdictParams, verdict
 from vista_core.scoring.aggregate import RawMeasures, ScoreParams, rescore
 from vista_core.scoring.continuity import continuity_measures, continuity_score
 
-
-@dataclass(frozen=True)
-class EpisodeRef:
-    container: str
-    format: str
-    episode_id: str
+__all__ = ["EpisodeRef", "Known", "list_refs", "load_refs", "validate_batch", "score_item", "score_row", "replay_hash",
+           "score_version", "rescore_table", "robot"]
 
 
 def _hash(obj: Any) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def list_refs(source: str | Path, format: str | None = None, options: ReadOptions | None = None) -> list[EpisodeRef]:
-    """Every episode under ``source`` (unreadable containers included: their failure is a ref too)."""
-    source = Path(source)
-    base = source if source.is_dir() else source.parent
-    refs = []
-    for path, fmt in discover(source, format):
-        eid = episode_id_for(path, base)
-        for item in guarded(fmt, path, eid, FORMATS[fmt].read(path, eid, options or ReadOptions())):
-            refs.append(EpisodeRef(str(path), fmt, item.episode_id))
-    return refs
+@lru_cache(maxsize=16)
+def _robot(folder: str, stamp: tuple) -> Embodiment:
+    return load_embodiment(folder)
 
 
-def load_refs(refs: Iterable[EpisodeRef], options: ReadOptions | None = None):
-    """Yield (ref, Episode | LoadFailure), opening each container once."""
-    by_container: dict[tuple[str, str], list[EpisodeRef]] = defaultdict(list)
-    for r in refs:
-        by_container[(r.container, r.format)].append(r)
-    for (container, fmt), group in by_container.items():
-        wanted = {r.episode_id: r for r in group}
-        path = Path(container)
-        first = group[0].episode_id.split("#")[0]
-        for item in guarded(fmt, path, first, FORMATS[fmt].read(path, first, options or ReadOptions())):
-            ref = wanted.pop(item.episode_id, None)
-            if ref is not None:
-                yield ref, item
-        for ref in wanted.values():  # vanished since it was listed
-            yield ref, LoadFailure(ref.episode_id, container, fmt, "unreadable_file", "episode no longer in its container")
+def robot(folder: str | Path) -> Embodiment:
+    """The robot in ``folder``, loaded once per process (reloaded when its files change)."""
+    f = Path(folder).resolve()
+    stamp = tuple((p.name, p.stat().st_mtime_ns, p.stat().st_size) for p in sorted(f.iterdir()) if p.is_file())
+    return _robot(str(f), stamp)
 
 
-def replay_hash(embodiment: str, replay: ReplayParams, verdict_params: VerdictParams | None = None) -> str:
+def replay_hash(robot_folder: str | Path, replay: ReplayParams, verdict_params: VerdictParams | None = None) -> str:
     """Hash of what a replay result depends on: the robot's files, replay parameters, placement and
     retiming asked for, scorer."""
-    from vista_core.embodiment import resolve_robot
-
-    folder = resolve_robot(embodiment)
+    folder = Path(robot_folder)
     files = {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.iterdir()) if p.is_file()}
     key = {"files": files, "replay": replay.model_dump(exclude={"keep_diagnostics"}), "scorer": SCORER_VERSION}
     vp = verdict_params or VerdictParams()
@@ -98,24 +81,80 @@ def options_from_json(text: str | None) -> ReadOptions:
     return ReadOptions(**json.loads(text)) if text else ReadOptions()
 
 
+def episode_row(item: Episode | LoadFailure, pre, cont, sp: ScoreParams, opts: str, run_id: str) -> dict[str, Any]:
+    """The episodes-table row of one pre-checked episode (s_tc and its raw maxima when it passed)."""
+    row = {**{k: v for k, v in asdict(pre).items() if k in ("episode_id", "source", "format", "content_hash", "arms",
+                                                             "n_samples", "duration_s", "reasons", "details", "notes")},
+           "precheck_passed": pre.passed, "read_options": opts, "run_id": run_id, "ingested_at": utcnow(),
+           "s_tc": None, "max_step_pos_m": None, "max_step_rot_deg": None, "sample_hz": None}
+    if cont is not None:
+        row.update(s_tc=continuity_score(cont.max_step_pos_m, cont.max_step_rot_deg, sp.pos_curve, sp.rot_curve),
+                   max_step_pos_m=cont.max_step_pos_m, max_step_rot_deg=cont.max_step_rot_deg, sample_hz=cont.sample_hz)
+    return row
+
+
 def precheck_batch(refs: list[EpisodeRef], config: PrecheckConfig, run_id: str,
                    score_params: ScoreParams | None = None, options: ReadOptions | None = None) -> list[dict[str, Any]]:
     """Episode-table rows: pre-check result plus s_tc and its raw maxima for passing episodes."""
     sp = score_params or ScoreParams()
     opts = options_json(options)
     rows = []
-    for ref, item in load_refs(refs, options):
-        r = precheck(item, config)
-        row = {**{k: v for k, v in asdict(r).items() if k in ("episode_id", "source", "format", "content_hash", "arms",
-                                                               "n_samples", "duration_s", "reasons", "details", "notes")},
-               "precheck_passed": r.passed, "read_options": opts, "run_id": run_id, "ingested_at": utcnow(),
-               "s_tc": None, "max_step_pos_m": None, "max_step_rot_deg": None, "sample_hz": None}
-        if r.passed and isinstance(item, Episode):
-            c = continuity_measures(item)
-            row.update(s_tc=continuity_score(c.max_step_pos_m, c.max_step_rot_deg, sp.pos_curve, sp.rot_curve),
-                       max_step_pos_m=c.max_step_pos_m, max_step_rot_deg=c.max_step_rot_deg, sample_hz=c.sample_hz)
-        rows.append(row)
+    for _, item in load_refs(refs, options):
+        pre = precheck(item, config)
+        cont = continuity_measures(item) if pre.passed and isinstance(item, Episode) else None
+        rows.append(episode_row(item, pre, cont, sp, opts, run_id))
     return rows
+
+
+@dataclass
+class Known:
+    """What the catalog already holds for one episode id: its last row's key facts and the replays
+    done for that content (``(embodiment, replay_hash)``). Small, so it travels with a batch."""
+
+    content_hash: str | None
+    precheck_passed: bool
+    reasons: tuple[str, ...]
+    scored: frozenset[tuple[str, str]] = field(default_factory=frozenset)
+
+
+@dataclass
+class BatchResult:
+    episode_rows: list[dict[str, Any]]
+    score_rows: list[dict[str, Any]]
+    listed: int = 0
+    passed: int = 0
+    skipped_replays: int = 0
+
+
+def validate_batch(refs: list[EpisodeRef], robot_folders: list[str], config: PrecheckConfig, replay: ReplayParams,
+                   score_params: ScoreParams, run_id: str, *, known: dict[str, Known] | None = None,
+                   options: ReadOptions | None = None, verdict_params: VerdictParams | None = None,
+                   diagnostics_dir: str | None = None) -> BatchResult:
+    """Read each episode of the batch once: pre-check, continuity (once), the replay on every robot
+    not already scored for this content. Episode rows only for new or changed episodes."""
+    known = known or {}
+    embs = [robot(f) for f in robot_folders]
+    hashes = {e.name: replay_hash(f, replay, verdict_params) for e, f in zip(embs, robot_folders)}
+    opts = options_json(options)
+    out = BatchResult([], [])
+    for _, item in load_refs(refs, options):
+        out.listed += 1
+        pre = precheck(item, config)
+        cont = continuity_measures(item) if pre.passed and isinstance(item, Episode) else None
+        k = known.get(pre.episode_id)
+        if k is None or (k.content_hash, k.precheck_passed, k.reasons) != (pre.content_hash, pre.passed, tuple(pre.reasons)):
+            out.episode_rows.append(episode_row(item, pre, cont, score_params, opts, run_id))
+        if cont is None:
+            continue
+        out.passed += 1
+        done = k.scored if k is not None and k.content_hash == pre.content_hash else frozenset()
+        for emb in embs:
+            if (emb.name, hashes[emb.name]) in done:
+                out.skipped_replays += 1
+                continue
+            out.score_rows.append(score_row(item, emb, replay, score_params, replay_hash=hashes[emb.name], run_id=run_id,
+                                            diagnostics_dir=diagnostics_dir, verdict_params=verdict_params, continuity=cont))
+    return out
 
 
 def _no_scores(replay: ReplayParams) -> dict[str, Any]:
@@ -188,12 +227,12 @@ def score_item(item: Episode | LoadFailure, embs: list, replay: ReplayParams, sc
     return rows
 
 
-def score_batch(refs: list[EpisodeRef], embodiment: str, replay: ReplayParams, score_params: ScoreParams, run_id: str,
+def score_batch(refs: list[EpisodeRef], robot_folder: str, replay: ReplayParams, score_params: ScoreParams, run_id: str,
                 diagnostics_dir: str | None = None, options: ReadOptions | None = None,
                 verdict_params: VerdictParams | None = None) -> list[dict[str, Any]]:
-    """Score-table rows for ``refs`` (pre-check-passed episodes) on one embodiment."""
-    emb = load_robot(embodiment)
-    rh = replay_hash(embodiment, replay, verdict_params)
+    """Score-table rows for ``refs`` (pre-check-passed episodes) on one robot."""
+    emb = robot(robot_folder)
+    rh = replay_hash(robot_folder, replay, verdict_params)
     return [score_row(item, emb, replay, score_params, replay_hash=rh, run_id=run_id, diagnostics_dir=diagnostics_dir,
                       verdict_params=verdict_params)
             for _, item in load_refs(refs, options) if isinstance(item, Episode)]
@@ -244,3 +283,15 @@ def rescore_rows(rows: Iterable[dict[str, Any]], params: ScoreParams, run_id: st
         out.append({**r, "score_version": sv, "weights": list(params.weights), "s_tc": s.s_tc, "s_sr": s.s_sr,
                     "s_ef": s.s_ef, "S": s.S, "run_id": run_id, "scored_at": utcnow()})
     return out
+
+
+def score_refs(refs: list[EpisodeRef], robot_folders: list[str], replay: ReplayParams, score_params: ScoreParams,
+               verdict_params: VerdictParams | None = None, options: ReadOptions | None = None,
+               diagnostics_dir: str | None = None, config: PrecheckConfig | None = None) -> list[dict[str, Any]]:
+    """:func:`score_item` rows for a batch of refs (each episode read once, every robot): the unit
+    of work ``vista score --jobs`` hands to each worker process."""
+    embs = [robot(f) for f in robot_folders]
+    rows: list[dict[str, Any]] = []
+    for _, item in load_refs(refs, options):
+        rows += score_item(item, embs, replay, score_params, verdict_params, diagnostics_dir=diagnostics_dir, config=config)
+    return rows

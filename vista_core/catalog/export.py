@@ -36,7 +36,7 @@ def slowed(ep: Episode, k: float) -> Episode:
             for name, a in ep.arms.items()}
     cams = {key: CameraStream(frames=c.frames, t_ns=np.round(c.t_ns * k).astype(np.int64), intrinsics=c.intrinsics)
             for key, c in ep.cameras.items()}
-    return Episode(ep.episode_id, ep.source, ep.format, arms, cams, ep.task, {**ep.metadata, "retime_factor": k})
+    return Episode(ep.episode_id, ep.source, ep.format, arms, cams, ep.task, {**ep.metadata, "retime_factor": k}, ep.expects)
 
 
 def uniform_episode(ep: Episode, fps: float) -> Episode:
@@ -74,7 +74,7 @@ def uniform_episode(ep: Episode, fps: float) -> Episode:
             idx = np.clip(np.searchsorted(c.t_ns, grid), 1, len(c.t_ns) - 1)
             nearest = np.where(np.abs(c.t_ns[idx - 1] - grid) <= np.abs(c.t_ns[idx] - grid), idx - 1, idx)
         cams[key] = CameraStream(frames=IndexedFrames(c.frames, nearest), t_ns=t_new, intrinsics=c.intrinsics)
-    return Episode(ep.episode_id, ep.source, ep.format, arms, cams, ep.task, dict(ep.metadata))
+    return Episode(ep.episode_id, ep.source, ep.format, arms, cams, ep.task, dict(ep.metadata), ep.expects)
 
 
 @dataclass

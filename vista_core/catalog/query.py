@@ -95,15 +95,18 @@ def latest_replays(catalog: Catalog):
         AND error IS NULL""").to_arrow_table())
 
 
-def known_state(catalog: Catalog) -> tuple[dict[str, tuple], set[tuple[str, str, str]]]:
-    """What an ingest can skip: episode_id -> (content_hash, precheck_passed, reasons), and the set of
-    (content_hash, embodiment, replay_hash) already scored."""
+def known_state(catalog: Catalog) -> dict[str, Any]:
+    """What an ingest can skip, per episode id: a :class:`~vista_core.ingest.Known` with the last
+    row's content hash, pre-check outcome and reasons, and the (embodiment, replay_hash) pairs
+    already scored for that content."""
+    from vista_core.ingest import Known
 
     def go(con):
-        eps = {r[0]: (r[1], r[2], tuple(r[3] or ())) for r in
-               con.execute("SELECT episode_id, content_hash, precheck_passed, reasons FROM episodes").fetchall()}
-        scored = {tuple(r) for r in con.execute("SELECT DISTINCT content_hash, embodiment, replay_hash FROM scores").fetchall()}
-        return eps, scored
+        rows = con.execute("""SELECT e.episode_id, e.content_hash, e.precheck_passed, e.reasons,
+                                     list(DISTINCT [s.embodiment, s.replay_hash]) FILTER (WHERE s.embodiment IS NOT NULL)
+                              FROM episodes e LEFT JOIN scores s ON s.content_hash = e.content_hash
+                              GROUP BY ALL""").fetchall()
+        return {eid: Known(h, bool(p), tuple(rs or ()), frozenset(tuple(x) for x in (sc or ()))) for eid, h, p, rs, sc in rows}
 
     return using(catalog, go)
 

@@ -18,7 +18,7 @@ from vista_core.synth.generate import SynthConfig, synth_episode, write_episodes
 def make_example_data(out: str | Path, n_episodes: int = 4, image_size: int = 64, fps: int = 10, seed: int = 0,
                       frames_per_view: int = 3) -> dict[str, Any]:
     """Generate (or re-use, when complete) the example dataset under ``out``; returns a summary."""
-    from vista_core.ingest import list_refs
+    from vista_core.formats.refs import list_refs
     from vista_core.vqa import build
 
     out = Path(out)

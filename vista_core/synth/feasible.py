@@ -86,4 +86,5 @@ def faster(ep: Episode, factor: float) -> Episode:
                            gripper_width=a.gripper_width,
                            gripper_t_ns=None if a.gripper_t_ns is None else (a.gripper_t_ns / factor).astype(np.int64))
             for name, a in ep.arms.items()}
-    return Episode(f"{ep.episode_id}-x{factor:g}", ep.source, ep.format, arms, dict(ep.cameras), ep.task, dict(ep.metadata))
+    return Episode(f"{ep.episode_id}-x{factor:g}", ep.source, ep.format, arms, dict(ep.cameras), ep.task, dict(ep.metadata),
+                   ep.expects)

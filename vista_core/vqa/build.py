@@ -30,7 +30,7 @@ from pydantic import BaseModel, Field
 
 from vista_core import atomic
 from vista_core.episode import LoadFailure
-from vista_core.ingest import EpisodeRef, load_refs
+from vista_core.formats.refs import EpisodeRef, load_refs
 from vista_core.synth.truth import load_truth, truth_for_frame
 from vista_core.vqa.clean import RESPONSE_REASONS, CleanConfig, clean_response, holds_pixel_coordinates, normalize_text
 from vista_core.vqa.dedup import REASONS as DEDUP_REASONS
