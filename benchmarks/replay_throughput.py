@@ -8,8 +8,10 @@ Baseline ("naive"): one mink IK step per tick (no convergence loop, no velocity 
 collision avoidance), every physics substep followed by a full ``mj_forward``, and a distance query
 for every self-collision pair every tick (no bounding-sphere prefilter).
 
-Usage: python benchmarks/replay_throughput.py [--seconds 60] [--robots rm75,acone,r1pro]
-Target (issue): >= 2,000 ticks/s per core on rm75 with everything on.
+Usage: python benchmarks/replay_throughput.py [--seconds 60] [--robots rm75,acone,r1pro] [--repeats 2]
+Also prints a fidelity check (scores against querying every pair every tick) and the fixed cost of
+one ``vista score`` run. Targets (issue 14): >= 2,500 ticks/s per core on rm75, >= 2,000 on acone
+and r1pro, each >= 1.5x its naive baseline; fixed cost <= 0.4 s.
 """
 
 from __future__ import annotations
@@ -79,27 +81,101 @@ def naive(ep: Episode, emb, control_hz: float = 50.0, physics_hz: float = 500.0)
             "bookkeeping": total - t_ik - t_phys - t_col}
 
 
+def _row(name: str, variant: str, rate: float, tm: dict[str, float], tail: str) -> str:
+    return (f"{name:<7} {variant:<9} {rate:>8.0f} {100 * tm['ik'] / tm['total']:>6.1f} {100 * tm['physics'] / tm['total']:>7.1f} "
+            f"{100 * tm['collision'] / tm['total']:>7.1f} {100 * tm['bookkeeping'] / tm['total']:>7.1f}  {tail}")
+
+
+def fidelity(robot_names: list[str]) -> float:
+    """Largest score difference (points) between the replay as run and with every shortcut off
+    (every self-collision pair queried every time), on the benchmark trajectory and two synthetic
+    demonstrations, per robot."""
+    from vista_core.replay.collisions import PairDistances
+    from vista_core.synth.generate import SynthConfig, synth_episode
+
+    eps = [trajectory(10.0)] + [synth_episode(s, SynthConfig(image_size=16)) for s in (1, 2)]
+    worst = 0.0
+    for name in robot_names:
+        emb = robots.load(name)
+        for ep in eps:
+            fast = score_episode(ep, emb)
+            PairDistances.exhaustive = True
+            try:
+                ref = score_episode(ep, emb)
+            finally:
+                PairDistances.exhaustive = False
+            diff = max(abs(fast.s_sr - ref.s_sr), abs(fast.s_ef - ref.s_ef), abs(fast.S - ref.S))
+            worst = max(worst, diff)
+            print(f"  {name:<6} {ep.episode_id:<10} S {fast.S:6.2f} (all pairs every tick: {ref.S:6.2f})  |dscore| {diff:.1e}")
+    return worst
+
+
+def fixed_cost(name: str = "rm75") -> tuple[float, float]:
+    """(wall seconds of one ``vista score`` run on a short demonstration, of which the replay)."""
+    import json
+    import shutil
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    from vista_core.synth.generate import SynthConfig, synth_episode, write_episodes
+
+    tmp = Path(tempfile.mkdtemp(prefix="vista-fixed-"))
+    try:
+        ep = synth_episode(3, SynthConfig(image_size=16, n_waypoints=1))
+        write_episodes([ep], "umi_zarr", tmp / "raw", "one", fps=30.0)
+        vista = str(Path(sys.executable).parent / "vista")
+        walls = []
+        for _ in range(3):
+            t = time.perf_counter()
+            out = subprocess.run([vista, "score", str(tmp / "raw"), "--embodiment", name, "--json"], capture_output=True, text=True, check=True)
+            walls.append(time.perf_counter() - t)
+        json.loads(out.stdout)
+        from vista_core.formats.refs import list_refs, load_refs
+
+        (_, item), = list(load_refs(list_refs(tmp / "raw")))
+        replay = min(score_episode(item, robots.load(name)).timing_s["total"] for _ in range(3))
+        return min(walls), replay
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--robots", default="rm75,acone,r1pro")
+    ap.add_argument("--repeats", type=int, default=2, help="runs of each variant, interleaved (the fastest counts)")
     args = ap.parse_args()
+    import os
+
     ep = trajectory(args.seconds)
-    print(f"trajectory: {args.seconds:.0f} s dual-arm, 60 Hz samples -> 50 Hz control, 500 Hz physics; 1 core\n")
+    names = args.robots.split(",")
+    print(f"trajectory: {args.seconds:.0f} s dual-arm, 60 Hz samples -> 50 Hz control, 500 Hz physics; 1 core; "
+          f"each variant run {args.repeats}x interleaved (vista, naive, vista, ...), fastest shown; load {os.getloadavg()[0]:.2f}\n")
     print(f"{'robot':<7} {'variant':<9} {'ticks/s':>8} {'IK %':>6} {'phys %':>7} {'coll %':>7} {'book %':>7}  scores")
-    for name in args.robots.split(","):
-        ours = score_episode(ep, robots.load(name))
-        tm = ours.timing_s
-        rate = ours.n_ticks / tm["total"]
-        print(f"{name:<7} {'vista':<9} {rate:>8.0f} {100 * tm['ik'] / tm['total']:>6.1f} {100 * tm['physics'] / tm['total']:>7.1f} "
-              f"{100 * tm['collision'] / tm['total']:>7.1f} {100 * tm['bookkeeping'] / tm['total']:>7.1f}  "
-              f"s_sr {ours.s_sr:.1f} s_ef {ours.s_ef:.1f}")
-        nv = naive(ep, robots.load(name))
-        nrate = nv["ticks"] / nv["total"]
-        print(f"{name:<7} {'naive':<9} {nrate:>8.0f} {100 * nv['ik'] / nv['total']:>6.1f} {100 * nv['physics'] / nv['total']:>7.1f} "
-              f"{100 * nv['collision'] / nv['total']:>7.1f} {100 * nv['bookkeeping'] / nv['total']:>7.1f}  "
-              f"(ratio vista/naive {rate / nrate:.2f}x)")
-    print("\ntarget: >= 2000 ticks/s per core on rm75 with IK-to-convergence, limits, avoidance, physics and collision checks")
+    for name in names:
+        emb = robots.load(name)
+        best_v = best_n = None
+        for _ in range(args.repeats):
+            ours = score_episode(ep, emb)
+            if best_v is None or ours.timing_s["total"] < best_v.timing_s["total"]:
+                best_v = ours
+            nv = naive(ep, emb)
+            if best_n is None or nv["total"] < best_n["total"]:
+                best_n = nv
+        rate = best_v.n_ticks / best_v.timing_s["total"]
+        nrate = best_n["ticks"] / best_n["total"]
+        print(_row(name, "vista", rate, best_v.timing_s, f"s_sr {best_v.s_sr:.1f} s_ef {best_v.s_ef:.1f}"))
+        print(_row(name, "naive", nrate, best_n, f"(ratio vista/naive {rate / nrate:.2f}x)"))
+    print("\nfidelity: scores with the distance-query skipping against every pair every tick")
+    worst = fidelity(names)
+    print(f"largest score difference: {worst:.1e} points (allowed: 1)")
+    wall, replay = fixed_cost()
+    print(f"\nfixed cost of one `vista score` run (a short synthetic demonstration, rm75): {wall:.2f} s wall, {replay:.2f} s of it "
+          f"the replay -> {wall - replay:.2f} s fixed (interpreter, imports, listing, reading, output)")
+    print("\ntargets (issue 14): >= 2,500 ticks/s per core on rm75, >= 2,000 on acone and r1pro, each >= 1.5x its naive "
+          "baseline, with IK to convergence, limits, avoidance, physics and every pair; fixed cost <= 0.4 s")
 
 
 if __name__ == "__main__":

@@ -19,11 +19,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from vista_core.embodiment import Embodiment
 from vista_core.episode import NS_PER_S, ArmTrack, Episode
-from vista_core.rotations import slerp, wxyz_to_xyzw, xyzw_to_wxyz
+from vista_core.rotations import normalize, quat_conjugate, quat_multiply, quat_to_matrix, slerp, wxyz_to_xyzw, xyzw_to_wxyz
 
 
 @dataclass
@@ -53,12 +52,14 @@ class Placement:
         if self.is_home:
             return arms
         pivot = np.mean([a.position[0] for a in arms.values()], axis=0)
-        Rz = Rotation.from_euler("z", self.yaw_deg, degrees=True)
+        half = np.radians(self.yaw_deg) / 2.0
+        qz = np.array([0.0, 0.0, np.sin(half), np.cos(half)])  # xyzw, about the robot's z
+        Mz = quat_to_matrix(qz)
         off = np.asarray(self.offset_m, float)
         out = {}
         for name, a in arms.items():
-            pos = pivot + Rz.apply(a.position - pivot) + off
-            quat = (Rz * Rotation.from_quat(wxyz_to_xyzw(a.quat_wxyz))).as_quat()
+            pos = pivot + (a.position - pivot) @ Mz.T + off
+            quat = normalize(quat_multiply(qz, wxyz_to_xyzw(a.quat_wxyz)))
             out[name] = ArmTargets(position=pos, quat_wxyz=xyzw_to_wxyz(quat), gripper_m=a.gripper_m)
         return out
 
@@ -131,7 +132,8 @@ def align(ep: Episode, emb: Embodiment, control_hz: float = 50.0, placement: Pla
     step = NS_PER_S / control_hz / time_scale  # in the recording's time
     n = int(np.floor((end - start) / step)) + 1
     grid = start + np.round(np.arange(n) * step).astype(np.int64)
-    A = Rotation.from_quat(wxyz_to_xyzw(np.asarray(al.axes_wxyz, float)))
+    qA = normalize(wxyz_to_xyzw(np.asarray(al.axes_wxyz, float)))  # data axes -> robot axes
+    MA = quat_to_matrix(qA)
     base = np.asarray(al.base_offset_m, float)
     arms: dict[str, ArmTargets] = {}
     for robot_arm, data_arm in mapping.items():
@@ -140,15 +142,15 @@ def align(ep: Episode, emb: Embodiment, control_hz: float = 50.0, placement: Pla
         pos = resample(t_ok, pos_ok, grid)
         quat = resample_quat(t_ok, q, grid)
         p_home, q_home_wxyz = emb.home_tcp(robot_arm)
-        R_home = Rotation.from_quat(wxyz_to_xyzw(q_home_wxyz))
-        R0 = Rotation.from_quat(quat[0])
-        rel = Rotation.from_quat(quat) * R0.inv()  # world-frame rotation since the first tick
-        R = A * rel * A.inv() * R_home
-        p = p_home + base + A.apply(pos - pos[0])
+        q_home = normalize(wxyz_to_xyzw(q_home_wxyz))
+        quat = normalize(quat)
+        rel = quat_multiply(quat, quat_conjugate(quat[0]))  # world-frame rotation since the first tick
+        R = normalize(quat_multiply(quat_multiply(quat_multiply(qA, rel), quat_conjugate(qA)), q_home))
+        p = p_home + base + (pos - pos[0]) @ MA.T
         grip = usable_gripper(src, grid)
         if grip is not None:
             if src.gripper_normalized and emb.arms[robot_arm].gripper is not None:
                 grip = grip * emb.arms[robot_arm].gripper.max_width_m
-        arms[robot_arm] = ArmTargets(position=p, quat_wxyz=xyzw_to_wxyz(R.as_quat()), gripper_m=grip)
+        arms[robot_arm] = ArmTargets(position=p, quat_wxyz=xyzw_to_wxyz(R), gripper_m=grip)
     arms = (placement or Placement()).apply(arms)
     return AlignedTrajectory(t_s=np.arange(n) / control_hz, control_hz=control_hz, arms=arms, source_arms=mapping)

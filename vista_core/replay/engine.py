@@ -10,6 +10,7 @@ names the likely cause at the worst-tracked tick.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -73,8 +74,8 @@ class EpisodeScore:
 def _rot_err_deg(q_des: np.ndarray, xmat: np.ndarray) -> float:
     cur = np.empty(4)
     mujoco.mju_mat2Quat(cur, xmat)
-    dot = abs(float(np.dot(cur, q_des)))
-    return float(np.degrees(2.0 * np.arccos(min(1.0, dot))))
+    dot = abs(float(cur @ q_des))
+    return math.degrees(2.0 * math.acos(min(1.0, dot)))
 
 
 def _joint_limits(emb: Embodiment, arm: str) -> tuple[np.ndarray, np.ndarray]:
@@ -189,28 +190,31 @@ def score_episode(ep: Episode, emb: Embodiment, params: ReplayParams | None = No
                 q_cmds[0][emb.arms[a].gripper_qpos_adr] = emb.gripper_qpos(a, g[0])
         sim.reset(q_cmds[0])
     t_settle = time.perf_counter() - s
+    # per-tick inputs prepared once: targets and finger positions (the gripper law is affine)
+    tgt_pos = [traj.arms[a].position for a in arms]
+    tgt_quat = [traj.arms[a].quat_wxyz for a in arms]
+    fingers = []
+    for a in arms:
+        g, gr = traj.arms[a].gripper_m, emb.arms[a].gripper
+        if g is not None and gr is not None:
+            fingers.append((emb.arms[a].gripper_qpos_adr, gr.scale * np.clip(np.asarray(g, float), 0.0, gr.max_width_m) + gr.offset))
+    sites = [emb.arms[a].ee_site_id for a in arms]
+    site_pos = np.zeros((T, len(arms), 3))
+    site_mat = np.zeros((T, len(arms), 9))
     for k in range(T):
-        targets = {a: (traj.arms[a].position[k], traj.arms[a].quat_wxyz[k]) for a in arms}
+        targets = {a: (tgt_pos[i][k], tgt_quat[i][k]) for i, a in enumerate(arms)}
         s = time.perf_counter()
         res = ik.solve(targets, q_cmds[k])
         t_ik += time.perf_counter() - s
         q_new = res.q
-        for a in arms:
-            g = traj.arms[a].gripper_m
-            if g is not None and emb.arms[a].gripper is not None:
-                q_new[emb.arms[a].gripper_qpos_adr] = emb.gripper_qpos(a, g[k])
+        for adr, width in fingers:
+            q_new[adr] = width[k]
         s = time.perf_counter()
         sim.step_tick(q_new)
         t_phys += time.perf_counter() - s
         d = sim.data
-        for i, a in enumerate(arms):
-            site = emb.arms[a].ee_site_id
-            pos_err[k, i] = float(np.linalg.norm(d.site_xpos[site] - targets[a][0]))
-            rot_err[k, i] = _rot_err_deg(targets[a][1], d.site_xmat[site])
-            if reached is not None:
-                q = np.empty(4)
-                mujoco.mju_mat2Quat(q, d.site_xmat[site])
-                reached[a][k] = np.concatenate([d.site_xpos[site], q])
+        site_pos[k] = d.site_xpos[sites]
+        site_mat[k] = d.site_xmat[sites]
         s = time.perf_counter()
         min_dist[k], pair_idx[k] = monitor(sim.model, d)
         t_col += time.perf_counter() - s
@@ -218,6 +222,15 @@ def score_episode(ep: Episode, emb: Embodiment, params: ReplayParams | None = No
         if q_hist is not None:
             q_hist[k] = d.qpos
         q_cmds[k + 1] = q_new
+    for i, a in enumerate(arms):
+        delta = site_pos[:, i] - tgt_pos[i]
+        pos_err[:, i] = np.sqrt(np.einsum("ij,ij->i", delta, delta))
+        rot_err[:, i] = [_rot_err_deg(tgt_quat[i][k], site_mat[k, i]) for k in range(T)]
+        if reached is not None:
+            q4 = np.empty(4)
+            for k in range(T):
+                mujoco.mju_mat2Quat(q4, site_mat[k, i])
+                reached[a][k] = np.concatenate([site_pos[k, i], q4])
     # the worst-tracked tick: lowest per-tick fidelity score (position and rotation on their curves)
     sp = score_params or ScoreParams()
     per_tick = np.minimum(sp.pos_curve(1000 * pos_err), sp.rot_curve(rot_err))  # (T, arms)

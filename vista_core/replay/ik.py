@@ -7,10 +7,11 @@ iteration solves the QP (over the driven arms' joint displacements Δq)
     s.t. lo ≤ Δq ≤ hi                       (joint range and the tick's velocity budget)
          G Δq ≤ h                           (collision avoidance)
 
-with mink's tasks and limit supplying the terms: a ``FrameTask`` per driven arm on its TCP site,
-a light ``PostureTask`` towards home, a clearance term, and mink's ``CollisionAvoidanceLimit``;
-the QP is assembled here and solved with daqp directly (mink's ``solve_ik`` rebuilds it through
-qpsolvers each call, several times slower). The bounds are
+with mink's ``FrameTask`` per driven arm on its TCP site as the objective and mink's
+``CollisionAvoidanceLimit`` rule (with mink's contact-normal Jacobian) as the constraint; the QP is
+assembled here and solved with daqp directly (mink's ``solve_ik`` rebuilds it through qpsolvers
+each call, several times slower), and one distance pass per iteration serves both the avoidance
+constraint and the clearance term. The bounds are
 
 - joint range: ``0.95 (q_min - q) ≤ Δq ≤ 0.95 (q_max - q)`` (mink's ConfigurationLimit rule);
 - velocity: the *total* joint motion within the tick stays inside ``[-v_max T, v_max T]``
@@ -31,14 +32,24 @@ for every arm, or after ``max_iters``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import daqp
 import mink
 import mujoco
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from mink.limits.collision_avoidance_limit import compute_contact_normal_jacobian as _normal_jacobian
+
+try:  # mink's compiled SE(3) operations: the frame task's residual without its per-call objects
+    from mink.lie import _lie_ops_c as _lie
+except ImportError:  # pragma: no cover - mink without its extension
+    _lie = None
+
 from vista_core.embodiment import COLLISION_GEOM_GROUP, Embodiment
+from vista_core.replay.collisions import PairDistances
 
 
 class IKParams(BaseModel):
@@ -58,6 +69,46 @@ class IKParams(BaseModel):
     collision_detection_m: float = Field(0.1, gt=0)
     clearance_m: float = Field(0.045, ge=0, description="pairs closer than this are pushed apart (0 = off)")
     clearance_cost: float = Field(100.0, ge=0, description="weight of the clearance term in the null space (m^-2 against rad^-2)")
+
+
+class _FrameTask:
+    """mink's ``FrameTask`` on a site (gain 1, no LM damping), evaluated over the QP's dofs only:
+
+    ``e = log(T_bt)`` (body twist from the frame to the target), ``J = -jlog(T_tb) A_fw J_site``,
+    weighted by the position / orientation costs -- the same compiled operations as
+    ``FrameTask.compute_qp_residual``, without building its per-call objects."""
+
+    def __init__(self, model: mujoco.MjModel, site: str, position_cost: float, orientation_cost: float):
+        self.task = mink.FrameTask(site, "site", position_cost=position_cost, orientation_cost=orientation_cost)
+        self.m, self.site = model, mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, site)
+        self.cost = self.task.cost.copy()
+        self.target = np.zeros(7)
+        self._jac = np.zeros((6, model.nv))
+
+    def set_target(self, pos: np.ndarray, quat_wxyz: np.ndarray) -> None:
+        self.target = np.concatenate([quat_wxyz, pos])
+        self.task.transform_target_to_world = mink.SE3(wxyz_xyz=self.target)
+
+    def residual(self, cfg: mink.Configuration, dofs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(weighted Jacobian over ``dofs`` (6, len(dofs)), weighted error (6,)): the QP minimises
+        ``||J Δq - e||²``."""
+        if _lie is None:
+            wj, we, _ = self.task.compute_qp_residual(cfg)
+            return wj[:, dofs], we
+        d = cfg.data
+        xmat, frame = d.site_xmat[self.site], _lie.xmat_xpos_to_wxyz_xyz(d.site_xmat[self.site], d.site_xpos[self.site])
+        jac = self._jac
+        mujoco.mj_jacSite(self.m, d, jac[:3], jac[3:], self.site)
+        jb = _lie.se3_rotation_adjoint_from_xmat(xmat) @ jac[:, dofs]
+        J = -_lie.se3_jlog(_lie.se3_inverse_multiply(self.target, frame)) @ jb
+        return self.cost[:, None] * J, self.cost * -_lie.se3_rminus(self.target, frame)
+
+    def error(self, cfg: mink.Configuration) -> np.ndarray:
+        """The task error (6,): translation (m) and rotation (rad) parts of ``log(T_bt)``."""
+        if _lie is None:
+            return self.task.compute_error(cfg)
+        d = cfg.data
+        return _lie.se3_rminus(self.target, _lie.xmat_xpos_to_wxyz_xyz(d.site_xmat[self.site], d.site_xpos[self.site]))
 
 
 @dataclass
@@ -85,8 +136,7 @@ class TickIK:
         self.p = params or IKParams()
         home = emb.home_qpos if home_qpos is None else np.asarray(home_qpos, float)
         self.config = mink.Configuration(m, home.copy())
-        self.tasks = {a: mink.FrameTask(emb.spec.arms[a].ee_site, "site", position_cost=self.p.position_cost,
-                                        orientation_cost=self.p.orientation_cost) for a in self.arms}
+        self.tasks = {a: _FrameTask(m, emb.spec.arms[a].ee_site, self.p.position_cost, self.p.orientation_cost) for a in self.arms}
         self.home = home.copy()
         # the QP's variables: the driven arms' dofs and the embodiment's whole-body IK joints (a
         # torso); everything else holds its target
@@ -98,17 +148,35 @@ class TickIK:
         self._range_weight = (2 * np.pi / span) ** 2  # 1 for a full turn of range
         self.budget = emb.velocity_limit[self.dofs] * period_s if velocity_limited else np.full(len(self.dofs), np.inf)
         self.pairs = self._moving_pairs()
-        self.avoidance = None
-        if self.p.collision_avoidance and self.pairs:
-            self.avoidance = mink.CollisionAvoidanceLimit(
-                m, [([a], [b]) for a, b in self.pairs], minimum_distance_from_collisions=self.p.collision_min_distance_m,
-                collision_detection_distance=self.p.collision_detection_m)
-        self._pa = np.array([a for a, _ in self.pairs], int)
-        self._pb = np.array([b for _, b in self.pairs], int)
-        self._rsum = m.geom_rbound[self._pa] + m.geom_rbound[self._pb] if self.pairs else np.zeros(0)
-        self._fromto, self._normal = np.zeros(6), np.zeros(3)
+        self._reach = max(self.p.collision_detection_m if self.p.collision_avoidance else 0.0,
+                          self.p.clearance_m if self.p.clearance_cost > 0 else 0.0)
+        self._dist = PairDistances(m, np.asarray(self.pairs, int).reshape(-1, 2), self._reach) if self._reach > 0 else None
+        self._normal = np.zeros(3)
         self._jac1, self._jac2 = np.zeros((3, m.nv)), np.zeros((3, m.nv))
         self._active = False
+        # constant parts of the QPs
+        n = len(self.dofs)
+        self._H1 = np.eye(n) * self.p.damping
+        self._eye = np.eye(n)
+        self._lo_lim = np.where(self.limited, 0.95 * self.lo, -1e20)  # 0.95 (q_min - q) = _lo_lim - 0.95 q
+        self._hi_lim = np.where(self.limited, 0.95 * self.hi, 1e20)
+        self._wq = self.p.posture_cost * self._range_weight
+        self._H2 = np.diag(self._wq) + 1e-9 * np.eye(n)
+        self._edge = np.where(self.limited, 0.15 * (self.hi - self.lo), -np.inf)  # no push for unlimited joints
+        self._home_dofs = self.home[self.dofs]
+        self._free = np.full(len(self.pairs), -1e20)  # no lower bound on a collision row
+        self._ineq = np.zeros(n + len(self.pairs), dtype=np.int32)  # daqp: every row an inequality
+        self._senses: dict[tuple[int, int], np.ndarray] = {}
+
+    def _sense(self, n_eq: int, rows: int) -> np.ndarray:
+        """daqp row kinds of the null-space QP: bounds, ``n_eq`` equalities (5), inequalities."""
+        key = (n_eq, rows)
+        if key not in self._senses:
+            sense = np.zeros(rows, dtype=np.int32)
+            n = len(self.dofs)
+            sense[n:n + n_eq] = 5
+            self._senses[key] = sense
+        return self._senses[key]
 
     def _moving_pairs(self) -> list[tuple[int, int]]:
         """The embodiment's self-collision pairs with at least one geom on a driven arm."""
@@ -127,107 +195,89 @@ class TickIK:
         """Whether the last solve ended with a collision constraint (nearly) binding."""
         return self._active
 
-    def _clearance_rows(self, data) -> tuple[np.ndarray, np.ndarray] | None:
-        """Weighted (Jacobian, error) rows of the clearance term for pairs closer than d_safe."""
-        d_safe = self.p.clearance_m
-        if d_safe <= 0 or self.p.clearance_cost <= 0 or not len(self.pairs):
-            return None
+    def _near_pairs(self, data) -> tuple[np.ndarray, np.ndarray]:
+        """Distances (m) and distance gradients ``∂d/∂q`` (rows, over the QP's dofs) of every moving
+        pair closer than what the avoidance or clearance term looks at -- one distance pass serves
+        both (:class:`~vista_core.replay.collisions.PairDistances`: pairs provably farther are not
+        queried)."""
+        n = len(self.dofs)
+        if self._dist is None:
+            return np.zeros(0), np.zeros((0, n))
+        idx, dists = self._dist.query(data)
+        if not len(idx):
+            return dists, np.zeros((0, n))
         m = self.emb.model
-        diff = data.geom_xpos[self._pa] - data.geom_xpos[self._pb]
-        near = np.flatnonzero(np.sqrt(np.einsum("ij,ij->i", diff, diff)) - self._rsum < d_safe)
-        rows, errs = [], []
-        for k in near:
-            a, b = int(self._pa[k]), int(self._pb[k])
-            dist = mujoco.mj_geomDistance(m, data, a, b, d_safe, self._fromto)
-            if dist >= d_safe:
-                continue
-            rows.append(mink.limits.collision_avoidance_limit.compute_contact_normal_jacobian(
-                m, data, a, b, self._fromto, self._normal, self._jac1, self._jac2)[self.dofs])
-            errs.append(dist - d_safe)
-        if not rows:
-            return None
-        w = np.sqrt(self.p.clearance_cost)
-        return w * np.asarray(rows), -w * np.asarray(errs)
+        grads = np.empty((len(idx), n))
+        ft = self._dist.fromto
+        for r, k in enumerate(idx.tolist()):  # the gradient of the distance: n^T (J_b - J_a) at the witness points
+            a, b = self._dist.ga[k], self._dist.gb[k]
+            grads[r] = _normal_jacobian(m, data, a, b, ft[k], self._normal, self._jac1, self._jac2)[self.dofs]
+        return dists, grads
 
     def _step(self, q_tick: np.ndarray) -> np.ndarray:
         """One iteration from the configuration's current q; returns Δq over all dofs.
 
         Two QPs with the same bounds and collision rows: (1) the TCP tasks (+ damping); (2) in the
         null space of (1) -- the TCP tasks' motion held as equalities -- the clearance term, a push
-        away from joint limits (within 15 % of a joint's range) and the posture pull towards home. Redundancy therefore never costs tracking, and a redundant arm
-        does not drift into a posture of its own (a weighted posture term either biases the TCP or
-        lets the elbow wander)."""
-        import daqp
-
-        cfg = self.config
-        n = len(self.dofs)
-        H = np.eye(n) * self.p.damping
-        c = np.zeros(n)
-        mu = 0.0
-        frames = []
-        for t in self.tasks.values():
-            wj, we, m_ = t.compute_qp_residual(cfg)
-            J = wj[:, self.dofs]
-            frames.append(J)
-            H += J.T @ J
-            c -= we @ J
-            mu += m_
-        H += mu * np.eye(n)
-        q = cfg.q[self.dofs]
-        moved = q - q_tick[self.dofs]
-        lo = np.where(self.limited, 0.95 * (self.lo - q), -1e20)
-        hi = np.where(self.limited, 0.95 * (self.hi - q), 1e20)
-        lo = np.minimum(np.maximum(lo, -self.budget - moved), 0.0)
-        hi = np.maximum(np.minimum(hi, self.budget - moved), 0.0)
-        A = np.zeros((0, n))
-        bu, bl = hi, lo
+        away from joint limits (within 15 % of a joint's range) and the posture pull towards home.
+        Redundancy therefore never costs tracking, and a redundant arm does not drift into a posture
+        of its own (a weighted posture term either biases the TCP or lets the elbow wander)."""
+        cfg, p, dofs = self.config, self.p, self.dofs
+        n = len(dofs)
+        res = [t.residual(cfg, dofs) for t in self.tasks.values()]
+        Jf = np.concatenate([r[0] for r in res])  # weighted frame-task Jacobians, stacked
+        H = self._H1 + Jf.T @ Jf
+        c = -(np.concatenate([r[1] for r in res]) @ Jf)
+        q = cfg.q[dofs]
+        moved = q - q_tick[dofs]
+        lo = np.minimum(np.maximum(self._lo_lim - 0.95 * q, -self.budget - moved), 0.0)
+        hi = np.maximum(np.minimum(self._hi_lim - 0.95 * q, self.budget - moved), 0.0)
+        A, bu, bl = np.zeros((0, n)), hi, lo
         self._active = False
-        if self.avoidance is not None:
-            G, h = self.avoidance.compute_qp_inequalities(cfg, 1.0)
-            rows = np.isfinite(h)
-            if rows.any():
-                A = G[rows][:, self.dofs]
-                bu = np.concatenate([hi, h[rows]])
-                bl = np.concatenate([lo, np.full(int(rows.sum()), -1e20)])
-                self._active = bool(np.any(h[rows] < 0.85 * 0.005))
-        x, _, flag, _ = daqp.solve(H, c, A, bu, bl, np.zeros(len(bu), dtype=np.int32))
+        dists, grads = self._near_pairs(cfg.data)
+        if p.collision_avoidance and len(dists):
+            # mink's CollisionAvoidanceLimit rule with Δq as the variable: a pair within the detection
+            # distance may approach by at most 0.85 (d - d_min) per step, one beyond d_min not at all
+            keep = dists < p.collision_detection_m
+            if keep.any():
+                d = dists[keep]
+                dmin = p.collision_min_distance_m
+                A = np.copysign(1.0, -d)[:, None] * grads[keep]
+                h = np.where(d > dmin, 0.85 * (d - dmin), 0.0)
+                bu = np.concatenate([hi, h])
+                bl = np.concatenate([lo, self._free[:len(h)]])
+                self._active = bool((h < 0.85 * 0.005).any())
+        x, _, flag, _ = daqp.solve(H, c, A, bu, bl, self._ineq[:len(bu)])
         dq = np.zeros(cfg.model.nv)
         if flag < 1:
             return dq
-        Jf = np.vstack(frames)
         if Jf.shape[0] < n:  # redundancy: the secondary objectives in the frame tasks' null space
             # posture pull towards home, each joint weighted by 1 / its range^2 (a wide shoulder may
             # swing further than a narrow wrist)
-            wq = self.p.posture_cost * self._range_weight
-            H2 = np.diag(wq)
-            c2 = wq * self.p.posture_gain * (q - self.home[self.dofs])
+            H2 = self._H2.copy()
+            c2 = self._wq * p.posture_gain * (q - self._home_dofs)
             # joints within 15 % of their range of a limit are pushed back towards the inside
-            span = self.hi - self.lo
             room_lo, room_hi = q - self.lo, self.hi - q
-            edge = 0.15 * span
-            push = np.where(self.limited & (room_lo < edge), edge - room_lo, 0.0) - np.where(self.limited & (room_hi < edge), edge - room_hi, 0.0)
+            push = np.where(room_lo < self._edge, self._edge - room_lo, 0.0) - np.where(room_hi < self._edge, self._edge - room_hi, 0.0)
             near = push != 0.0
             if near.any():
-                w = self.p.limit_cost
-                H2[near, near] += w
-                c2[near] -= w * self.p.posture_gain * push[near]
-            clear = self._clearance_rows(cfg.data)
-            if clear is not None:
-                Jc, we = clear
-                H2 += Jc.T @ Jc
-                c2 -= we @ Jc
-            H2 += 1e-9 * np.eye(n)
+                H2[near, near] += p.limit_cost
+                c2[near] -= p.limit_cost * p.posture_gain * push[near]
+            if p.clearance_cost > 0 and len(dists):
+                close = dists < p.clearance_m
+                if close.any():  # one-sided: pairs closer than d_safe pushed apart, w (d - d_safe) -> 0
+                    w = np.sqrt(p.clearance_cost)
+                    Jc = w * grads[close]
+                    H2 += Jc.T @ Jc
+                    c2 += w * (dists[close] - p.clearance_m) @ Jc
             target = Jf @ x
-            m_eq = Jf.shape[0]
-            A2 = np.vstack([Jf, A])
+            A2 = np.concatenate([Jf, A])
             bu2 = np.concatenate([bu[:n], target, bu[n:]])
             bl2 = np.concatenate([bl[:n], target, bl[n:]])
-            sense = np.zeros(len(bu2), dtype=np.int32)
-            sense[n:n + m_eq] = 5  # equalities
-            x2, _, flag2, _ = daqp.solve(H2, c2, A2, bu2, bl2, sense)
+            x2, _, flag2, _ = daqp.solve(H2, c2, A2, bu2, bl2, self._sense(len(target), len(bu2)))
             if flag2 >= 1:
                 x = x2
-        dq[self.dofs] = x
+        dq[dofs] = x
         return dq
 
     def solve(self, targets: dict[str, tuple[np.ndarray, np.ndarray]], q_start: np.ndarray,
@@ -236,16 +286,17 @@ class TickIK:
         cfg = self.config
         cfg.update(q_start)
         for a, (pos, quat) in targets.items():
-            self.tasks[a].set_target(mink.SE3.from_rotation_and_translation(mink.SO3(quat), pos))
+            self.tasks[a].set_target(pos, quat)
         it, converged = 0, False
         pos_err, rot_err = {}, {}
+        tol_p, tol_r = self.p.tol_pos_m, self.p.tol_rot_rad
         for it in range(1, (max_iters or self.p.max_iters) + 1):
-            dq = self._step(q_start)
-            cfg.integrate_inplace(dq, 1.0)
+            cfg.integrate_inplace(self._step(q_start), 1.0)
+            converged = True
             for a in targets:
-                e = self.tasks[a].compute_error(cfg)
-                pos_err[a], rot_err[a] = float(np.linalg.norm(e[:3])), float(np.linalg.norm(e[3:]))
-            if all(pos_err[a] < self.p.tol_pos_m and rot_err[a] < self.p.tol_rot_rad for a in targets):
-                converged = True
+                e = self.tasks[a].error(cfg)
+                pos_err[a], rot_err[a] = math.sqrt(e[:3] @ e[:3]), math.sqrt(e[3:] @ e[3:])
+                converged = converged and pos_err[a] < tol_p and rot_err[a] < tol_r
+            if converged:
                 break
         return IKResult(cfg.q.copy(), it, converged, pos_err, rot_err)

@@ -33,6 +33,7 @@ class JointServoSim:
         self.ff = np.where(kp > 0, -m.actuator_biasprm[:, 2] / np.where(kp > 0, kp, 1.0), 0.0)  # kv / kp
         self.q_target = emb.home_qpos.copy()
         self.tick_s = 1.0 / control_hz
+        self._frac = np.arange(1, self.substeps + 1) / self.substeps
 
     def reset(self, q: np.ndarray) -> None:
         """Start at rest at ``q`` (full qpos vector), holding it."""
@@ -45,10 +46,11 @@ class JointServoSim:
         """Run one control tick towards joint targets ``q_new`` (full qpos vector)."""
         m, d = self.model, self.data
         q_old = self.q_target
-        qdot_des = (q_new - q_old)[self.act_qpos] / self.tick_s
-        for k in range(1, self.substeps + 1):
-            q_star = q_old + (k / self.substeps) * (q_new - q_old)
-            d.ctrl[:] = q_star[self.act_qpos] + self.ff * qdot_des
+        dq = (q_new - q_old)[self.act_qpos]
+        # every substep's control at once: q* moves linearly within the tick, plus velocity feed-forward
+        ctrl = q_old[self.act_qpos] + self._frac[:, None] * dq + self.ff * (dq / self.tick_s)
+        for row in ctrl:
+            d.ctrl[:] = row
             mujoco.mj_step(m, d)
         self.q_target = q_new.copy()
         mujoco.mj_kinematics(m, d)  # site poses of the state reached at the tick's end
