@@ -168,7 +168,7 @@ def test_a_hung_satellite_is_caught_by_its_health_timeout(service):
         while time.time() < deadline and event is None:
             st = service.status()
             hits = [e for e in st["reassignments"] if e["satellite"] == victim and e["reason"].startswith("no health")
-                    and set(e["recovery_s"]) >= set(orphans)]
+                    and set(e["recovery_s"]) >= set(orphans) and e["detected_unix"] >= t_stop]  # this stop's event
             event = hits[-1] if hits else None
             time.sleep(0.1)
         assert event is not None, st["reassignments"]

@@ -50,6 +50,16 @@ def run_host(config: str, verbose: bool = True) -> int:
     return 0
 
 
+def _cpu_threads(n: int) -> None:
+    """Inference on ``n`` CPU threads: torch's default (every core, spinning OpenMP workers) in each of
+    several satellites on one machine starves the host's and the robots' control loops."""
+    try:
+        import torch
+    except ImportError:  # a policy without torch
+        return
+    torch.set_num_threads(n)
+
+
 def run_satellite(config: str, sid: str, verbose: bool = True) -> int:
     from vista_core.deploy.config import load_deploy_config
     from vista_core.deploy.satellite import Satellite
@@ -58,6 +68,7 @@ def run_satellite(config: str, sid: str, verbose: bool = True) -> int:
     _logging(verbose)
     cfg = load_deploy_config(config)
     entry = cfg.satellite(sid)
+    _cpu_threads(entry.threads or max(1, (os.cpu_count() or 1) // max(1, len(cfg.satellites))))
     stop = _stop_on_signals()
     session = open_client(cfg.connect, cfg.credentials(entry.user))
     sat = Satellite(session, sid, cfg.timing.health_period_s)
@@ -155,7 +166,11 @@ class Service:
                     raise RuntimeError(f"{name} exited with {p.returncode}; see {self.logdir / (name + '.log')}")
             try:
                 st = self.status()
-                if all(r["commands_accepted"] > 0 for r in st["robots"].values()):
+                sats = st["satellites"]
+                # every robot commanded and, with robots enough, every configured satellite serving some
+                busy = all(sats.get(s.id, {}).get("assigned") for s in self.cfg.satellites) \
+                    or len(self.cfg.robots) < len(self.cfg.satellites)
+                if busy and all(r["commands_accepted"] > 0 for r in st["robots"].values()):
                     return st
             except Exception as exc:  # not up yet
                 last = exc

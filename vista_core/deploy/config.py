@@ -74,6 +74,9 @@ class RobotConfig(BaseModel):
 class SatelliteEntry(BaseModel):
     id: str
     user: str = "satellite"
+    threads: int | None = Field(None, ge=1, le=1024, description=(
+        "CPU threads for inference (torch intra-op); default: this machine's cores shared evenly by the "
+        "satellites of this configuration, so satellites started side by side never oversubscribe the CPU"))
 
 
 class EnsembleConfig(BaseModel):

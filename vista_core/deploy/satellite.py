@@ -35,6 +35,7 @@ class Satellite:
     def __init__(self, session: Any, satellite_id: str, health_period_s: float = 0.25):
         self.session, self.id, self.health_period_s = session, P.check_id(satellite_id, "satellite_id"), health_period_s
         self.lock = threading.Lock()
+        self._fresh = threading.Event()  # set by each new observation
         self.config: P.SatelliteConfig | None = None
         self.policy: DeployPolicy | None = None
         self.robots: dict[str, dict[str, Any]] = {}
@@ -106,6 +107,7 @@ class Satellite:
         with self.lock:
             if obs.robot_id in self.robots:
                 self.latest[obs.robot_id] = obs
+                self._fresh.set()
 
     def _on_published(self, sample: Any) -> None:
         msg = P.decode_or_log(payload_bytes(sample.payload), P.ModelPublished, log, f"satellite {self.id}: model announcement")
@@ -179,8 +181,9 @@ class Satellite:
             if now >= next_health:
                 self._pub_health.put(P.encode(P.Health(self.id, "satellite", time.time_ns(), self.status())))
                 next_health = now + self.health_period_s
-            if n == 0:
-                stop.wait(0.002)
+            if n == 0:  # sleep until an observation arrives or the next health message is due
+                self._fresh.wait(max(0.0, min(self.health_period_s, next_health - time.perf_counter())))
+                self._fresh.clear()
 
     def close(self) -> None:
         self._config_queue.put(None)
