@@ -5,6 +5,19 @@ from __future__ import annotations
 import os
 
 
+def _ephemeral_api_url() -> str | None:
+    """The URL of the temporary API server this process runs (Prefect's ephemeral mode), if any.
+    Settings say nothing in that mode; without it every Ray worker would start a server of its own
+    (15-20 s each here, on the same database) and its task runs would not reach this run's server."""
+    from prefect.client.orchestration import get_client
+
+    try:
+        with get_client(sync_client=True) as client:
+            return str(client.api_url).rstrip("/") or None
+    except Exception:  # no server reachable: the workers fall back to Prefect's own default
+        return None
+
+
 def ray_runner(address: str = "", num_cpus: int | None = None):
     """RayTaskRunner for ``address`` ("" = start a local Ray). Workers get this process's Prefect API
     URL (so they report to the same server instead of starting their own) and its cache settings."""
@@ -13,7 +26,7 @@ def ray_runner(address: str = "", num_cpus: int | None = None):
 
     # not VISTA_RUN_TOKEN: a cluster's own workers must never look like this run's (vista_cli.reaper)
     env = {k: v for k, v in os.environ.items() if k.startswith(("PREFECT_", "HF_", "VISTA_", "MUJOCO_")) and k != "VISTA_RUN_TOKEN"}
-    api = get_current_settings().api.url
+    api = get_current_settings().api.url or _ephemeral_api_url()
     if api:
         env["PREFECT_API_URL"] = str(api)
     env.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")

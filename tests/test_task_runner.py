@@ -1,0 +1,46 @@
+"""The Ray task runner: workers report to this run's Prefect API, and batches are sized to the
+cluster."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+from flows.ingest import MAX_AUTO_BATCH, batch_size
+
+
+def test_automatic_batches_give_every_cpu_about_four_tasks():
+    assert batch_size(2000, None, 2) == 200 and batch_size(1000, None, 2) == 125
+    assert batch_size(30, None, 2) == 4 and batch_size(1, None, 64) == 1 and batch_size(0, None, 2) == 1
+    assert batch_size(100_000, None, 64) == MAX_AUTO_BATCH  # 500 tasks
+    assert batch_size(2000, 25, 2) == 25 and batch_size(30, 25, 2) == 4  # asked: at most, ~8 tasks when few
+
+
+@pytest.mark.slow
+def test_ray_workers_use_the_runs_ephemeral_prefect_api(tmp_path, monkeypatch):
+    """In Prefect's ephemeral mode the settings hold no API URL; the runner must hand the temporary
+    server's URL to the workers, or each worker starts a server of its own (15-20 s here)."""
+    from prefect import flow, task
+    from prefect.client.orchestration import get_client
+
+    from flows.runners import ray_runner
+
+    monkeypatch.delenv("PREFECT_API_URL", raising=False)
+
+    @task
+    def worker_api() -> str | None:
+        return os.environ.get("PREFECT_API_URL")
+
+    @flow
+    def inner() -> tuple[str | None, str]:
+        with get_client(sync_client=True) as client:
+            mine = str(client.api_url).rstrip("/")
+        return worker_api.submit().result(), mine
+
+    @flow
+    def outer() -> tuple[str | None, str]:
+        return inner.with_options(task_runner=ray_runner("", 1))()
+
+    theirs, mine = outer()
+    assert mine.startswith("http://127.0.0.1:") and theirs == mine
