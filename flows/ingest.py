@@ -44,10 +44,33 @@ class IngestParameters(BaseModel):
     precheck: PrecheckConfig = Field(default_factory=PrecheckConfig)
     replay: ReplayParams = Field(default_factory=ReplayParams)
     verdict: VerdictParams = Field(default_factory=VerdictParams, description="placement (home / search / fixed) and retiming")
-    batch_size: int = Field(25, ge=1, description="episodes per Ray task (each task costs ~0.35 s of orchestration here)")
+    batch_size: int | None = Field(None, ge=1, description=(
+        "episodes per Ray task; default: about 4 tasks per worker CPU, at most 200 episodes each (each "
+        "task costs ~0.4 s of orchestration on a 2-core machine, so fewer, larger tasks are cheaper)"))
     ray_address: str = Field("", description="Ray cluster address; empty = a local Ray")
     ray_num_cpus: int | None = Field(None, description="CPUs for a local Ray (default: all)")
     diagnostics: bool = Field(False, description="write per-tick Parquet diagnostics next to the catalog")
+
+
+MAX_AUTO_BATCH = 200
+
+
+def batch_size(n_episodes: int, asked: int | None, cpus: int) -> int:
+    """Episodes per task: ``asked`` (but at least ~8 tasks when there are few episodes, so every
+    worker has work), or automatically about 4 tasks per worker CPU, 1..``MAX_AUTO_BATCH``."""
+    if asked is not None:
+        return max(1, min(asked, math.ceil(n_episodes / 8)))
+    return max(1, min(MAX_AUTO_BATCH, math.ceil(n_episodes / (4 * max(1, cpus)))))
+
+
+def _worker_cpus() -> int:
+    """CPUs of the Ray cluster the run's task runner is connected to (1 when unknown)."""
+    try:
+        import ray
+
+        return int(ray.cluster_resources().get("CPU", 1)) if ray.is_initialized() else 1
+    except Exception:
+        return 1
 
 
 def _chunks(items: list, n: int) -> list[list]:
@@ -78,8 +101,7 @@ def _ingest_locked(params: IngestParameters, run_id: str, catalog: Catalog, opts
     known = known_state(catalog)
     folders = [str(robots.resolve(e)) for e in params.embodiments]
     diag = str(catalog.root / "diagnostics") if params.diagnostics else None
-    # at least ~8 tasks when there are few episodes, so every worker has work
-    size = max(1, min(params.batch_size, math.ceil(len(refs) / 8)))
+    size = batch_size(len(refs), params.batch_size, _worker_cpus())
     futures = [validate_batch.submit(b, folders, params.precheck, params.replay, params.scoring, run_id,
                                      {r.episode_id: known[r.episode_id] for r in b if r.episode_id in known},
                                      opts, params.verdict, diag, params.catalog)

@@ -810,7 +810,8 @@ def build_parser() -> argparse.ArgumentParser:
     ig.add_argument("--fps", type=number(positive=True), help="sample rate (Hz) for files that store no timestamps")
     ig.add_argument("--state-layout", help="LeRobot observation.state layout (see `vista precheck --help`)")
     ig.add_argument("--weights")
-    ig.add_argument("--batch-size", type=number(int, minimum=1), default=25)
+    ig.add_argument("--batch-size", type=number(int, minimum=1), default=None,
+                    help="episodes per Ray task (default: about 4 tasks per worker CPU, at most 200 each)")
     ig.add_argument("--ray-address", default="", help="Ray cluster address (default: a local Ray)")
     ig.add_argument("--ray-num-cpus", type=number(int, minimum=1))
     ig.add_argument("--diagnostics", action="store_true")
