@@ -1,5 +1,8 @@
-"""The README's main job: `vista demo` on the embedded defaults (Prefect ephemeral API, local Ray)."""
+"""The README's main job: `vista demo` on the embedded defaults (Prefect ephemeral API, local Ray),
+and its catalog against the one the previous ingest path wrote (tests/data/demo_catalog_d1e8cdb.json:
+`vista demo` at commit d1e8cdb, before the one-read ingest path and the replay speed-ups)."""
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -9,9 +12,15 @@ import pytest
 from vista_core.catalog.store import Catalog
 
 pytestmark = pytest.mark.slow
+REFERENCE = Path(__file__).parent / "data" / "demo_catalog_d1e8cdb.json"
+# The replay's arithmetic changed order (mink's frame-task residual computed over the QP's joints:
+# equal to mink's to 1e-12), which 8 IK iterations a tick and 500 Hz physics carry into the last
+# digits; measured: S within 2.8e-5 points, tracking errors within 9e-8 m and 2e-6 deg. Everything
+# the speed-ups skip is exact (pair skipping: 0.0 difference in benchmarks/replay_throughput.py).
+S_TOL, POS_TOL_M, ROT_TOL_DEG = 1e-3, 1e-6, 1e-4
 
 
-def test_demo_runs_the_ingest_flow(tmp_path):
+def test_demo_runs_the_ingest_flow_and_matches_the_previous_path(tmp_path):
     vista = str(Path(sys.executable).parent / "vista")
     proc = subprocess.run([vista, "demo", "--out", tmp_path], capture_output=True, text=True, timeout=1200)
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -21,3 +30,26 @@ def test_demo_runs_the_ingest_flow(tmp_path):
     assert cat.read("episodes").num_rows == 30 and cat.read("scores").num_rows == 60
     report = out.split("report: ")[1].strip()
     assert Path(report).is_file()
+
+    ref = json.loads(REFERENCE.read_text())
+    episodes = {r["episode_id"]: r for r in cat.read("episodes").to_pylist()}
+    assert set(episodes) == set(ref["episodes"])
+    for eid, want in ref["episodes"].items():
+        got = episodes[eid]
+        assert got["content_hash"] == want["content_hash"], eid  # the same generated episodes
+        assert (got["precheck_passed"], got["reasons"]) == (want["precheck_passed"], want["reasons"]), eid
+        assert [d.replace(str(tmp_path), "<out>") for d in got["details"] or []] == want["details"], eid
+    scores = {f'{r["episode_id"]}|{r["embodiment"]}': r for r in cat.read("scores").to_pylist()}
+    assert set(scores) == set(ref["scores"])
+    for key, want in ref["scores"].items():
+        got = scores[key]
+        assert got["content_hash"] == want["content_hash"], key
+        # the diagnosis' kind; its figures come from a quasi-static re-solve that ends in another local
+        # optimum from a start that differs in the last digits (an out-of-reach 168 vs 208 mm seen)
+        assert (got["cause"] or "").split(":")[0] == (want["cause"] or "").split(":")[0], key
+        for col in ("S", "S_home", "s_tc", "s_sr", "s_ef"):
+            assert got[col] == pytest.approx(want[col], abs=S_TOL), (key, col)
+        assert got["s_tc"] == want["s_tc"] and got["max_step_pos_m"] == want["max_step_pos_m"]  # no replay in s_tc: exact
+        assert got["min_collision_dist_m"] == pytest.approx(want["min_collision_dist_m"], abs=1e-9), key
+        assert got["max_track_pos_err_m"] == pytest.approx(want["max_track_pos_err_m"], abs=POS_TOL_M), key
+        assert got["max_track_rot_err_deg"] == pytest.approx(want["max_track_rot_err_deg"], abs=ROT_TOL_DEG), key
