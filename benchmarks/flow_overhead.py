@@ -1,77 +1,188 @@
-"""Orchestration overhead of ingest_and_validate: 200 episodes x 3 embodiments.
+"""Orchestration overhead of ``ingest_and_validate`` at corpus scale, and the driver's memory.
 
-Runs, in one process and on the same data:
-1. the work alone -- the pre-check and replay scoring of every episode, serially, in-process
-   (the batch-level vista_core calls the flow's tasks wrap);
-2. the flow on a local Ray with 1 worker CPU;
-3. the flow on a local Ray with 2 worker CPUs;
-and prints total time, the time in scoring vs orchestration (flow minus work), and the speedup of
-2 workers over 1. Episodes are short synthetic ones (about 3 s, 16 px video).
+On the same generated corpus (short synthetic dual-arm episodes, FastUMI HDF5 files, 16 px video):
 
-Usage: python benchmarks/flow_overhead.py [--episodes 200] [--batch-size 8]
+1. the work alone: ``vista_core.ingest.validate_batch`` over the first ``--baseline-episodes``
+   (every distinct base is among them) on ``--cpus`` forked processes -- what the flow's tasks run
+   (read once, pre-check, continuity, a replay per robot) on the same CPUs without Prefect or Ray
+   -- scaled to the corpus (this machine's two cores give ~1.7x one core, not 2x);
+2. the flow on a one-episode source (Prefect's API server, a local Ray, the report: the fixed
+   start-up cost of any run);
+3. the flow on the whole corpus with a local Ray of ``--cpus`` worker CPUs;
+4. optionally (``--big N``) the flow on N episodes (the corpus repeated with small offsets, so
+   every episode is distinct), without the serial baseline.
+
+Each flow runs in a child process, which reports its wall time, its summary and its peak RSS (the
+driver's; Ray's workers and Prefect's server are other processes). Printed: the work per episode,
+the orchestration share ``(flow - work / cpus) / flow``, the driver's peak RSS per run, and a
+projection for 100,000 trajectories on 64 cores from the measured per-episode work.
+
+Usage: python benchmarks/flow_overhead.py [--episodes 2000] [--seconds 1.0] [--cpus 2] [--big 10000]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import resource
 import shutil
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
 os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
+os.environ.setdefault("MUJOCO_GL", "disable")
+os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "120")  # a loaded 2-core machine
+ROOT = Path(__file__).resolve().parents[1]
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--episodes", type=int, default=200)
-    ap.add_argument("--batch-size", type=int, default=25)
-    ap.add_argument("--robots", default="rm75,acone,r1pro")
-    args = ap.parse_args()
-    tmp = Path(tempfile.mkdtemp(prefix="vista-bench-"))
-    os.environ.setdefault("PREFECT_HOME", str(tmp / "prefect"))
-    os.environ.setdefault("RAY_TMPDIR", str(tmp / "ray"))
-    from flows.ingest import IngestParameters, ingest_and_validate
+def generate(out: Path, n: int, seconds: float, distinct: int = 40) -> None:
+    """``n`` episodes of ``seconds`` each: ``distinct`` rendered synthetic demonstrations, each reused
+    with a small rigid offset (0.1 mm steps) so every file has its own content."""
+    import numpy as np
+
+    from vista_core.episode import ArmTrack, ArrayFrames, CameraStream, Episode
+    from vista_core.synth.generate import SynthConfig, synth_episode
+    from vista_core.formats import fastumi_hdf5
+
+    out.mkdir(parents=True, exist_ok=True)
+    bases = []
+    for k in range(min(distinct, n)):
+        ep = synth_episode(10_000 + k, SynthConfig(image_size=16, n_waypoints=1))
+        m = min(ep.n_samples, int(round(seconds * 30.0)) + 1)
+        arms = {a: ArmTrack(t_ns=t.t_ns[:m], position=t.position[:m], quat_xyzw=t.quat_xyzw[:m],
+                            gripper_width=None if t.gripper_width is None else t.gripper_width[:m]) for a, t in ep.arms.items()}
+        cams = {c: CameraStream(frames=ArrayFrames(s.frames.read(list(range(m)))), t_ns=s.t_ns[:m], intrinsics=s.intrinsics)
+                for c, s in ep.cameras.items()}
+        bases.append((ep, arms, cams))
+    for i in range(n):
+        ep, arms, cams = bases[i % len(bases)]
+        shift = np.array([1e-4 * (i // len(bases)), 0.0, 0.0])
+        moved = {a: ArmTrack(t_ns=t.t_ns, position=t.position + shift, quat_xyzw=t.quat_xyzw, gripper_width=t.gripper_width)
+                 for a, t in arms.items()}
+        fastumi_hdf5.write(Episode(f"episode_{i}", "bench", "fastumi_hdf5", moved, cams), out / f"episode_{i:06d}.hdf5", fps=30.0)
+
+
+def _work_share(spec: tuple[str, list[str], int, int, int, int]) -> tuple[float, int]:
+    """One process's share of the baseline: every ``jobs``-th batch from ``k``."""
+    import robots
     from vista_core import ingest
     from vista_core.precheck import PrecheckConfig
     from vista_core.replay.engine import ReplayParams
     from vista_core.scoring.aggregate import ScoreParams
-    from vista_core.synth.generate import SynthConfig, synth_episode, write_episodes
 
-    robots = args.robots.split(",")
-    raw = tmp / "raw"
-    cfg = SynthConfig(image_size=16, n_waypoints=1)
+    raw, robots_, batch, limit, k, jobs = spec
+    refs = sorted(ingest.list_refs(raw), key=lambda r: r.episode_id)[:limit]
+    folders = [str(robots.resolve(r)) for r in robots_]
     t = time.perf_counter()
-    for k in range(args.episodes):
-        write_episodes([synth_episode(10_000 + k, cfg)], "fastumi_hdf5", raw, f"episode_{k}", fps=30.0)
-    print(f"generated {args.episodes} episodes in {time.perf_counter() - t:.1f} s ({tmp})")
+    replays = 0
+    for i in list(range(0, len(refs), batch))[k::jobs]:
+        res = ingest.validate_batch(refs[i:i + batch], folders, PrecheckConfig(), ReplayParams(), ScoreParams(), "bench")
+        replays += len(res.score_rows)
+    return time.perf_counter() - t, replays
+
+
+def work_alone(raw: Path, robots_: list[str], batch: int, limit: int, jobs: int) -> tuple[float, int]:
+    """Wall time of the first ``limit`` episodes' work on ``jobs`` forked processes (the same CPUs
+    as the flow, no orchestrator: what the machine itself gives when both cores work), and replays."""
+    from multiprocessing import get_context
+
+    specs = [(str(raw), robots_, batch, limit, k, jobs) for k in range(jobs)]
+    t = time.perf_counter()
+    with get_context("fork").Pool(jobs) as pool:
+        parts = pool.map(_work_share, specs)
+    return time.perf_counter() - t, sum(p[1] for p in parts)
+
+
+def child(spec: dict) -> None:
+    """Run one flow; print its wall time, summary and this process's peak RSS as JSON."""
+    sys.path.insert(0, str(ROOT))
+    from flows.ingest import IngestParameters, ingest_and_validate
 
     t = time.perf_counter()
-    refs = ingest.list_refs(raw)
-    rows = ingest.precheck_batch(refs, PrecheckConfig(), "bench", ScoreParams())
-    passed = [r for r, row in zip(refs, rows) if row["precheck_passed"]]
-    n_replays = 0
-    for emb in robots:
-        n_replays += len(ingest.score_batch(passed, emb, ReplayParams(), ScoreParams(), "bench"))
-    work = time.perf_counter() - t
-    print(f"work alone (serial, in-process): {work:.1f} s for {len(refs)} pre-checks and {n_replays} replays")
+    stats = ingest_and_validate(IngestParameters(source=spec["source"], catalog=spec["catalog"], embodiments=spec["robots"],
+                                                 batch_size=spec["batch"], ray_num_cpus=spec["cpus"]))
+    wall = time.perf_counter() - t
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB -> MiB (Linux)
+    print("RESULT " + json.dumps({"wall": wall, "stats": stats, "rss_mib": rss}))
 
-    results = {}
-    for cpus in (1, 2):
-        cat = tmp / f"catalog-{cpus}"
-        shutil.rmtree(cat, ignore_errors=True)
+
+def run_flow(tmp: Path, source: Path, name: str, robots_: list[str], batch: int, cpus: int) -> dict:
+    spec = {"source": str(source), "catalog": str(tmp / f"catalog-{name}"), "robots": robots_, "batch": batch, "cpus": cpus}
+    # one Prefect home for every run, as a user has: its database is created by the first run only
+    env = {**os.environ, "PREFECT_HOME": str(tmp / "prefect"), "RAY_TMPDIR": str(tmp / "ray")}
+    out = subprocess.run([sys.executable, __file__, "--child", json.dumps(spec)], capture_output=True, text=True, env=env, cwd=ROOT)
+    line = next((ln for ln in out.stdout.splitlines() if ln.startswith("RESULT ")), None)
+    if line is None:
+        raise SystemExit(f"flow {name} failed:\n{out.stderr[-3000:]}")
+    return json.loads(line[len("RESULT "):])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--episodes", type=int, default=2000)
+    ap.add_argument("--seconds", type=float, default=1.0, help="length of each episode (s)")
+    ap.add_argument("--batch-size", type=int, default=None, help="episodes per task (default: the flow's automatic size)")
+    ap.add_argument("--cpus", type=int, default=2)
+    ap.add_argument("--robots", default="rm75,acone,r1pro")
+    ap.add_argument("--baseline-episodes", type=int, default=400,
+                    help="episodes the serial baseline runs (the first N; every distinct base is in them)")
+    ap.add_argument("--big", type=int, default=0, help="also run the flow on this many episodes (no serial baseline)")
+    ap.add_argument("--child", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.child:
+        return child(json.loads(args.child))
+    robots_ = args.robots.split(",")
+    tmp = Path(tempfile.mkdtemp(prefix="vista-flow-bench-"))
+    try:
         t = time.perf_counter()
-        stats = ingest_and_validate(IngestParameters(source=str(raw), catalog=str(cat), embodiments=robots,
-                                                     batch_size=args.batch_size, ray_num_cpus=cpus))
-        results[cpus] = time.perf_counter() - t
-        assert stats["replays"] == n_replays, stats
-        print(f"flow, {cpus} Ray worker CPU(s): {results[cpus]:.1f} s total; scoring {work / cpus:.1f} s ideal, "
-              f"orchestration and start-up {results[cpus] - work / cpus:.1f} s")
-    print(f"\nspeedup 2 workers vs 1: {results[1] / results[2]:.2f}x (ideal 2.00x on this 2-core machine)")
-    print(f"overhead of the flow over the bare work on 1 worker: {results[1] - work:.1f} s ({100 * (results[1] - work) / work:.0f} %)")
-    shutil.rmtree(tmp, ignore_errors=True)
+        raw = tmp / "raw"
+        generate(raw, args.episodes, args.seconds)
+        generate(tmp / "one", 1, args.seconds)
+        print(f"generated {args.episodes} episodes of {args.seconds:.1f} s in {time.perf_counter() - t:.0f} s; "
+              f"robots {','.join(robots_)}; load {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
+        n_base = min(args.episodes, args.baseline_episodes)
+        sample, sample_replays = work_alone(raw, robots_, 20, n_base, args.cpus)
+        if sample_replays == 0:
+            raise SystemExit(f"no generated episode passed the pre-check (--seconds {args.seconds} too short?)")
+        per_ep = sample * args.cpus / n_base  # CPU-seconds per episode with every core busy
+        work, replays = per_ep * args.episodes, sample_replays * args.episodes // n_base
+        print(f"work alone (no orchestrator, {args.cpus} forked processes, the first {n_base} episodes): {sample:.1f} s, "
+              f"{sample_replays} replays -> {1000 * per_ep:.0f} CPU-ms per episode "
+              f"({1000 * sample * args.cpus / max(sample_replays, 1):.0f} per replay); {work / args.cpus:.1f} s for all "
+              f"{args.episodes} on {args.cpus} CPUs")
+        start = run_flow(tmp, tmp / "one", "one", robots_, args.batch_size, args.cpus)
+        print(f"flow start-up (one episode): {start['wall']:.1f} s; driver peak RSS {start['rss_mib']:.0f} MiB")
+        full = run_flow(tmp, raw, "full", robots_, args.batch_size, args.cpus)
+        assert full["stats"]["replays"] == replays, full["stats"]
+        ideal = work / args.cpus
+        share = (full["wall"] - ideal) / full["wall"]
+        print(f"flow, {args.episodes} episodes on {args.cpus} Ray worker CPUs: {full['wall']:.1f} s "
+              f"({full['stats']['tasks']} tasks); ideal {ideal:.1f} s -> orchestration {full['wall'] - ideal:.1f} s "
+              f"= {100 * share:.1f} % of the wall time (start-up included; {100 * (full['wall'] - ideal - start['wall']) / full['wall']:.1f} % without it); "
+              f"driver peak RSS {full['rss_mib']:.0f} MiB")
+        rate = args.episodes / full["wall"]
+        if args.big:
+            big_raw = tmp / "big"
+            t = time.perf_counter()
+            generate(big_raw, args.big, args.seconds)
+            print(f"\ngenerated {args.big} episodes in {time.perf_counter() - t:.0f} s")
+            big = run_flow(tmp, big_raw, "big", robots_, args.batch_size, args.cpus)
+            assert big["stats"]["replays"] == args.big * len(robots_), big["stats"]
+            print(f"flow, {args.big} episodes: {big['wall']:.1f} s = {1000 * big['wall'] / args.big:.0f} ms per episode "
+                  f"({big['stats']['tasks']} tasks); driver peak RSS {big['rss_mib']:.0f} MiB = "
+                  f"{big['rss_mib'] / full['rss_mib']:.2f}x the {args.episodes}-episode run's (allowed: 1.2x)")
+            rate = args.big / big["wall"]
+        # projection: the measured per-core rate, scaled to 64 cores (the same orchestration share)
+        hours = 100_000 / (rate * 64 / args.cpus) / 3600
+        print(f"\nprojection: 100,000 trajectories of {args.seconds:.1f} s x {len(robots_)} robots on 64 cores of this "
+              f"machine: {hours:.2f} h ({rate / args.cpus:.2f} episodes/s per core measured)")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 if __name__ == "__main__":
