@@ -81,3 +81,24 @@ def test_report_and_markdown(tmp_path):
     assert "Worst episodes" in text and "score version <code>v2</code>" in text  # the latest version is reported
     md = summary_markdown(cat, out)
     assert "| rm75 | 1 | 20.0 | 20.0 |" in md and "| S_cross | 1 | 30.0 | 30.0 |" in md and str(out) in md
+
+
+def test_known_state_describes_each_episode_by_its_newest_row(tmp_path):
+    """An episode whose file changed has a row per content it had; what an ingest may skip is what
+    was scored for the newest one (whichever order DuckDB reads the parts in)."""
+    from vista_core.catalog.query import known_state
+
+    cat = Catalog(tmp_path)
+    # parts written in another order than the rows' times (the newest first), so neither file order
+    # nor the order of a GROUP BY's output can stand in for "newest"
+    cat.append("episodes", [ep("a", h="new2", t=T0 + timedelta(seconds=9))], "run3")
+    cat.append("scores", [sc("new2", "rm75", 70.0), sc("new2", "acone", 60.0)], "run3")
+    cat.append("episodes", [ep("a", h="old", t=T0), ep("b", h="hb", t=T0)], "run1")
+    cat.append("scores", [sc("old", "rm75", 50.0)], "run1")
+    cat.append("episodes", [ep("a", h="new", t=T0 + timedelta(seconds=5), passed=False, reasons=["pose_gap"])], "run2")
+    known = known_state(cat)
+    assert set(known) == {"a", "b"}
+    a = known["a"]
+    assert (a.content_hash, a.precheck_passed, a.reasons) == ("new2", True, ())
+    assert a.scored == {("rm75", "rh"), ("acone", "rh")}
+    assert known["b"].content_hash == "hb" and known["b"].scored == frozenset()

@@ -102,9 +102,13 @@ def known_state(catalog: Catalog) -> dict[str, Any]:
     from vista_core.ingest import Known
 
     def go(con):
-        rows = con.execute("""SELECT e.episode_id, e.content_hash, e.precheck_passed, e.reasons,
+        # an episode whose file changed has one row per content it had: the newest row says what it is now
+        rows = con.execute("""WITH last AS (SELECT episode_id, content_hash, precheck_passed, reasons FROM (
+                                  SELECT *, row_number() OVER (PARTITION BY episode_id ORDER BY ingested_at DESC) AS _r
+                                  FROM episodes) WHERE _r = 1)
+                              SELECT e.episode_id, e.content_hash, e.precheck_passed, e.reasons,
                                      list(DISTINCT [s.embodiment, s.replay_hash]) FILTER (WHERE s.embodiment IS NOT NULL)
-                              FROM episodes e LEFT JOIN scores s ON s.content_hash = e.content_hash
+                              FROM last e LEFT JOIN scores s ON s.content_hash = e.content_hash
                               GROUP BY ALL""").fetchall()
         return {eid: Known(h, bool(p), tuple(rs or ()), frozenset(tuple(x) for x in (sc or ()))) for eid, h, p, rs, sc in rows}
 
