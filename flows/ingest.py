@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import sys
 import uuid
+from pathlib import Path
 from typing import Any
 
 from prefect import flow, get_run_logger
@@ -99,7 +100,7 @@ def _ingest_locked(params: IngestParameters, run_id: str, catalog: Catalog, opts
 
     refs = list_episodes(params.source, params.format, opts)
     known = known_state(catalog)
-    folders = [str(robots.resolve(e)) for e in params.embodiments]
+    folders = [str(Path(robots.resolve(e)).resolve()) for e in params.embodiments]  # absolute: workers run elsewhere
     diag = str(catalog.root / "diagnostics") if params.diagnostics else None
     size = batch_size(len(refs), params.batch_size, _worker_cpus())
     futures = [validate_batch.submit(b, folders, params.precheck, params.replay, params.scoring, run_id,

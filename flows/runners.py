@@ -18,6 +18,13 @@ def _ephemeral_api_url() -> str | None:
         return None
 
 
+def _local(address: str) -> bool:
+    """A Ray address on this machine (the temporary API server listens on loopback only: workers on
+    other machines cannot reach it and start their own; run a Prefect server for a real cluster)."""
+    host = address.split("://")[-1].rsplit(":", 1)[0] if address else ""
+    return host in ("", "auto", "local", "127.0.0.1", "localhost")
+
+
 def ray_runner(address: str = "", num_cpus: int | None = None):
     """RayTaskRunner for ``address`` ("" = start a local Ray). Workers get this process's Prefect API
     URL (so they report to the same server instead of starting their own) and its cache settings."""
@@ -26,7 +33,7 @@ def ray_runner(address: str = "", num_cpus: int | None = None):
 
     # not VISTA_RUN_TOKEN: a cluster's own workers must never look like this run's (vista_cli.reaper)
     env = {k: v for k, v in os.environ.items() if k.startswith(("PREFECT_", "HF_", "VISTA_", "MUJOCO_")) and k != "VISTA_RUN_TOKEN"}
-    api = get_current_settings().api.url or _ephemeral_api_url()
+    api = get_current_settings().api.url or (_ephemeral_api_url() if _local(address) else None)
     if api:
         env["PREFECT_API_URL"] = str(api)
     env.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")

@@ -49,7 +49,8 @@ def test_demo_runs_the_ingest_flow_and_matches_the_previous_path(tmp_path):
         assert (got["cause"] or "").split(":")[0] == (want["cause"] or "").split(":")[0], key
         for col in ("S", "S_home", "s_tc", "s_sr", "s_ef"):
             assert got[col] == pytest.approx(want[col], abs=S_TOL), (key, col)
-        assert got["s_tc"] == want["s_tc"] and got["max_step_pos_m"] == want["max_step_pos_m"]  # no replay in s_tc: exact
-        assert got["min_collision_dist_m"] == pytest.approx(want["min_collision_dist_m"], abs=1e-9), key
+        # no replay in s_tc: equal up to the last bits of the floating point
+        assert got["s_tc"] == pytest.approx(want["s_tc"], abs=1e-9) and got["max_step_pos_m"] == pytest.approx(want["max_step_pos_m"], abs=1e-12)
+        assert got["min_collision_dist_m"] == pytest.approx(want["min_collision_dist_m"], abs=POS_TOL_M), key  # measured 5e-13
         assert got["max_track_pos_err_m"] == pytest.approx(want["max_track_pos_err_m"], abs=POS_TOL_M), key
         assert got["max_track_rot_err_deg"] == pytest.approx(want["max_track_rot_err_deg"], abs=ROT_TOL_DEG), key

@@ -17,6 +17,13 @@ def test_automatic_batches_give_every_cpu_about_four_tasks():
     assert batch_size(2000, 25, 2) == 25 and batch_size(30, 25, 2) == 4  # asked: at most, ~8 tasks when few
 
 
+def test_only_workers_on_this_machine_get_the_loopback_api_url():
+    from flows.runners import _local
+
+    assert all(_local(a) for a in ("", "auto", "127.0.0.1:6379", "localhost:6379", "ray://127.0.0.1:10001"))
+    assert not any(_local(a) for a in ("10.0.0.5:6379", "ray-head:6379", "ray://head.cluster:10001"))
+
+
 @pytest.mark.slow
 def test_ray_workers_use_the_runs_ephemeral_prefect_api(tmp_path, monkeypatch):
     """In Prefect's ephemeral mode the settings hold no API URL; the runner must hand the temporary

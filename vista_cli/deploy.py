@@ -68,7 +68,8 @@ def run_satellite(config: str, sid: str, verbose: bool = True) -> int:
     _logging(verbose)
     cfg = load_deploy_config(config)
     entry = cfg.satellite(sid)
-    _cpu_threads(entry.threads or max(1, (os.cpu_count() or 1) // max(1, len(cfg.satellites))))
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)  # a container's share
+    _cpu_threads(entry.threads or max(1, cores // max(1, len(cfg.satellites))))
     stop = _stop_on_signals()
     session = open_client(cfg.connect, cfg.credentials(entry.user))
     sat = Satellite(session, sid, cfg.timing.health_period_s)
