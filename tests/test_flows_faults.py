@@ -78,7 +78,7 @@ def test_killed_ray_worker_loses_nothing(raw, reference, tmp_path):
     while killed is None and time.time() < deadline and proc.poll() is None:
         for p in psutil.process_iter(["pid", "cmdline", "name"]):
             title = " ".join(p.info["cmdline"] or []) + " " + (p.info["name"] or "")
-            if "ray::score-batch" in title:
+            if "ray::validate-batch" in title:
                 os.kill(p.info["pid"], signal.SIGKILL)
                 killed = p.info["pid"]
                 break
