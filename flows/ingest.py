@@ -5,7 +5,7 @@ robot. Incremental and idempotent: an episode's row is written only when it is n
 a (content hash, embodiment, replay hash) already scored is not replayed. Each task writes its
 batch's rows as catalog parts, atomically, when it finishes, so an interrupted run keeps its
 finished batches and a re-run does only the rest; the driver keeps counts only. (The catalog must
-be on storage every Ray worker reaches: a shared folder or an ``s3://`` URI.)
+be on storage every Ray worker reaches: a shared folder; object storage is not supported yet.)
 """
 
 from __future__ import annotations

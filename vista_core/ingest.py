@@ -93,19 +93,6 @@ def episode_row(item: Episode | LoadFailure, pre, cont, sp: ScoreParams, opts: s
     return row
 
 
-def precheck_batch(refs: list[EpisodeRef], config: PrecheckConfig, run_id: str,
-                   score_params: ScoreParams | None = None, options: ReadOptions | None = None) -> list[dict[str, Any]]:
-    """Episode-table rows: pre-check result plus s_tc and its raw maxima for passing episodes."""
-    sp = score_params or ScoreParams()
-    opts = options_json(options)
-    rows = []
-    for _, item in load_refs(refs, options):
-        pre = precheck(item, config)
-        cont = continuity_measures(item) if pre.passed and isinstance(item, Episode) else None
-        rows.append(episode_row(item, pre, cont, sp, opts, run_id))
-    return rows
-
-
 @dataclass
 class Known:
     """What the catalog already holds for one episode id: its last row's key facts and the replays
@@ -225,17 +212,6 @@ def score_item(item: Episode | LoadFailure, embs: list, replay: ReplayParams, sc
     for r in rows:
         r["S_cross"] = s_cross
     return rows
-
-
-def score_batch(refs: list[EpisodeRef], robot_folder: str, replay: ReplayParams, score_params: ScoreParams, run_id: str,
-                diagnostics_dir: str | None = None, options: ReadOptions | None = None,
-                verdict_params: VerdictParams | None = None) -> list[dict[str, Any]]:
-    """Score-table rows for ``refs`` (pre-check-passed episodes) on one robot."""
-    emb = robot(robot_folder)
-    rh = replay_hash(robot_folder, replay, verdict_params)
-    return [score_row(item, emb, replay, score_params, replay_hash=rh, run_id=run_id, diagnostics_dir=diagnostics_dir,
-                      verdict_params=verdict_params)
-            for _, item in load_refs(refs, options) if isinstance(item, Episode)]
 
 
 def rescore_table(table, params: ScoreParams, run_id: str):
