@@ -4,8 +4,9 @@ One task per batch of episodes reads each episode once: pre-check, continuity, t
 robot. Incremental and idempotent: an episode's row is written only when it is new or changed, and
 a (content hash, embodiment, replay hash) already scored is not replayed. Each task writes its
 batch's rows as catalog parts, atomically, when it finishes, so an interrupted run keeps its
-finished batches and a re-run does only the rest; the driver keeps counts only. (The catalog must
-be on storage every Ray worker reaches: a shared folder; object storage is not supported yet.)
+finished batches and a re-run does only the rest; the driver keeps counts only. Source and
+catalog must be where every Ray worker reaches them: a shared folder, or ``s3://`` URIs
+(:mod:`vista_core.objectstore`), so workers on other machines need no shared file system.
 """
 
 from __future__ import annotations
@@ -34,8 +35,8 @@ from vista_core.scoring.aggregate import ScoreParams
 class IngestParameters(BaseModel):
     """What a user sets in the Prefect UI (rendered as a form)."""
 
-    source: str = Field(description="folder or file of raw episodes")
-    catalog: str = Field("vista-out/catalog", description="catalog folder (created if missing)")
+    source: str = Field(description="folder or file of raw episodes, or an s3:// URI")
+    catalog: str = Field("vista-out/catalog", description="catalog folder or s3:// URI (created if missing)")
     embodiments: list[str] = Field(default_factory=lambda: ["rm75", "acone", "r1pro"])
     format: str | None = Field(None, description="force a reader (default: auto-detect)")
     fps: float | None = Field(None, gt=0, description="sample rate (Hz) for files that store no timestamps")
@@ -85,7 +86,7 @@ def _ingest(params: IngestParameters, run_id: str) -> dict[str, Any]:
     opts = ReadOptions(fps=params.fps, state_layout=params.state_layout)
 
     def waiting(holder: dict[str, Any]) -> None:
-        msg = (f"catalog {catalog.root} is being written by {holder.get('owner')} (pid {holder.get('pid')} on "
+        msg = (f"catalog {catalog.uri} is being written by {holder.get('owner')} (pid {holder.get('pid')} on "
                f"{holder.get('host')}); waiting up to {params.lock_wait_s:.0f} s")
         log.warning(msg)
         if sys.stderr.isatty():
@@ -101,6 +102,9 @@ def _ingest_locked(params: IngestParameters, run_id: str, catalog: Catalog, opts
     refs = list_episodes(params.source, params.format, opts)
     known = known_state(catalog)
     folders = [str(Path(robots.resolve(e)).resolve()) for e in params.embodiments]  # absolute: workers run elsewhere
+    if params.diagnostics and catalog.remote:
+        raise ValueError("diagnostics are written as local files beside the catalog: use a local catalog folder "
+                         "for --diagnostics (an s3:// catalog keeps scores only)")
     diag = str(catalog.root / "diagnostics") if params.diagnostics else None
     size = batch_size(len(refs), params.batch_size, _worker_cpus())
     futures = [validate_batch.submit(b, folders, params.precheck, params.replay, params.scoring, run_id,
@@ -119,7 +123,7 @@ def _ingest_locked(params: IngestParameters, run_id: str, catalog: Catalog, opts
             totals[k] += c[k]
         if c.get("node"):
             nodes.add(c["node"])
-    stats = {"run_id": run_id, "catalog": str(catalog.root), "listed": totals["listed"],
+    stats = {"run_id": run_id, "catalog": catalog.uri, "listed": totals["listed"],
              "episode_rows_written": totals["episode_rows"], "precheck_passed": totals["passed"],
              "precheck_failed": totals["listed"] - totals["passed"], "replays": totals["replays"],
              "skipped_already_scored": totals["skipped"], "tasks": len(futures), "nodes_used": len(nodes)}

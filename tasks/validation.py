@@ -79,7 +79,14 @@ def export_lerobot(selected, out: str, fps: int, selection: dict[str, Any], reti
 
     factors = {s.episode_id: (s.retime_factor or 1.0) if retime else 1.0 for s in selected}
     items = (it if not hasattr(it, "arms") else slowed(it, factors.get(it.episode_id, 1.0)) for it in _selected_episodes(selected))
-    res = _export(items, out, fps=fps, selection=selection)
+    try:
+        res = _export(items, out, fps=fps, selection=selection)
+    finally:  # staged copies of remote sources were kept while the export held their episodes
+        from vista_core.formats import staging
+        from vista_core.objectstore import is_remote
+
+        for source in {s.source for s in selected if is_remote(s.source)}:
+            staging.unstage(source)
     return {"dataset": str(res.dataset) if res.dataset else None, "datasets": {k: str(v) for k, v in res.datasets.items()},
             "written": {k: str(v) for k, v in res.written.items()}, "skipped": res.skipped}
 
@@ -90,7 +97,7 @@ def _selected_episodes(selected):
     for s in selected:
         by_opts.setdefault(s.read_options, []).append(ingest.EpisodeRef(s.source, s.format, s.episode_id))
     for opts, refs in by_opts.items():
-        for _, item in ingest.load_refs(refs, ingest.options_from_json(opts)):
+        for _, item in ingest.load_refs(refs, ingest.options_from_json(opts), keep_staged=True):
             yield item
 
 
@@ -103,6 +110,7 @@ def write_report(catalog: str, run: dict[str, Any], run_id: str) -> str:
 
     cat = Catalog(catalog)
     path = _write(cat, cat.root / "reports" / f"report-{run_id[:8]}.html", run=run)
-    create_markdown_artifact(markdown=summary_markdown(cat, path), key="vista-validation-summary",
+    where = cat.put_file(path, f"reports/{path.name}")  # a remote catalog keeps its reports too
+    create_markdown_artifact(markdown=summary_markdown(cat, where), key="vista-validation-summary",
                              description="VISTA validation summary")
-    return str(path)
+    return where

@@ -74,10 +74,27 @@ def _read_options(args: argparse.Namespace, task: str = ""):
         raise UsageError(str(exc)) from None
 
 
-def _check_source(source: Path, fmt: str | None) -> None:
-    """A source the user named must exist and hold something a reader recognises."""
-    from vista_core.formats import NothingRecognised, check_recognised
+def _uri(path: str) -> str:
+    """A catalog or source as the flows take it: an ``s3://`` URI as given, a local path absolute."""
+    from vista_core.objectstore import is_remote
 
+    return path if is_remote(path) else str(Path(path).resolve())
+
+
+def _check_source(source: "Path | str", fmt: str | None) -> None:
+    """A source the user named must exist and hold something a reader recognises (an ``s3://``
+    source is checked on its listing mirror, which the ingest then reuses)."""
+    from vista_core.formats import NothingRecognised, check_recognised
+    from vista_core.objectstore import ObjectStoreError, is_remote
+
+    if is_remote(source):
+        from vista_core.formats.staging import listing_mirror
+
+        try:
+            source = listing_mirror(str(source))[0]
+        except (OSError, ObjectStoreError) as exc:
+            raise UsageError(clean(exc)) from None
+    source = Path(source)
     if not source.exists():
         raise UsageError(f"no such file or folder: {clean(source)}")
     _check_format(fmt)
@@ -448,8 +465,7 @@ def _scoring(args: argparse.Namespace):
 
 
 def cmd_ingest(args: argparse.Namespace) -> int:
-    source = Path(args.source)
-    _check_source(source, args.format)
+    _check_source(args.source, args.format)
     embs = [e for e in args.embodiment.split(",") if e]
     for e in embs:
         _load_robot(e)  # fail fast on an unknown robot, before Prefect and Ray start
@@ -460,7 +476,9 @@ def cmd_ingest(args: argparse.Namespace) -> int:
     from vista_core.catalog.store import CatalogLocked
 
     vp = _verdict_params(args)
-    params = IngestParameters(source=str(source.resolve()), catalog=str(Path(args.catalog).resolve()), embodiments=embs,
+    if args.diagnostics and args.catalog.startswith("s3://"):
+        raise UsageError("--diagnostics writes local files beside the catalog: use a local catalog folder with it")
+    params = IngestParameters(source=_uri(args.source), catalog=_uri(args.catalog), embodiments=embs,
                               format=args.format, fps=opts.fps, state_layout=opts.state_layout, scoring=scoring,
                               batch_size=args.batch_size, ray_address=args.ray_address, ray_num_cpus=args.ray_num_cpus,
                               diagnostics=args.diagnostics, lock_wait_s=args.wait_lock, verdict=vp)
@@ -478,7 +496,7 @@ def cmd_rescore(args: argparse.Namespace) -> int:
     _open_catalog(args.catalog)
     from flows.rescore import RescoreParameters, rescore
 
-    stats = rescore(RescoreParameters(catalog=str(Path(args.catalog).resolve()), scoring=_scoring(args)))
+    stats = rescore(RescoreParameters(catalog=_uri(args.catalog), scoring=_scoring(args)))
     print(dumps(stats) if args.json else f"re-scored {stats['rescored']} rows as score version {stats['score_version']} (no replay)")
     return 0
 
@@ -495,7 +513,7 @@ def cmd_export(args: argparse.Namespace) -> int:
                                  score_version=args.score_version, score="S_retimed" if args.retime and args.score == "S" else args.score)
     except ValueError as exc:
         raise UsageError(str(exc).splitlines()[-1]) from None
-    stats = select_and_export(ExportParameters(catalog=str(Path(args.catalog).resolve()), out=str(Path(args.out).resolve()),
+    stats = select_and_export(ExportParameters(catalog=_uri(args.catalog), out=str(Path(args.out).resolve()),
                                                selection=policy, fps=args.fps, retime=args.retime))
     if args.json:
         print(dumps(stats))
@@ -522,13 +540,14 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
 def _open_catalog(path: str, create: bool = False):
     from vista_core.catalog.store import Catalog, CatalogError
+    from vista_core.objectstore import ObjectStoreError
 
     p = Path(path)
     if p.exists() and not p.is_dir():
         raise UsageError(f"{clean(path)} is a file, not a catalog folder")
     try:
         return Catalog(path, create=create)
-    except (CatalogError, OSError) as exc:
+    except (CatalogError, ObjectStoreError, OSError) as exc:
         raise UsageError(clean(exc)) from None
 
 

@@ -29,14 +29,13 @@ def connect(catalog: Catalog, sandbox: bool = False):
     import duckdb
 
     con = duckdb.connect()
-    if sandbox:
-        paths = ", ".join("'" + p.as_posix().replace("'", "''") + "'" for p in catalog.part_files())
+    if sandbox:  # a remote catalog's parts arrive as Arrow tables: DuckDB then reads no file at all
+        local = [] if catalog.remote else catalog.part_files()
+        paths = ", ".join("'" + p.as_posix().replace("'", "''") + "'" for p in local)
         con.execute(f"SET allowed_paths = [{paths}]")
         con.execute("SET autoinstall_known_extensions = false")
         con.execute("SET autoload_known_extensions = false")
-    con.execute(f"CREATE VIEW episodes AS SELECT * FROM {catalog.sql_source('episodes')}")
-    con.execute(f"CREATE VIEW scores AS SELECT * FROM {catalog.sql_source('scores')}")
-    con.execute(f"CREATE VIEW selections AS SELECT * FROM {catalog.sql_source('selections')}")
+    catalog.views(con)
     con.execute("""CREATE VIEW cross_scores AS
         SELECT content_hash, score_version, any_value(episode_id) AS episode_id,
                CASE WHEN count("S") = count(*) THEN avg("S") END AS S_cross,
@@ -134,7 +133,7 @@ def summary(catalog: Catalog) -> dict[str, Any]:
 
     n, n_pass, reasons, per, cross, errors = using(catalog, go)
     return {
-        "catalog": str(catalog.root), "episodes": int(n), "precheck_passed": int(n_pass or 0), "precheck_failed": int(n - (n_pass or 0)),
+        "catalog": catalog.uri, "episodes": int(n), "precheck_passed": int(n_pass or 0), "precheck_failed": int(n - (n_pass or 0)),
         "reasons": dict(reasons.most_common()),
         "scores": [{"score_version": v, "embodiment": e, "n": int(c), "mean_S": m, "median_S": md, "min_S": lo, "max_S": hi}
                    for v, e, c, m, md, lo, hi in per],

@@ -14,6 +14,11 @@ half-written part visible; a batch either appears whole or not at all, and a re-
 the missing batches. Reads collapse rows that share a natural key (:data:`schema.KEYS`) to the
 latest one, so re-running is idempotent even if a batch was written twice.
 
+Object storage: ``root`` may be an ``s3://bucket/prefix`` URI (:mod:`vista_core.objectstore`).
+The layout is the same; a part is then one PUT of a uniquely named object (no rename needed), a
+quarantined part is copied aside and deleted, parts are read with pyarrow and queried as Arrow
+tables, and the lock is an object written and read back (see :meth:`Catalog.lock`).
+
 Healing: every part is checked (Parquet footer and schema) before it is read; one that fails --
 truncated, corrupt, or with columns that are not the table's -- is moved to ``quarantine/`` with
 its reason, and what it held is simply missing, so the next ingest scores it again. Good rows are
@@ -36,7 +41,8 @@ from typing import Any, Callable, Iterable, Iterator
 
 import pyarrow as pa
 
-from vista_core import atomic
+from vista_core import atomic, objectstore
+from vista_core.objectstore import Location
 from vista_core.catalog.schema import KEYS, READABLE_VERSIONS, SCHEMA_VERSION, TABLES
 
 
@@ -53,39 +59,94 @@ def utcnow() -> datetime:
 
 
 class Catalog:
+    """The scored catalog in a local folder or at an ``s3://`` URI.
+
+    ``uri``: where it is, as given (for messages); ``root``: a local folder -- the catalog itself,
+    or, for a remote catalog, this machine's working folder for what is written beside it (reports).
+    """
+
     def __init__(self, root: str | Path, create: bool = True):
-        self.root = Path(root)
+        self.remote = objectstore.is_remote(root)
+        self.loc = Location(str(root).rstrip("/")) if self.remote else None
+        self.uri = self.loc.uri if self.loc else str(Path(root))
+        self.root = objectstore.stage_dir(self.uri, "catalogs") if self.remote else Path(root)
         self._checked: dict[tuple[str, int, int], frozenset[str] | None] = {}  # part -> its columns (None: bad)
-        meta = self.root / "catalog.json"
-        if meta.exists():
+        text = self._read_text("catalog.json")
+        if text is not None:
             try:
-                version = json.loads(meta.read_text()).get("schema_version")
-            except (ValueError, OSError) as exc:
-                raise CatalogError(f"{self.root}: unreadable catalog.json ({exc})") from None
+                version = json.loads(text).get("schema_version")
+            except ValueError as exc:
+                raise CatalogError(f"{self.uri}: unreadable catalog.json ({exc})") from None
             if version not in READABLE_VERSIONS:
-                raise CatalogError(f"{self.root}: catalog schema {version}, this version reads {list(READABLE_VERSIONS)}")
+                raise CatalogError(f"{self.uri}: catalog schema {version}, this version reads {list(READABLE_VERSIONS)}")
             self.version = int(version)
         elif create:
-            self.root.mkdir(parents=True, exist_ok=True)
-            atomic.write_bytes(meta, json.dumps({"schema_version": SCHEMA_VERSION}).encode())
+            self._write_bytes("catalog.json", json.dumps({"schema_version": SCHEMA_VERSION}).encode())
             self.version = SCHEMA_VERSION
         else:
-            raise CatalogError(f"no catalog at {self.root}")
+            raise CatalogError(f"no catalog at {self.uri}")
+
+    def __str__(self) -> str:
+        return self.uri
+
+    # ------------------------------------------------------------------------------ files
+
+    def _read_text(self, rel: str) -> str | None:
+        """A small file of the catalog (None when absent)."""
+        try:
+            if self.loc:
+                return self.loc.child(*rel.split("/")).read_bytes().decode()
+            return (self.root / rel).read_text()
+        except FileNotFoundError:
+            return None
+        except OSError as exc:
+            raise CatalogError(f"{self.uri}: cannot read {rel} ({exc})") from None
+
+    def _write_bytes(self, rel: str, data: bytes) -> None:
+        if self.loc:
+            self.loc.child(*rel.split("/")).write_bytes(data)
+        else:
+            atomic.write_bytes(self.root / rel, data)
+
+    def put_file(self, local: Path, rel: str) -> str:
+        """Copy a file written on this machine into the catalog (``reports/x.html``); its URI.
+        For a local catalog whose ``root`` already holds it, nothing moves."""
+        if self.loc:
+            self.loc.child(*rel.split("/")).write_bytes(Path(local).read_bytes())
+            return self.loc.child(*rel.split("/")).uri
+        dest = self.root / rel
+        if Path(local).resolve() != dest.resolve():
+            atomic.write_bytes(dest, Path(local).read_bytes())
+        return str(dest)
 
     # ------------------------------------------------------------------------------ parts
 
-    def parts(self, table: str) -> list[Path]:
-        """The table's readable parts (sorted); unreadable ones are quarantined on the way."""
+    def parts(self, table: str) -> list[Path | str]:
+        """The table's readable parts (sorted; local paths, or ``s3://`` URIs for a remote catalog);
+        unreadable ones are quarantined on the way."""
         return [p for p, _ in self._parts(table)]
 
-    def _parts(self, table: str) -> list[tuple[Path, frozenset[str]]]:
+    def _listing(self, table: str) -> list[tuple[Path | str, str, int, int]]:
+        """(part, name, size, mtime_ns) of every part file of ``table``."""
         out = []
+        if self.loc:
+            for i in self.loc.child(table).files(recursive=False):
+                name = i.path.rsplit("/", 1)[-1]
+                if name.startswith("part-") and name.endswith(".parquet"):
+                    out.append(("s3://" + i.path, name, int(i.size), int(i.mtime_ns or 0)))
+            return out
         for p in sorted((self.root / table).glob("part-*.parquet")):
             try:
                 st = p.stat()
             except FileNotFoundError:  # quarantined or replaced by another process meanwhile
                 continue
-            key = (p.name, st.st_size, st.st_mtime_ns)
+            out.append((p, p.name, st.st_size, st.st_mtime_ns))
+        return out
+
+    def _parts(self, table: str) -> list[tuple[Path | str, frozenset[str]]]:
+        out = []
+        for p, name, size, mtime in self._listing(table):
+            key = (name, size, mtime)
             if key not in self._checked:
                 problem, cols = _part_problem(p, table)
                 if problem:
@@ -96,27 +157,46 @@ class Catalog:
                 out.append((p, cols))
         return out
 
-    def quarantine(self, table: str, part: Path, reason: str) -> Path | None:
+    def quarantine(self, table: str, part: Path | str, reason: str) -> Path | str | None:
         """Move an unreadable part aside with its reason; its rows will be produced again."""
+        stamp = f"{utcnow().isoformat()} {reason}\n".encode()
+        if self.loc:
+            src = Location(str(part))
+            dest = self.loc.child("quarantine", table, src.name)
+            try:
+                src.copy_to(dest)
+            except FileNotFoundError:
+                return None
+            Location(dest.uri + ".reason.txt").write_bytes(stamp)
+            src.delete()
+            return dest.uri
+        part = Path(part)
         dest = self.root / "quarantine" / table / part.name
         dest.parent.mkdir(parents=True, exist_ok=True)
         try:
             os.replace(part, dest)
         except FileNotFoundError:
             return None
-        atomic.write_text(dest.with_name(dest.name + ".reason.txt"), f"{utcnow().isoformat()} {reason}\n")
+        atomic.write_bytes(dest.with_name(dest.name + ".reason.txt"), stamp)
         return dest
 
     def quarantined(self) -> list[dict[str, str]]:
         """Quarantined parts: table, file, reason."""
         out = []
+        if self.loc:
+            for i in self.loc.child("quarantine").files():
+                if i.path.endswith(".parquet"):
+                    why = self._read_text(i.path[len(self.loc.path) + 1:] + ".reason.txt")
+                    out.append({"table": i.path.rsplit("/", 2)[-2], "part": i.path.rsplit("/", 1)[-1],
+                                "reason": why.strip() if why else "unknown"})
+            return out
         for p in sorted((self.root / "quarantine").glob("*/part-*.parquet")):
             why = p.with_name(p.name + ".reason.txt")
             out.append({"table": p.parent.name, "part": p.name,
                         "reason": why.read_text().strip() if why.exists() else "unknown"})
         return out
 
-    def append(self, table: str, rows: "Iterable[dict[str, Any]] | pa.Table", run_id: str) -> Path | None:
+    def append(self, table: str, rows: "Iterable[dict[str, Any]] | pa.Table", run_id: str) -> Path | str | None:
         """Write ``rows`` (dicts with exactly the table's keys, or an Arrow table) as one new part,
         atomically; returns its path, or None for no rows. Raises CatalogError for a row with a
         missing or unknown key, a value of the wrong type, or a non-finite number."""
@@ -141,33 +221,78 @@ class Catalog:
             return None
         _refuse_non_finite(table, data)
         if self.version < SCHEMA_VERSION:  # parts of this version follow: older code must not read them
-            atomic.write_bytes(self.root / "catalog.json", json.dumps({"schema_version": SCHEMA_VERSION}).encode())
+            self._write_bytes("catalog.json", json.dumps({"schema_version": SCHEMA_VERSION}).encode())
             self.version = SCHEMA_VERSION
+        name = f"part-{utcnow().strftime('%Y%m%dT%H%M%S%f')}-{run_id[:8]}-{uuid.uuid4().hex[:8]}.parquet"
+        if self.loc:  # one PUT of a uniquely named object: whole or absent, no rename needed
+            import pyarrow.parquet as pq
+
+            buf = pa.BufferOutputStream()
+            pq.write_table(data, buf, compression=None)
+            dest = self.loc.child(table, name)
+            dest.write_bytes(buf.getvalue().to_pybytes())
+            return dest.uri
         folder = self.root / table
         folder.mkdir(parents=True, exist_ok=True)
-        path = folder / f"part-{utcnow().strftime('%Y%m%dT%H%M%S%f')}-{run_id[:8]}-{uuid.uuid4().hex[:8]}.parquet"
-        return atomic.write_parquet(path, data, compression=None, fsync=True)
+        return atomic.write_parquet(folder / name, data, compression=None, fsync=True)
 
     # ------------------------------------------------------------------------------ reads
 
-    def sql_source(self, table: str) -> str:
+    def sql_source(self, table: str, con: Any = None) -> str:
         """A DuckDB relation of the table with one row per natural key (the latest written).
-        Parts written by older schema versions read with their missing columns as NULL."""
+        Parts written by older schema versions read with their missing columns as NULL. A local
+        catalog's parts are read by DuckDB itself; a remote one's are read here with pyarrow and
+        registered on ``con`` (required then) as the Arrow table ``_parts_<table>``."""
         parts = self._parts(table)
         if not parts:
             cols = ", ".join(f"NULL::{_duck_type(f.type)} AS \"{f.name}\"" for f in TABLES[table])
             return f"(SELECT {cols} WHERE false)"
-        files = ", ".join("'" + p.as_posix().replace("'", "''") + "'" for p, _ in parts)
+        if self.loc:
+            if con is None:
+                raise CatalogError("a remote catalog's relations need the DuckDB connection to register them on")
+            data = self._read_remote(table, parts)
+            if data is None:
+                return self.sql_source(table, con)
+            con.register(f"_parts_{table}", data)
+            scan = f"_parts_{table}"
+        else:
+            files = ", ".join("'" + p.as_posix().replace("'", "''") + "'" for p, _ in parts)
+            scan = f"read_parquet([{files}], filename=true, union_by_name=true)"
         keys = ", ".join(f'"{k}"' for k in KEYS[table])
         stamp = {"episodes": "ingested_at", "scores": "scored_at", "selections": "selected_at"}[table]
         present = frozenset().union(*(c for _, c in parts))
         cols = ", ".join(f'"{f.name}"' if f.name in present else f'NULL::{_duck_type(f.type)} AS "{f.name}"'
                          for f in TABLES[table])
         return (f"(SELECT {cols} FROM (SELECT *, row_number() OVER (PARTITION BY {keys} "
-                f"ORDER BY \"{stamp}\" DESC, filename DESC) AS _rank FROM read_parquet([{files}], filename=true, "
-                f"union_by_name=true)) WHERE _rank = 1)")
+                f"ORDER BY \"{stamp}\" DESC, filename DESC) AS _rank FROM {scan}) WHERE _rank = 1)")
 
-    def part_files(self) -> list[Path]:
+    def _read_remote(self, table: str, parts: list[tuple[Any, frozenset[str]]]) -> pa.Table | None:
+        """Every remote part of ``table`` as one Arrow table with a ``filename`` column; None when a
+        part failed to read (it is quarantined; the caller lists the parts again)."""
+        import pyarrow.parquet as pq
+
+        tables = []
+        for uri, _ in parts:
+            loc = Location(str(uri))
+            try:
+                t = pq.read_table(pa.BufferReader(loc.read_bytes()))
+            except FileNotFoundError:
+                continue  # quarantined by another reader meanwhile
+            except Exception as exc:  # noqa: BLE001 - any failure to read the part is its reason
+                self.quarantine(table, uri, f"could not be read: {type(exc).__name__}: {str(exc)[:200]}")
+                self._checked.clear()
+                return None
+            tables.append(t.append_column("filename", pa.array([loc.uri] * t.num_rows, pa.string())))
+        if not tables:
+            return TABLES[table].empty_table().append_column("filename", pa.array([], pa.string()))
+        return pa.concat_tables(tables, promote_options="permissive")
+
+    def views(self, con: Any) -> None:
+        """Create the views ``episodes``, ``scores`` and ``selections`` on DuckDB connection ``con``."""
+        for table in TABLES:
+            con.execute(f"CREATE VIEW {table} AS SELECT * FROM {self.sql_source(table, con)}")
+
+    def part_files(self) -> list[Path | str]:
         """Every readable part of every table (what a sandboxed query may read)."""
         return [p for t in TABLES for p in self.parts(t)]
 
@@ -178,12 +303,12 @@ class Catalog:
             try:
                 return fn()
             except Exception as exc:  # noqa: BLE001 - inspected below, re-raised if not a bad part
-                bad = _failing_part(exc, self.root)
+                bad = None if self.loc else _failing_part(exc, self.root)
                 if bad is None:
                     raise
                 table = bad.parent.name
                 self.quarantine(table, bad, f"DuckDB could not read it: {str(exc).splitlines()[0][:300]}")
-        raise CatalogError(f"{self.root}: parts keep failing to read")
+        raise CatalogError(f"{self.uri}: parts keep failing to read")
 
     def read(self, table: str) -> pa.Table:
         import duckdb
@@ -193,7 +318,7 @@ class Catalog:
                 return TABLES[table].empty_table()
             con = duckdb.connect()
             try:
-                return con.sql(f"SELECT * FROM {self.sql_source(table)}").to_arrow_table().cast(TABLES[table])
+                return con.sql(f"SELECT * FROM {self.sql_source(table, con)}").to_arrow_table().cast(TABLES[table])
             finally:
                 con.close()
 
@@ -212,20 +337,20 @@ class Catalog:
         up to ``wait_s`` seconds (``on_wait`` is told once who holds it), then raise
         :class:`CatalogLocked`.
         """
-        path = self.root / ".lock"
+        lock = _RemoteLock(self.loc.child(".lock")) if self.loc else _LocalLock(self.root / ".lock")
         me = {"owner": owner, "pid": os.getpid(), "host": socket.gethostname(), "since": utcnow().isoformat(),
               "token": uuid.uuid4().hex}
         deadline = time.monotonic() + max(0.0, wait_s)
         told = False
         while True:
-            if _try_create(path, me):
+            if lock.create(me):
                 break
-            holder = _read_lock(path)
-            if holder is None or _stale(path, holder, stale_s):
-                _break_lock(path, holder)
+            holder = lock.read()
+            if holder is None or _stale(lock, holder, stale_s):
+                _break_lock(lock, holder)
                 continue
             if time.monotonic() >= deadline:
-                raise CatalogLocked(f"catalog {self.root} is being written by {holder.get('owner', '?')} "
+                raise CatalogLocked(f"catalog {self.uri} is being written by {holder.get('owner', '?')} "
                                     f"(pid {holder.get('pid')} on {holder.get('host')}, since {holder.get('since')})")
             if on_wait and not told:
                 on_wait(holder)
@@ -236,8 +361,8 @@ class Catalog:
         def beat() -> None:
             while not stop.wait(min(5.0, stale_s / 4)):
                 try:
-                    if (_read_lock(path) or {}).get("token") == me["token"]:
-                        os.utime(path)
+                    if (lock.read() or {}).get("token") == me["token"]:
+                        lock.touch(me)
                 except OSError:
                     pass
 
@@ -248,23 +373,104 @@ class Catalog:
         finally:
             stop.set()
             t.join(timeout=1)
-            if (_read_lock(path) or {}).get("token") == me["token"]:
-                try:
-                    path.unlink()
-                except FileNotFoundError:
-                    pass
+            if (lock.read() or {}).get("token") == me["token"]:
+                lock.unlink()
+
+
+class _LocalLock:
+    """``CATALOG/.lock`` on a local file system: created with O_EXCL, heartbeat = its mtime."""
+
+    def __init__(self, path: Path):
+        self.path = path
+
+    def create(self, me: dict[str, Any]) -> bool:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            return False
+        with os.fdopen(fd, "w") as fh:
+            json.dump(me, fh)
+        return True
+
+    def read(self) -> dict[str, Any] | None:
+        """The holder ({} when there is no lock; None for a half-written or garbage lock)."""
+        try:
+            return json.loads(self.path.read_text())
+        except FileNotFoundError:
+            return {}
+        except (ValueError, OSError):
+            return None
+
+    def age(self) -> float | None:
+        try:
+            return time.time() - self.path.stat().st_mtime
+        except FileNotFoundError:
+            return None
+
+    def touch(self, me: dict[str, Any]) -> None:
+        os.utime(self.path)
+
+    def unlink(self) -> None:
+        self.path.unlink(missing_ok=True)
+
+
+class _RemoteLock:
+    """``CATALOG/.lock`` on object storage, which has no exclusive create: the lock is written
+    only when absent, then read back after a settling pause, and held only if it still carries our
+    token (S3 reads are strongly consistent after a write, so of two runs that raced, the later
+    writer wins and the other sees it). Two runs could still both pass if one's write stalled past
+    the pause; that would duplicate work, never corrupt the catalog (unique part names, newest row
+    per key). The heartbeat rewrites the object (its age is its Last-Modified)."""
+
+    SETTLE_S = 1.0
+
+    def __init__(self, loc: Location):
+        self.loc = loc
+
+    def create(self, me: dict[str, Any]) -> bool:
+        if self.loc.exists():
+            return False
+        self.loc.write_bytes(json.dumps(me).encode())
+        time.sleep(self.SETTLE_S)
+        return (self.read() or {}).get("token") == me["token"]
+
+    def read(self) -> dict[str, Any] | None:
+        try:
+            return json.loads(self.loc.read_bytes())
+        except FileNotFoundError:
+            return {}
+        except ValueError:
+            return None
+
+    def age(self) -> float | None:
+        info = self.loc.info()
+        if info.type == objectstore.pafs.FileType.NotFound or info.mtime_ns is None:
+            return None
+        return time.time() - info.mtime_ns / 1e9
+
+    def touch(self, me: dict[str, Any]) -> None:
+        self.loc.write_bytes(json.dumps(me).encode())
+
+    def unlink(self) -> None:
+        self.loc.delete()
 
 
 # ---------------------------------------------------------------------------------- helpers
 
 
-def _part_problem(path: Path, table: str) -> tuple[str | None, frozenset[str]]:
+def _part_problem(path: Path | str, table: str) -> tuple[str | None, frozenset[str]]:
     """Why a part cannot be part of ``table`` (None when its footer and columns are fine), and its
     columns (a part written by an older schema lacks the newer ones)."""
     import pyarrow.parquet as pq
 
     try:
-        schema = pq.read_metadata(path).schema.to_arrow_schema()
+        if objectstore.is_remote(path):
+            loc = Location(str(path))
+            with loc.fs.open_input_file(loc.path) as fh:
+                schema = pq.read_metadata(fh).schema.to_arrow_schema()
+        else:
+            schema = pq.read_metadata(path).schema.to_arrow_schema()
     except Exception as exc:  # noqa: BLE001 - any failure to read the footer is the reason
         return f"unreadable Parquet footer: {type(exc).__name__}: {str(exc)[:200]}", frozenset()
     want = {f.name: f.type for f in TABLES[table]}
@@ -320,32 +526,11 @@ def _duck_type(t: pa.DataType) -> str:
     return {"string": "VARCHAR", "int64": "BIGINT", "double": "DOUBLE", "bool": "BOOLEAN"}.get(str(t), "TIMESTAMPTZ")
 
 
-def _try_create(path: Path, me: dict[str, Any]) -> bool:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-    except FileExistsError:
-        return False
-    with os.fdopen(fd, "w") as fh:
-        json.dump(me, fh)
-    return True
-
-
-def _read_lock(path: Path) -> dict[str, Any] | None:
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError:
-        return {}
-    except (ValueError, OSError):
-        return None  # half-written or garbage: judged by age in _stale
-
-
-def _stale(path: Path, holder: dict[str, Any], stale_s: float) -> bool:
+def _stale(lock: "_LocalLock | _RemoteLock", holder: dict[str, Any], stale_s: float) -> bool:
     if not holder:
         return False  # vanished meanwhile: the create is retried
-    try:
-        age = time.time() - path.stat().st_mtime
-    except FileNotFoundError:
+    age = lock.age()
+    if age is None:
         return False
     if holder.get("host") == socket.gethostname():
         pid = int(holder.get("pid", -1))
@@ -364,17 +549,13 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def _break_lock(path: Path, holder: dict[str, Any] | None) -> None:
+def _break_lock(lock: "_LocalLock | _RemoteLock", holder: dict[str, Any] | None) -> None:
     """Remove a stale lock (only if it is still the one judged stale)."""
     if holder == {}:
         return
-    try:
-        if holder is None and time.time() - path.stat().st_mtime < 5:
-            time.sleep(0.2)  # a lock being written right now
-            return
-        if holder is not None and _read_lock(path) != holder:
-            return
-        path.unlink()
-    except FileNotFoundError:
-        pass
-
+    if holder is None and (lock.age() or 0.0) < 5:
+        time.sleep(0.2)  # a lock being written right now
+        return
+    if holder is not None and lock.read() != holder:
+        return
+    lock.unlink()

@@ -64,7 +64,7 @@ def write_report(catalog: Catalog, out: Path, *, run: dict[str, Any] | None = No
 
     hist, worst_rows = using(catalog, go)
     esc = html.escape
-    parts = [f"<h1>VISTA validation report</h1><p>catalog <code>{esc(str(catalog.root))}</code>"
+    parts = [f"<h1>VISTA validation report</h1><p>catalog <code>{esc(catalog.uri)}</code>"
              + (f", score version <code>{esc(sv)}</code>" if sv else "") + "</p>"]
     if run:
         parts.append("<h2>Run parameters</h2><pre>" + esc(json.dumps(run, indent=1, default=str)) + "</pre>")
