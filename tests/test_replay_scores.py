@@ -138,3 +138,17 @@ def test_single_arm_drives_the_configured_arm(embodiments):
     r = score_episode(ep, e, ReplayParams(keep_diagnostics=True))
     assert "right_desired" in r.diagnostics and "left_desired" not in r.diagnostics
     assert r.max_track_arm == "right"
+
+
+def test_a_well_tracked_replay_names_its_real_worst_tick(embodiments):
+    """Every tick on the curves' plateau (s_ef 100): the cause still names the largest error and
+    when it happened, not tick 0 with 0.0 mm."""
+    off = circle(0.03, 4.0)
+    ep = make_episode({"left": off, "right": off * [1, -1, 1]})
+    r = score_episode(ep, embodiments["acone"], ReplayParams(keep_diagnostics=True))
+    assert r.s_ef == 100.0 and r.cause.startswith("tracked within")
+    d = r.diagnostics
+    err = np.stack([d["left_pos_err_m"], d["right_pos_err_m"]], 1)
+    k, i = np.unravel_index(np.argmax(err), err.shape)
+    assert r.max_track_t_s == pytest.approx(float(d["t_s"][k])) and r.max_track_arm == ("left", "right")[i]
+    assert r.max_track_t_s > 0 and f"worst: {1000 * err[k, i]:.1f} mm" in r.cause, r.cause

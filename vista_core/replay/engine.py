@@ -234,8 +234,12 @@ def score_episode(ep: Episode, emb: Embodiment, params: ReplayParams | None = No
     # the worst-tracked tick: lowest per-tick fidelity score (position and rotation on their curves)
     sp = score_params or ScoreParams()
     per_tick = np.minimum(sp.pos_curve(1000 * pos_err), sp.rot_curve(rot_err))  # (T, arms)
-    kw = int(np.argmin(per_tick.min(axis=1)))
-    iw = int(np.argmin(per_tick[kw]))
+    # ties (every tick on the curves' plateau, say) go to the largest error, not to tick 0
+    lowest = per_tick.min(axis=1)
+    ties = np.flatnonzero(lowest <= lowest.min())
+    kw = int(ties[np.argmax(pos_err[ties].max(axis=1) + 1e-3 * rot_err[ties].max(axis=1))])
+    worst_arm = np.flatnonzero(per_tick[kw] <= per_tick[kw].min())
+    iw = int(worst_arm[np.argmax(pos_err[kw, worst_arm])])
     arm_w = arms[iw]
     s = time.perf_counter()
     cause = diagnose(emb, arm_w, float(traj.t_s[kw]), (traj.arms[arm_w].position[kw], traj.arms[arm_w].quat_wxyz[kw]),
