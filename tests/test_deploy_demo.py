@@ -27,8 +27,9 @@ def test_cli_demo_reports_every_robot_and_stops_cleanly(tmp_path, free_port):
     cfg["listen"], cfg["connect"], cfg["workdir"] = [ep], [ep], str(tmp_path / "work")
     path = tmp_path / "demo.yaml"
     path.write_text(yaml.safe_dump(cfg))
-    p = subprocess.run([str(Path(sys.executable).parent / "vista"), "deploy", "demo", "--seconds", "3", "--config", str(path), "--json"],
-                       capture_output=True, text=True, timeout=300, env={**os.environ, "TMPDIR": str(tmp_path)})
+    # a relative --config path works (the processes run elsewhere)
+    p = subprocess.run([str(Path(sys.executable).parent / "vista"), "deploy", "demo", "--seconds", "3", "--config", "demo.yaml", "--json"],
+                       capture_output=True, text=True, timeout=300, env={**os.environ, "TMPDIR": str(tmp_path)}, cwd=tmp_path)
     assert p.returncode == 0, p.stderr[-3000:]
     out = json.loads(p.stdout.strip().splitlines()[-1])
     assert set(out["robots"]) == {"rm75-1", "acone-1", "r1pro-1"}
@@ -36,3 +37,11 @@ def test_cli_demo_reports_every_robot_and_stops_cleanly(tmp_path, free_port):
         assert {"commands_sent", "commands_rejected", "commands_late", "control_hz", "model_version"} <= set(r)
         assert r["control_hz"] > 0.9 * 20 and r["commands_rejected"] == 0 and r["model_version"] == "scripted"
     assert set(out["exit_codes"].values()) == {0}  # every process shut down cleanly
+    # the demo's secrets were made at its start, one per node, readable by their owner only
+    keys = sorted((Path(out["logs"]) / "keys").glob("*.key"))
+    assert [k.stem for k in keys] == ["host", "robot-acone-1", "robot-r1pro-1", "robot-rm75-1", "satellite-sat-a", "satellite-sat-b"]
+    assert all(k.stat().st_mode & 0o777 == 0o600 for k in keys)
+    # a normal run and stop log no ERROR line and no traceback
+    for log in Path(out["logs"]).glob("*.log"):
+        text = log.read_text()
+        assert " ERROR " not in text and "Traceback" not in text, (log.name, text[-2000:])

@@ -15,7 +15,7 @@ from vista_core.deploy.session import open_client
 
 def test_a_refused_configuration_is_recorded_and_retried_later(tmp_path, free_port):
     ep = f"tcp/127.0.0.1:{free_port()}"
-    users = {"host": "h", "robot": "r", "satellite": "s"}
+    users = {"host": "h", "robot-e1": "r", "satellite-sat": "s"}  # one identity per node (the defaults' names)
     cfg = DeployConfig.model_validate({
         "listen": [ep], "connect": [ep], "security": {"users": {u: {"password": p} for u, p in users.items()}},
         "robots": [{"id": "e1", "embodiment": "echo", "sim": "echo", "control_hz": 50}], "satellites": [{"id": "sat"}],
@@ -26,8 +26,8 @@ def test_a_refused_configuration_is_recorded_and_retried_later(tmp_path, free_po
     stop = threading.Event()
     sessions = []
     try:
-        sat_session = open_client([ep], cfg.credentials("satellite"))
-        robot_session = open_client([ep], cfg.credentials("robot"))
+        sat_session = open_client([ep], cfg.credentials("satellite-sat"))
+        robot_session = open_client([ep], cfg.credentials("robot-e1"))
         sessions += [sat_session, robot_session]
         sat = Satellite(sat_session, "sat")
         node = RobotNode(robot_session, EchoRobot(["left", "right"]), "e1", control_hz=50, obs_hz=10, safety=cfg.safety)

@@ -43,8 +43,11 @@ def service(tmp_path_factory, free_port):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     cfg = {"listen": [endpoint], "connect": [endpoint],
            "security": {"host_user": "host", "users": {u: {"password": p} for u, p in USERS.items()}},
-           "robots": [{"id": f"{e}-1", "embodiment": e, "control_hz": RATE, "obs_hz": 10} for e in ("rm75", "acone", "r1pro")],
-           "satellites": [{"id": "sat-a"}, {"id": "sat-b"}],
+           # shared users (one for the robots, one for the satellites) still work; one per node is the
+           # default (tests/test_deploy_hostile.py)
+           "robots": [{"id": f"{e}-1", "embodiment": e, "control_hz": RATE, "obs_hz": 10, "user": "robot"}
+                      for e in ("rm75", "acone", "r1pro")],
+           "satellites": [{"id": "sat-a", "user": "satellite"}, {"id": "sat-b", "user": "satellite"}],
            "model": {"kind": "vista", "registry": str(reg), "name": "tiny", "version": "published", "device": "cpu"},
            "timing": {"health_timeout_s": 1.0}, "workdir": str(root / "work")}
     path = root / "deploy.yaml"
@@ -101,13 +104,13 @@ def test_only_the_host_can_command_a_robot_and_malformed_commands_are_rejected(s
         assert [r for r in intruder.get(P.key_config("sat-a"), payload=b"{}", timeout=1.0) if r.ok is not None] == []
         # a robot user cannot pose as a satellite: its action chunks never reach a subscriber
         seen: list[str] = []
-        sub = host.declare_subscriber(P.key_chunk("probe"), lambda smp: seen.append(P.decode(payload_bytes(smp.payload)).satellite_id))
+        sub = host.declare_subscriber(P.key_chunk("sat-a", "probe"), lambda smp: seen.append(P.decode(payload_bytes(smp.payload)).satellite_id))
         chunk = P.ActionChunk("probe", 1, time.time_ns(), 0.05, np.tile(probe.current[0], (4, 1, 1)), np.full((4, 2), 0.03), "x")
         time.sleep(0.3)
         chunk.satellite_id = "fake"
-        probe_session.put(P.key_chunk("probe"), P.encode(chunk))
+        probe_session.put(P.key_chunk("sat-a", "probe"), P.encode(chunk))
         chunk.satellite_id = "real"
-        intruder.put(P.key_chunk("probe"), P.encode(chunk))  # the satellite user may (positive control)
+        intruder.put(P.key_chunk("sat-a", "probe"), P.encode(chunk))  # the satellite user may (positive control)
         time.sleep(0.5)
         sub.undeclare()
         assert seen == ["real"]

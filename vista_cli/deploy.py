@@ -71,7 +71,7 @@ def run_satellite(config: str, sid: str, verbose: bool = True) -> int:
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)  # a container's share
     _cpu_threads(entry.threads or max(1, cores // max(1, len(cfg.satellites))))
     stop = _stop_on_signals()
-    session = open_client(cfg.connect, cfg.credentials(entry.user))
+    session = open_client(cfg.connect, cfg.credentials(cfg.satellite_user(entry)))
     sat = Satellite(session, sid, cfg.timing.health_period_s)
     print(f"vista deploy: satellite {sid} idle, waiting for its configuration", flush=True)
     sat.run(stop)
@@ -95,7 +95,7 @@ def run_robot_sim(config: str, rid: str, verbose: bool = True) -> int:
         from robots.sim_robot import MujocoSimRobot
 
         robot = MujocoSimRobot(r.embodiment, r.control_hz, r.image_size)
-    session = open_client(cfg.connect, cfg.credentials(r.user))
+    session = open_client(cfg.connect, cfg.credentials(cfg.robot_user(r)))
     node = RobotNode(session, robot, rid, control_hz=r.control_hz, obs_hz=r.obs_hz, safety=r.safety or cfg.safety,
                      stale_s=cfg.timing.stale_s, queue_max=r.queue_max, task=r.task, embodiment=r.embodiment,
                      health_period_s=cfg.timing.health_period_s)
@@ -112,7 +112,11 @@ def fetch_status(config: str, timeout: float = 3.0, user: str | None = None) -> 
     from vista_core.deploy.session import open_client
 
     cfg = load_deploy_config(config)
-    session = open_client(cfg.connect, cfg.credentials(user or cfg.security.host_user))
+    try:
+        session = open_client(cfg.connect, cfg.credentials(user or cfg.security.host_user))
+    except Exception as exc:  # zenoh.ZError: nothing listens there, or the router refused us
+        raise TimeoutError(f"cannot reach the host at {', '.join(cfg.connect)} (is `vista deploy up` running?): "
+                           f"{str(exc).splitlines()[0].split(' at /')[0] if str(exc) else type(exc).__name__}") from None
     try:
         return query_status(session, timeout)
     finally:
@@ -134,8 +138,8 @@ class Service:
     def __init__(self, config: str | Path, logdir: str | Path):
         from vista_core.deploy.config import load_deploy_config
 
-        self.config = str(config)
-        self.cfg = load_deploy_config(config)
+        self.config = str(Path(config).resolve())  # the processes run in the repository's folder
+        self.cfg = load_deploy_config(self.config)
         self.logdir = Path(logdir)
         self.logdir.mkdir(parents=True, exist_ok=True)
         self.procs: dict[str, subprocess.Popen] = {}
@@ -184,7 +188,16 @@ class Service:
         p.wait(10)
 
     def stop(self) -> dict[str, int]:
+        """SIGTERM every process, the host first (so it does not try to reassign robots of
+        satellites that are only shutting down)."""
         codes = {}
+        host = self.procs.get("host")
+        if host is not None and host.poll() is None:
+            try:
+                os.killpg(host.pid, signal.SIGTERM)
+                host.wait(10)
+            except (ProcessLookupError, subprocess.TimeoutExpired):
+                pass
         for name, p in self.procs.items():
             if p.poll() is None:
                 try:
@@ -200,8 +213,31 @@ class Service:
         return codes
 
 
+def with_fresh_keys(config: str | Path, workdir: Path) -> Path:
+    """A copy of ``config`` in ``workdir`` whose users' secrets are new random keys in
+    ``workdir/keys`` (0600), unless it names its own (inline users or a keys_dir): the demo's
+    secrets are made at its start, never committed."""
+    import yaml
+
+    from vista_core.deploy.config import generate_keys, load_deploy_config
+
+    cfg = load_deploy_config(config)
+    if cfg.security.users or cfg.security.keys_dir or not cfg.security.enabled:
+        return Path(config)
+    raw = yaml.safe_load(Path(config).read_text()) or {}
+    keys = workdir / "keys"
+    generate_keys(cfg, keys)
+    raw.setdefault("security", {})["keys_dir"] = str(keys)
+    raw["model"] = cfg.model  # resolved against the original's folder
+    out = workdir / "deploy.yaml"
+    out.write_text(yaml.safe_dump(raw, sort_keys=False))
+    return out
+
+
 def run_demo(seconds: float, config: str | None = None, logdir: str | None = None) -> dict[str, Any]:
-    svc = Service(config or DEMO_CONFIG, logdir or Path(os.environ.get("TMPDIR", "/tmp")) / f"vista-deploy-demo-{os.getpid()}")
+    work = Path(logdir or Path(os.environ.get("TMPDIR", "/tmp")) / f"vista-deploy-demo-{os.getpid()}")
+    work.mkdir(parents=True, exist_ok=True)
+    svc = Service(with_fresh_keys(config or DEMO_CONFIG, work), work)
     svc.start()
     try:
         before = svc.wait_until_serving()

@@ -690,10 +690,41 @@ def cmd_train_publish(args: argparse.Namespace) -> int:
 
 
 def cmd_deploy(args: argparse.Namespace) -> int:
-    from vista_cli import deploy
-
     if getattr(args, "config", None) and not Path(args.config).is_file():
         raise UsageError(f"no such deployment config: {args.config}")
+    if getattr(args, "config", None):  # a config that does not validate, or a user without a key: one line
+        from pydantic import ValidationError
+
+        from vista_core.deploy.config import load_deploy_config
+
+        try:
+            cfg = load_deploy_config(args.config)
+            if args.deploy_cmd in ("up", "status"):
+                cfg.credentials(cfg.security.host_user)
+            elif args.deploy_cmd == "satellite":
+                cfg.credentials(cfg.satellite_user(cfg.satellite(args.id)))
+            elif args.deploy_cmd == "robot-sim":
+                cfg.credentials(cfg.robot_user(cfg.robot(args.id)))
+        except ValidationError as exc:
+            raise UsageError(f"{args.config}: {str(exc).splitlines()[0]}: {exc.errors()[0].get('msg')}") from None
+        except (ValueError, KeyError, OSError) as exc:
+            raise UsageError(f"{args.config}: {exc.args[0] if exc.args else exc}") from None
+    return _deploy(args)
+
+
+def _deploy(args: argparse.Namespace) -> int:
+    from vista_cli import deploy
+
+    if args.deploy_cmd == "keys":
+        from vista_core.deploy.config import generate_keys, load_deploy_config
+
+        files = generate_keys(load_deploy_config(args.config), args.out, overwrite=args.force)
+        print(f"{len(files)} keys in {args.out} (mode 0600; existing ones kept{'' if not args.force else ' -- replaced: --force'}):")
+        for user, path in files.items():
+            print(f"  {user:<16} {path}")
+        print(f"set `security: {{keys_dir: {Path(args.out).resolve()}}}` in the config; give each node only its own key "
+              "(the host needs all of them)")
+        return 0
     if args.deploy_cmd == "up":
         return deploy.run_host(args.config, verbose=not args.quiet)
     if args.deploy_cmd == "satellite":
@@ -967,6 +998,10 @@ def build_parser() -> argparse.ArgumentParser:
     for x in (ds, dr):
         x.add_argument("--config", required=True)
         x.add_argument("--id", required=True)
+    dk = dsub.add_parser("keys", help="generate a random key per user of a fleet (host, each robot, each satellite)")
+    dk.add_argument("config")
+    dk.add_argument("--out", required=True, help="folder for the <user>.key files (mode 0600)")
+    dk.add_argument("--force", action="store_true", help="replace existing keys")
     dst = dsub.add_parser("status", help="the host's per-robot and per-satellite statistics")
     dst.add_argument("--config", required=True)
     dst.add_argument("--timeout", type=number(positive=True), default=3.0, help="seconds to wait for the host")
@@ -975,7 +1010,7 @@ def build_parser() -> argparse.ArgumentParser:
     dd.add_argument("--seconds", type=number(positive=True), default=10.0)
     dd.add_argument("--config", help="deployment config (default examples/deploy/demo.yaml)")
     dd.add_argument("--json", action="store_true")
-    for x in (du, ds, dr, dst, dd):
+    for x in (du, ds, dr, dst, dd, dk):
         x.add_argument("--quiet", action="store_true")
         x.set_defaults(func=cmd_deploy)
 

@@ -1,14 +1,12 @@
 # The loopback demo of the deployment service (`vista deploy demo`): three MuJoCo simulated robots,
 # one per embodiment, two satellites, one host. Everything binds to 127.0.0.1; no multicast.
-# Demo credentials are inline; in a real deployment give each user `password_env: VAR` instead.
+# Every robot and satellite is its own user (robot-<id>, satellite-<id>); no secret is in this file:
+# `vista deploy demo` makes random keys in its work folder at start. For a real fleet run
+# `vista deploy keys CONFIG --out DIR` and set `security: {keys_dir: DIR}` (or `password_env` per user).
 listen: ["tcp/127.0.0.1:17447"]
 connect: ["tcp/127.0.0.1:17447"]
 security:
   host_user: host
-  users:
-    host: {password: demo-host-secret}
-    robot: {password: demo-robot-secret}
-    satellite: {password: demo-satellite-secret}
 robots:
   - {id: rm75-1, embodiment: rm75, control_hz: 20, obs_hz: 10}
   - {id: acone-1, embodiment: acone, control_hz: 20, obs_hz: 10}

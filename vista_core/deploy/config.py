@@ -2,8 +2,14 @@
 
 One file describes the whole service; every process reads it and picks its own part
 (``vista deploy up CONFIG`` the host, ``vista deploy robot-sim --config CONFIG --id R`` a robot,
-``vista deploy satellite --config CONFIG --id S`` a compute node). Passwords may be given inline
-(demo) or, better, through ``password_env`` (the name of an environment variable) per user.
+``vista deploy satellite --config CONFIG --id S`` a compute node).
+
+Identities: every robot and every satellite is its own Zenoh user (default ``robot-<id>`` and
+``satellite-<id>``), so the router's access control can scope each to its own keys. Secrets are never
+in the file: each user's password is read from ``security.keys_dir/<user>.key`` (written, random
+and mode 0600, by ``vista deploy keys CONFIG --out DIR``), or from ``password_env`` (an
+environment variable); an inline ``password`` is accepted for tests. A process resolves only the
+secret it needs (a robot its own); the host resolves all of them for the router.
 """
 
 from __future__ import annotations
@@ -33,18 +39,37 @@ class UserConfig(BaseModel):
         return self.password
 
 
+KEY_SUFFIX = ".key"
+
+
 class SecurityConfig(BaseModel):
     enabled: bool = True
     host_user: str = "host"
-    users: dict[str, UserConfig] = Field(default_factory=dict)
+    users: dict[str, UserConfig] = Field(default_factory=dict, description="per-user password / password_env")
+    keys_dir: str | None = Field(None, description=(
+        "folder of <user>.key files (vista deploy keys); relative to the config file's folder"))
 
-    def security(self) -> Security:
+    def password(self, user: str) -> str:
+        """The secret of ``user``: from ``users`` if listed there, else ``keys_dir/<user>.key``."""
+        if user in self.users:
+            return self.users[user].resolve(user)
+        if self.keys_dir:
+            path = Path(self.keys_dir) / f"{user}{KEY_SUFFIX}"
+            try:
+                value = path.read_text().strip()
+            except FileNotFoundError:
+                raise ValueError(f"no credentials for user {user!r}: {path} is missing (generate the fleet's keys with "
+                                 f"`vista deploy keys CONFIG --out {self.keys_dir}`)") from None
+            if not value:
+                raise ValueError(f"user {user!r}: {path} is empty")
+            return value
+        raise ValueError(f"no credentials for user {user!r}: not in security.users and no security.keys_dir")
+
+    def security(self, users: set[str]) -> Security:
+        """Every user's secret (the host's router needs them all)."""
         if not self.enabled:
             return Security()
-        users = {u: c.resolve(u) for u, c in self.users.items()}
-        if self.host_user not in users:
-            raise ValueError(f"security.users must contain the host user {self.host_user!r}")
-        return Security(users=users, host_user=self.host_user)
+        return Security(users={u: self.password(u) for u in sorted(users | {self.host_user})}, host_user=self.host_user)
 
 
 class SafetyConfig(BaseModel):
@@ -66,14 +91,14 @@ class RobotConfig(BaseModel):
     obs_hz: float = Field(10.0, gt=0)
     image_size: int = Field(64, ge=8)
     task: str = "pick up the cup and place it on the plate"
-    user: str = "robot"
+    user: str | None = Field(None, description="its Zenoh user (default robot-<id>: one identity per robot)")
     queue_max: int = Field(8, ge=1)
     safety: SafetyConfig | None = None
 
 
 class SatelliteEntry(BaseModel):
     id: str
-    user: str = "satellite"
+    user: str | None = Field(None, description="its Zenoh user (default satellite-<id>: one identity per satellite)")
     threads: int | None = Field(None, ge=1, le=1024, description=(
         "CPU threads for inference (torch intra-op); default: this machine's cores shared evenly by the "
         "satellites of this configuration, so satellites started side by side never oversubscribe the CPU"))
@@ -116,6 +141,16 @@ class DeployConfig(BaseModel):
                 raise ValueError(f"{what} ids must be unique: {ids}")
         return self
 
+    def robot_user(self, r: RobotConfig) -> str:
+        return r.user or f"robot-{r.id}"
+
+    def satellite_user(self, s: SatelliteEntry) -> str:
+        return s.user or f"satellite-{s.id}"
+
+    def users(self) -> set[str]:
+        """Every user of the fleet: the host, each robot's, each satellite's."""
+        return {self.security.host_user} | {self.robot_user(r) for r in self.robots} | {self.satellite_user(s) for s in self.satellites}
+
     def robot(self, rid: str) -> RobotConfig:
         for r in self.robots:
             if r.id == rid:
@@ -137,23 +172,44 @@ class DeployConfig(BaseModel):
         return dict(yaml.safe_load(p.read_text()) or {})
 
     def security_model(self) -> Security:
-        """Users, passwords and roles (robot / satellite users from the robots and satellites)."""
-        sec = self.security.security()
+        """Users, passwords and roles: which user speaks for which robot and satellite."""
+        sec = self.security.security(self.users())
         if sec.enabled:
-            sec.robot_users = {r.user for r in self.robots}
-            sec.satellite_users = {s.user for s in self.satellites}
-            unknown = (sec.robot_users | sec.satellite_users) - set(sec.users)
-            if unknown:
-                raise ValueError(f"robots/satellites use users without credentials: {sorted(unknown)}")
+            sec.robots = {r.id: self.robot_user(r) for r in self.robots}
+            sec.satellites = {s.id: self.satellite_user(s) for s in self.satellites}
         return sec
 
     def credentials(self, user: str) -> Credentials | None:
-        return self.security.security().credentials(user) if self.security.enabled else None
+        """One user's credentials (only that user's secret is read)."""
+        return Credentials(user, self.security.password(user)) if self.security.enabled else None
 
 
 def load_deploy_config(path: str | Path) -> DeployConfig:
     raw = yaml.safe_load(Path(path).read_text()) or {}
     cfg = DeployConfig.model_validate(raw)
+    base = Path(path).resolve().parent
     if isinstance(cfg.model, str):  # a relative model path is relative to the deployment file
-        cfg.model = cfg.policy_config(Path(path).resolve().parent)
+        cfg.model = cfg.policy_config(base)
+    if cfg.security.keys_dir and not Path(cfg.security.keys_dir).is_absolute():
+        cfg.security.keys_dir = str(base / cfg.security.keys_dir)
     return cfg
+
+
+def generate_keys(cfg: DeployConfig, out: str | Path, *, overwrite: bool = False) -> dict[str, Path]:
+    """Write a random secret per user of the fleet to ``out/<user>.key`` (folder 0700, files 0600);
+    existing keys are kept unless ``overwrite``. Returns user -> file."""
+    import secrets
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    out.chmod(0o700)
+    files = {}
+    for user in sorted(cfg.users()):
+        path = out / f"{user}{KEY_SUFFIX}"
+        if overwrite or not path.exists():
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+            with os.fdopen(fd, "w") as fh:
+                fh.write(secrets.token_urlsafe(32) + "\n")
+        path.chmod(0o600)
+        files[user] = path
+    return files

@@ -3,13 +3,18 @@
 * **Router**: a Zenoh router on ``listen`` (loopback by default) with user/password
   authentication and access control (:mod:`vista_core.deploy.session`); the host's own logic
   runs in a client session as the host user, the only one allowed to command robots.
-* **Orchestration**: satellites announce themselves with liveliness tokens and health messages.
+* **Orchestration**: satellites announce themselves with liveliness tokens and health messages;
+  only the configured satellites count, and only through their own keys (which the router lets
+  only each satellite's user speak on), so a node cannot stand up as a satellite it is not.
   Robots are spread over the live satellites (sorted ids, least-loaded first, keeping every robot
   whose satellite lives where it is); each changed satellite gets its JSON configuration by query.
   A satellite whose token disappears (process gone) or whose health is silent for
   ``health_timeout_s`` is dead: its robots go to the others at once, and the time until each of
   them gets a chunk from its new satellite is recorded (``reassignments``).
-* **Ensembling and routing**: one loop per robot at the robot's control rate. Each tick it fuses
+* **Ensembling and routing**: a chunk counts only if it arrived on the key of the satellite the
+  robot is assigned to (``vista/satellites/<s>/chunks/<robot>``: the sender is authenticated by
+  the router, not named by a field inside the message); any other is counted as rejected. One
+  loop per robot at the robot's control rate. Each tick it fuses
   the robot's chunks from its assigned satellite for ``t = now + lead_s``
   (:class:`~vista_core.deploy.ensemble.TemporalEnsembler`) and calls the robot's command
   queryable synchronously — the next command is sent only after the reply says this one is in
@@ -68,6 +73,8 @@ class Host:
         self.model = cfg.policy_config()
         self.lock = threading.RLock()
         self.links = {r.id: RobotLink(r, cfg.ensemble) for r in cfg.robots}
+        self.known_satellites = {s.id for s in cfg.satellites}
+        self.state_dims = {r.id: 8 * _n_arms(r.embodiment) for r in cfg.robots}
         self.alive: dict[str, float] = {}          # satellite -> last health time (monotonic)
         self.tokens: set[str] = set()
         self.sat_status: dict[str, dict[str, Any]] = {}
@@ -79,7 +86,7 @@ class Host:
         self._stop = threading.Event()
         self._dispatch = threading.Event()
         self._subs = [
-            self.session.declare_subscriber("vista/robots/*/chunk", self._on_chunk),
+            self.session.declare_subscriber(P.KEY_CHUNKS, self._on_chunk),
             self.session.declare_subscriber("vista/health/**", self._on_health),
             self.session.liveliness().declare_subscriber("vista/alive/satellites/*", self._on_alive, history=True),
             self.session.declare_queryable(P.KEY_STATUS, self._on_status),
@@ -90,10 +97,11 @@ class Host:
     # --- satellites ----------------------------------------------------------------------------
     def _on_alive(self, sample: Any) -> None:
         sid = str(sample.key_expr).rsplit("/", 1)[-1]
+        if sid not in self.known_satellites:
+            return  # not a satellite of this deployment
         with self.lock:
             if str(sample.kind).endswith("PUT"):
-                self.tokens.add(sid)
-                self.alive.setdefault(sid, time.monotonic())
+                self.tokens.add(sid)  # alive once its health arrives too (see _on_health)
             else:
                 self.tokens.discard(sid)
                 self._mark_dead(sid, "liveliness token gone")
@@ -103,15 +111,18 @@ class Host:
         h = P.decode_or_log(payload_bytes(sample.payload), P.Health, log, "host: health message")
         if h is None:
             return
+        kind, _, node = str(sample.key_expr).removeprefix("vista/health/").partition("/")
+        if node != h.node_id:
+            return  # a health message speaks for the node whose key it is on, no other
         with self.lock:
-            if h.kind == "satellite":
-                if h.node_id in self.tokens:
+            if h.kind == "satellite" and kind == "satellites":
+                if h.node_id in self.tokens and h.node_id in self.known_satellites:
                     new = h.node_id not in self.alive
                     self.alive[h.node_id] = time.monotonic()
                     self.sat_status[h.node_id] = h.status
                     if new:
                         self._dispatch.set()
-            elif h.kind == "robot" and h.node_id in self.links:
+            elif h.kind == "robot" and kind == "robots" and h.node_id in self.links:
                 self.links[h.node_id].health = h.status
 
     def _mark_dead(self, sid: str, why: str) -> None:
@@ -180,13 +191,16 @@ class Host:
             self.generation += 1
             gen = self.generation
         robots = [{"robot_id": r, "embodiment": self.links[r].cfg.embodiment, "control_hz": self.links[r].cfg.control_hz,
-                   "task": self.links[r].cfg.task} for r in rids]
+                   "task": self.links[r].cfg.task, "state_dim": self.state_dims[r], "image_size": self.links[r].cfg.image_size}
+                  for r in rids]
         cfg = P.SatelliteConfig(sid, gen, robots, self.model, self.cfg.max_batch)
         ack = None
         for reply in self.session.get(P.key_config(sid), payload=cfg.to_json(), timeout=60.0):
             if reply.ok is not None:
                 ack = json.loads(payload_bytes(reply.ok.payload))
                 break  # one satellite answers: do not wait for the query's finalization
+        if self._stop.is_set():
+            return  # shutting down: satellites stopping now are not failing
         if not ack or not ack.get("ok"):
             msg = f"satellite {sid}: configuration not acknowledged ({ack.get('error') if ack else 'no reply'})"
             log.error("host: %s; retrying in %.0f s", msg, CONFIG_RETRY_S)
@@ -208,15 +222,15 @@ class Host:
 
     # --- chunks and commands -------------------------------------------------------------------
     def _on_chunk(self, sample: Any) -> None:
-        ch = P.decode_or_log(payload_bytes(sample.payload), P.ActionChunk, log, "host: chunk")
-        if ch is None:
-            return
-        link = self.links.get(ch.robot_id)
+        ids = P.chunk_key_ids(sample.key_expr)
+        link = self.links.get(ids[1]) if ids else None
         if link is None:
             return
+        sender = ids[0]  # authenticated: only that satellite's user may put on its keys
+        ch = P.decode_or_log(payload_bytes(sample.payload), P.ActionChunk, log, "host: chunk")
         with link.lock:
-            if ch.satellite_id != link.satellite:
-                link.counters["chunks_ignored"] += 1
+            if ch is None or ch.robot_id != ids[1] or sender != link.satellite:
+                link.counters["chunks_rejected"] += 1  # malformed, for another robot, or not from its satellite
                 return
             link.ensembler.add(Chunk(ch.t_start_ns, ch.dt_s, ch.poses, ch.gripper, ch.model_version))
             link.counters["chunks"] += 1
@@ -293,6 +307,7 @@ class Host:
                                "commands_accepted": c["accepted"], "commands_rejected": c["rejected"], "commands_late": c["late"],
                                "command_timeouts": c["timeouts"], "ticks_without_chunk": c["no_chunk"],
                                "ticks_skipped_full_queue": c["skipped_full_queue"], "chunks": c["chunks"],
+                               "chunks_rejected": c["chunks_rejected"],
                                "reject_reasons": dict(link.reject_reasons), "control_hz": round(hz, 2),
                                "control_hz_target": link.cfg.control_hz, "model_version": link.model_version,
                                "queue_len": link.queue_len, "queue_len_max": link.queue_len_max, "robot": link.health}
@@ -327,6 +342,16 @@ class Host:
         self.session.close()
         if self.router is not None:
             self.router.close()
+
+
+def _n_arms(embodiment: str) -> int:
+    """Arms of a shipped or user robot (the observation's state has 8 values per arm)."""
+    try:
+        import robots
+
+        return len(robots.load(embodiment).arms)
+    except Exception:  # noqa: BLE001 - an unknown robot: the satellite's policy will say so
+        return 2
 
 
 def query_status(session: Any, timeout: float = 3.0) -> dict[str, Any]:

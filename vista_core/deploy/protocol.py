@@ -11,7 +11,7 @@ Key expressions (``<id>`` a robot, satellite or model name: ``[A-Za-z0-9_-]+``):
 ====================================  ==============================================  ===========
 ``vista/robots/<id>/obs``             :class:`Observation` (robot publishes)           put
 ``vista/robots/<id>/cmd``             :class:`Command` -> :class:`CommandReply`         query (host only)
-``vista/robots/<id>/chunk``           :class:`ActionChunk` (satellite publishes)       put
+``vista/satellites/<s>/chunks/<id>``  :class:`ActionChunk` (satellite s, for robot id)   put
 ``vista/satellites/<id>/config``      JSON :class:`SatelliteConfig` -> JSON ack        query (host only)
 ``vista/health/<kind>/<id>``          :class:`Health` (robots, satellites)             put
 ``vista/alive/<kind>/<id>``           liveliness token of each node                    liveliness
@@ -52,8 +52,21 @@ def key_cmd(robot: str) -> str:
     return f"vista/robots/{robot}/cmd"
 
 
-def key_chunk(robot: str) -> str:
-    return f"vista/robots/{robot}/chunk"
+def key_chunk(satellite: str, robot: str) -> str:
+    """Where satellite ``satellite`` publishes ``robot``'s chunks: the router lets only that
+    satellite's user put there, so the key itself says who sent a chunk."""
+    return f"vista/satellites/{satellite}/chunks/{robot}"
+
+
+KEY_CHUNKS = "vista/satellites/*/chunks/*"
+
+
+def chunk_key_ids(key: str) -> tuple[str, str] | None:
+    """(satellite, robot) of a chunk key, or None if it is not one."""
+    parts = str(key).split("/")
+    if len(parts) == 5 and parts[:2] == ["vista", "satellites"] and parts[3] == "chunks":
+        return parts[2], parts[4]
+    return None
 
 
 def key_config(satellite: str) -> str:
@@ -127,6 +140,7 @@ class Observation(Message):
     images: dict[str, np.ndarray] = field(default_factory=dict)
     task: str = ""
     embodiment: str = ""
+    epoch: int = 0             # the robot process's start (ns): seq counts from 1 within an epoch
 
     def validate(self) -> None:
         check_id(self.robot_id, "robot_id")

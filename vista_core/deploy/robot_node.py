@@ -101,6 +101,7 @@ class RobotNode:
         self.model_version = ""
         self.tick_times: collections.deque[float] = collections.deque(maxlen=200)
         self._seq = 0
+        self.epoch = time.time_ns()  # this process's start: satellites restart their seq check on a new one
         self._pub_obs = session.declare_publisher(P.key_obs(self.id))
         self._pub_health = session.declare_publisher(P.key_health("robots", self.id))
         self._queryable = session.declare_queryable(P.key_cmd(self.id), self._on_command)
@@ -216,7 +217,7 @@ class RobotNode:
     def publish_observation(self) -> None:
         r = self.robot.read(with_images=True)
         self._seq += 1
-        msg = P.Observation(self.id, self._seq, time.time_ns(), state_vector(r), r.images, self.task, self.embodiment)
+        msg = P.Observation(self.id, self._seq, time.time_ns(), state_vector(r), r.images, self.task, self.embodiment, self.epoch)
         self._pub_obs.put(P.encode(msg))
         with self.lock:
             self.counters["observations"] += 1

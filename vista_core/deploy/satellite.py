@@ -3,7 +3,15 @@
 Idle until the host queries ``vista/satellites/<id>/config`` with a JSON
 :class:`~vista_core.deploy.protocol.SatelliteConfig`; it then builds the policy from the model
 config (:mod:`vista_core.deploy.policies`) in a worker thread, subscribes to its robots'
-observations and acks (``{"ok": true, "generation": g, "model_version": v}``) once ready. Its loop takes the newest
+observations and acks (``{"ok": true, "generation": g, "model_version": v}``) once ready.
+
+Observations are checked before any policy sees them: the robot id must be the key's, the state
+must have the robot's ``state_dim`` values and every image be ``(image_size, image_size, 3)``
+uint8 (both sent by the host with the assignment), and ``seq`` must move forward by at most
+:data:`SEQ_WINDOW` within the robot's ``epoch`` (a new epoch -- a restarted robot -- starts
+over), so one huge ``seq`` cannot make the robot's real observations look old. A rejected
+observation is counted per robot and reason; a policy that raises on a batch loses that batch,
+never the satellite. Its loop takes the newest
 observation of every assigned robot that has one it has not answered, runs them as one batch
 (at most ``max_batch``), and publishes one :class:`ActionChunk` per robot on
 ``vista/robots/<id>/chunk``. A ``vista.model_published`` message for the model it follows makes
@@ -29,6 +37,8 @@ from vista_core.deploy.policies import DeployPolicy, build_policy
 from vista_core.deploy.session import payload_bytes
 
 log = logging.getLogger("vista.deploy.satellite")
+SEQ_WINDOW = 10_000  # an observation's seq may jump at most this far ahead of the robot's last one
+MAX_CAMERAS = 8
 
 
 class Satellite:
@@ -46,6 +56,9 @@ class Satellite:
         self.latency_ms: collections.deque[float] = collections.deque(maxlen=500)
         self.chunks_sent = 0
         self.rejected_obs = 0
+        self.rejected_by_robot: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
+        self.seq_state: dict[str, tuple[int, int]] = {}  # robot -> (epoch, last accepted seq)
+        self.infer_errors = 0
         self.reloads = 0
         self._pub_health = session.declare_publisher(P.key_health("satellites", self.id))
         self._pubs: dict[str, Any] = {}
@@ -93,21 +106,49 @@ class Satellite:
                 self._pubs.pop(rid).undeclare()
                 self.latest.pop(rid, None)
                 self.answered.pop(rid, None)
+                self.seq_state.pop(rid, None)
             for rid in wanted:
                 if rid not in self.subs:
-                    self._pubs[rid] = self.session.declare_publisher(P.key_chunk(rid))
+                    self._pubs[rid] = self.session.declare_publisher(P.key_chunk(self.id, rid))
                     self.subs[rid] = self.session.declare_subscriber(P.key_obs(rid), self._on_obs)
             self.robots, self.config, self.policy = wanted, cfg, policy
 
-    def _on_obs(self, sample: Any) -> None:
-        obs = P.decode_or_log(payload_bytes(sample.payload), P.Observation, log, f"satellite {self.id}: observation")
-        if obs is None:
-            self.rejected_obs += 1
-            return
+    def _reject(self, rid: str, reason: str) -> None:
         with self.lock:
-            if obs.robot_id in self.robots:
-                self.latest[obs.robot_id] = obs
+            self.rejected_obs += 1
+            counts = self.rejected_by_robot[rid]
+            counts[reason.split(":")[0]] += 1
+            first = sum(counts.values()) == 1
+        (log.warning if first else log.debug)("satellite %s: observation of %s rejected: %s", self.id, rid, reason)
+
+    def _on_obs(self, sample: Any) -> None:
+        rid = str(sample.key_expr).split("/")[2]
+        try:
+            obs = P.decode(payload_bytes(sample.payload), P.Observation)
+        except P.ProtocolError as exc:
+            self._reject(rid, f"malformed: {exc}")
+            return
+        assert isinstance(obs, P.Observation)
+        with self.lock:
+            spec = self.robots.get(rid)
+            if spec is None:
+                return
+            problem = _check_observation(obs, rid, spec)
+            if problem is None:
+                epoch, last = self.seq_state.get(rid, (None, 0))
+                if obs.epoch != epoch:  # the robot (re)started: its count starts over
+                    self.answered.pop(rid, None)
+                    last = 0
+                elif obs.seq <= last:
+                    problem = f"old seq: {obs.seq} after {last}"
+                elif obs.seq > last + SEQ_WINDOW:
+                    problem = f"seq jump: {obs.seq} after {last} (more than {SEQ_WINDOW} ahead)"
+            if problem is None:
+                self.seq_state[rid] = (obs.epoch, obs.seq)
+                self.latest[rid] = obs
                 self._fresh.set()
+        if problem is not None:
+            self._reject(rid, problem)
 
     def _on_published(self, sample: Any) -> None:
         msg = P.decode_or_log(payload_bytes(sample.payload), P.ModelPublished, log, f"satellite {self.id}: model announcement")
@@ -145,7 +186,9 @@ class Satellite:
                     "mean_batch": float(sum(k * v for k, v in sizes.items()) / max(1, sum(sizes.values()))),
                     "inference_ms_p50": float(np.percentile(lat, 50)) if lat is not None else None,
                     "inference_ms_p99": float(np.percentile(lat, 99)) if lat is not None else None,
-                    "chunks_sent": self.chunks_sent, "rejected_observations": self.rejected_obs, "reloads": self.reloads}
+                    "chunks_sent": self.chunks_sent, "rejected_observations": self.rejected_obs,
+                    "rejected_by_robot": {r: dict(c) for r, c in self.rejected_by_robot.items()},
+                    "infer_errors": self.infer_errors, "reloads": self.reloads}
 
     def step(self) -> int:
         """One batch (0 when nothing new arrived); returns its size."""
@@ -160,7 +203,15 @@ class Satellite:
             return 0
         dts = [1.0 / rates.get(o.robot_id, 20.0) for o in fresh]
         t0 = time.perf_counter()
-        chunks = policy.infer(fresh, dts)
+        try:
+            chunks = policy.infer(fresh, dts)
+        except Exception as exc:  # noqa: BLE001 - one bad batch never takes the satellite down
+            with self.lock:
+                self.infer_errors += 1
+                first = self.infer_errors == 1
+            (log.error if first else log.debug)("satellite %s: inference failed on %s: %s: %s", self.id,
+                                                ", ".join(o.robot_id for o in fresh), type(exc).__name__, exc)
+            return len(fresh)
         ms = (time.perf_counter() - t0) * 1000
         for o, dt, (poses, grip) in zip(fresh, dts, chunks):
             msg = P.ActionChunk(o.robot_id, o.seq, o.t_ns, dt, poses, grip, policy.version, self.id, ms)
@@ -192,3 +243,19 @@ class Satellite:
                 h.undeclare()
             except Exception:
                 pass
+
+
+def _check_observation(obs: P.Observation, rid: str, spec: dict[str, Any]) -> str | None:
+    """Why ``obs`` may not reach the policy of robot ``rid`` (None when it may)."""
+    if obs.robot_id != rid:
+        return f"robot_id: {obs.robot_id!r} on {rid}'s key"
+    dim = spec.get("state_dim")
+    if dim is not None and obs.state.shape != (int(dim),):
+        return f"state shape: {tuple(obs.state.shape)}, {rid} ({spec.get('embodiment')}) has ({int(dim)},)"
+    if len(obs.images) > MAX_CAMERAS:
+        return f"images: {len(obs.images)} cameras (at most {MAX_CAMERAS})"
+    size = spec.get("image_size")
+    for cam, img in obs.images.items():
+        if size is not None and img.shape != (int(size), int(size), 3):
+            return f"image shape: {cam!r} is {tuple(img.shape)}, {rid} sends ({int(size)}, {int(size)}, 3)"
+    return None

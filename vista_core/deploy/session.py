@@ -11,12 +11,16 @@ Security (:class:`Security`):
   credentials dictionary (``user:password`` lines) and refuses links that do not present a pair
   from it. TLS (``tls/...`` endpoints with certificates) can be layered on through
   ``extra_config``.
-* **access control** (Zenoh ``access_control`` on the router, default allow, rules at ingress):
-  only ``host_user`` may ``query``/``put`` on ``vista/robots/*/cmd`` and
-  ``vista/satellites/*/config`` (so only the host commands robots or configures satellites: a
-  robot never sees anybody else's command) and ``put`` on ``vista/models/published``; only the
-  satellite users (and the host) may ``put`` action chunks, only the robot users (and the host)
-  observations. A user with no role may read but publish none of these.
+* **access control** (Zenoh ``access_control`` on the router, default allow, deny rules at
+  ingress, so a message a user may not send is dropped before anyone sees it):
+  only ``host_user`` may command robots (``vista/robots/*/cmd`` queries), configure satellites,
+  announce models and answer ``vista/host/**``. Each robot's user alone (and the host) may
+  publish that robot's observations and health, declare its command queryable and its
+  liveliness token (``vista/robots/<id>/**``, ``vista/health/robots/<id>``,
+  ``vista/alive/robots/<id>``); each satellite's user alone may do so on its own keys
+  (``vista/satellites/<id>/**`` -- its action chunks and config queryable --,
+  ``vista/health/satellites/<id>``, ``vista/alive/satellites/<id>``). So the host knows who sent
+  a chunk from the key it arrived on: the router authenticated the sender.
 """
 
 from __future__ import annotations
@@ -29,7 +33,10 @@ from typing import Any
 import zenoh
 
 HOST_ONLY = [("host-only-query", ["query", "put"], ["vista/robots/*/cmd", "vista/satellites/*/config"]),
-             ("host-only-put", ["put"], ["vista/models/published"])]
+             ("host-only-put", ["put"], ["vista/models/published"]),
+             ("host-only-status", ["put", "declare_queryable", "reply", "liveliness_token"], ["vista/host/**"])]
+#: what a node does on its own keys: publish, answer queries, declare its liveliness
+SPEAK = ["put", "declare_queryable", "reply", "liveliness_token"]
 
 
 @dataclass
@@ -44,8 +51,8 @@ class Security:
 
     users: dict[str, str] = field(default_factory=dict)
     host_user: str = "host"
-    robot_users: set[str] = field(default_factory=set)
-    satellite_users: set[str] = field(default_factory=set)
+    robots: dict[str, str] = field(default_factory=dict)      # robot id -> the user that speaks for it
+    satellites: dict[str, str] = field(default_factory=dict)  # satellite id -> its user
     dictionary_file: str | None = None  # written by :func:`router_config` when users are given inline
 
     def acl(self) -> dict[str, Any] | None:
@@ -62,8 +69,16 @@ class Security:
 
         for rule_id, messages, keys in HOST_ONLY:
             deny(rule_id, messages, keys, set())
-        deny("chunks-from-satellites", ["put"], ["vista/robots/*/chunk"], self.satellite_users)
-        deny("observations-from-robots", ["put"], ["vista/robots/*/obs"], self.robot_users)
+        for rid, user in sorted(self.robots.items()):  # a robot's keys: its own user only
+            deny(f"robot-{rid}", SPEAK, [f"vista/robots/{rid}/**", f"vista/health/robots/{rid}", f"vista/alive/robots/{rid}"], {user})
+        for sid, user in sorted(self.satellites.items()):  # a satellite's keys: its own user only
+            deny(f"satellite-{sid}", SPEAK, [f"vista/satellites/{sid}/**", f"vista/health/satellites/{sid}",
+                                             f"vista/alive/satellites/{sid}"], {user})
+        # robots and satellites the configuration does not know: only satellite users may stand up as
+        # one (the host ignores them anyway), only robot users as a robot
+        deny("satellite-keys", SPEAK, ["vista/satellites/**", "vista/health/satellites/*", "vista/alive/satellites/*"],
+             set(self.satellites.values()))
+        deny("robot-keys", SPEAK, ["vista/robots/**", "vista/health/robots/*", "vista/alive/robots/*"], set(self.robots.values()))
         if not rules:
             return None
         return {"enabled": True, "default_permission": "allow", "rules": rules, "subjects": subjects, "policies": policies}
