@@ -196,3 +196,27 @@ def test_deploy_hostile_a_robot_cannot_publish_another_robots_observations(fleet
         liar.close()
         watcher.close()
     assert "forged" not in tasks and tasks.count("own key") == 5
+
+
+def test_deploy_status_shows_rates_latency_and_what_went_wrong(fleet):
+    """`vista deploy status` (a table) and `--watch` (refreshing until Ctrl-C), after the attacks above."""
+    import os
+    import signal
+
+    vista = str(Path(sys.executable).parent / "vista")
+    p = subprocess.run([vista, "deploy", "status", "--config", fleet.config], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    lines = p.stdout.splitlines()
+    assert lines[0].split()[:4] == ["robot", "satellite", "model", "cmd"] and "underrun" in lines[0]
+    rows = {line.split()[0]: line for line in lines[1:3]}
+    assert set(rows) == set(ROBOTS) and all("scripted" in r for r in rows.values())
+    assert "obs rejected: state shape" in rows["rm75-1"], rows  # the first attack, counted and shown
+    assert any(line.startswith("sat-a ") and "alive" in line for line in lines)
+    w = subprocess.Popen([vista, "deploy", "status", "--config", fleet.config, "--watch", "--interval", "0.5"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(4.0)
+    w.send_signal(signal.SIGINT)
+    out, err = w.communicate(timeout=20)
+    assert w.returncode == 0, err
+    assert out.count("(Ctrl-C to stop)") >= 2 and "Traceback" not in err
+    assert os.path.exists(fleet.config)

@@ -71,7 +71,7 @@ def run_satellite(config: str, sid: str, verbose: bool = True) -> int:
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)  # a container's share
     _cpu_threads(entry.threads or max(1, cores // max(1, len(cfg.satellites))))
     stop = _stop_on_signals()
-    session = open_client(cfg.connect, cfg.credentials(cfg.satellite_user(entry)))
+    session = open_client(cfg.connect, cfg.credentials(cfg.satellite_user(entry)), cfg.client_extra())
     sat = Satellite(session, sid, cfg.timing.health_period_s)
     print(f"vista deploy: satellite {sid} idle, waiting for its configuration", flush=True)
     sat.run(stop)
@@ -95,7 +95,7 @@ def run_robot_sim(config: str, rid: str, verbose: bool = True) -> int:
         from robots.sim_robot import MujocoSimRobot
 
         robot = MujocoSimRobot(r.embodiment, r.control_hz, r.image_size)
-    session = open_client(cfg.connect, cfg.credentials(cfg.robot_user(r)))
+    session = open_client(cfg.connect, cfg.credentials(cfg.robot_user(r)), cfg.client_extra())
     node = RobotNode(session, robot, rid, control_hz=r.control_hz, obs_hz=r.obs_hz, safety=r.safety or cfg.safety,
                      stale_s=cfg.timing.stale_s, queue_max=r.queue_max, task=r.task, embodiment=r.embodiment,
                      health_period_s=cfg.timing.health_period_s)
@@ -113,7 +113,7 @@ def fetch_status(config: str, timeout: float = 3.0, user: str | None = None) -> 
 
     cfg = load_deploy_config(config)
     try:
-        session = open_client(cfg.connect, cfg.credentials(user or cfg.security.host_user))
+        session = open_client(cfg.connect, cfg.credentials(user or cfg.security.host_user), cfg.client_extra())
     except Exception as exc:  # zenoh.ZError: nothing listens there, or the router refused us
         raise TimeoutError(f"cannot reach the host at {', '.join(cfg.connect)} (is `vista deploy up` running?): "
                            f"{str(exc).splitlines()[0].split(' at /')[0] if str(exc) else type(exc).__name__}") from None
@@ -121,6 +121,57 @@ def fetch_status(config: str, timeout: float = 3.0, user: str | None = None) -> 
         return query_status(session, timeout)
     finally:
         session.close()
+
+
+def _ms(v: Any) -> str:
+    return "-" if v is None else f"{v:.0f}"
+
+
+def status_table(st: dict[str, Any]) -> str:
+    """The host's snapshot as a table: per robot its satellite, model, commanded and executed Hz,
+    latency, clamped, underruns, stale drops and the last problem; per satellite its robots, batch
+    and inference time."""
+    lines = [f"{'robot':<12} {'satellite':<10} {'model':<14} {'cmd Hz':>7} {'exec Hz':>7} {'lat p50':>7} {'p99 ms':>6} "
+             f"{'clamped':>7} {'underrun':>8} {'stale':>5}  problem"]
+    sat_rejects: dict[str, dict[str, int]] = {}
+    for s in st["satellites"].values():
+        for rid, reasons in (s.get("rejected_by_robot") or {}).items():
+            for k, n in reasons.items():
+                sat_rejects.setdefault(rid, {})[k] = sat_rejects.setdefault(rid, {}).get(k, 0) + n
+    for rid, r in st["robots"].items():
+        rb = r.get("robot") or {}
+        problems = {**{f"host: {k}": n for k, n in r.get("reject_reasons", {}).items()},
+                    **{f"robot: {k}": n for k, n in (rb.get("reject_reasons") or {}).items()},
+                    **{f"obs rejected: {k}": n for k, n in sat_rejects.get(rid, {}).items()}}
+        if r.get("chunks_rejected"):
+            problems["chunks rejected"] = r["chunks_rejected"]
+        if r.get("command_timeouts"):
+            problems["timeouts"] = r["command_timeouts"]
+        problem = ", ".join(f"{k} ×{n}" for k, n in sorted(problems.items(), key=lambda kv: -kv[1])[:2]) or "-"
+        lines.append(f"{rid:<12} {r['satellite'] or '-':<10} {(r['model_version'] or '-')[:14]:<14} {r['control_hz']:>7.1f} "
+                     f"{rb.get('control_hz', 0.0):>7.1f} {_ms(rb.get('latency_ms_p50')):>7} {_ms(rb.get('latency_ms_p99')):>6} "
+                     f"{rb.get('clamped', 0):>7} {rb.get('underruns', 0):>8} {rb.get('stale_dropped', 0):>5}  {problem}")
+    lines.append(f"{'satellite':<12} {'state':<6} {'robots':<24} {'batch':>5} {'infer p50':>9} {'p99 ms':>6}")
+    for sid, s in st["satellites"].items():
+        lines.append(f"{sid:<12} {'alive' if s['alive'] else 'dead':<6} {','.join(s['assigned']) or '-':<24} "
+                     f"{s.get('mean_batch') or 0:>5.2f} {_ms(s.get('inference_ms_p50')):>9} {_ms(s.get('inference_ms_p99')):>6}")
+    for e in st.get("config_errors", [])[-2:]:
+        lines.append(f"config error: {e}")
+    return "\n".join(lines)
+
+
+def watch_status(config: str, interval: float = 1.0, timeout: float = 3.0, out=sys.stdout) -> int:
+    """Refresh :func:`status_table` every ``interval`` seconds until Ctrl-C (a terminal is
+    redrawn in place; a pipe gets one table per refresh)."""
+    stop = _stop_on_signals()
+    while not stop.is_set():
+        text = status_table(fetch_status(config, timeout))
+        if out.isatty():
+            out.write("\x1b[H\x1b[2J")
+        out.write(f"{time.strftime('%H:%M:%S')}  (Ctrl-C to stop)\n{text}\n")
+        out.flush()
+        stop.wait(interval)
+    return 0
 
 
 def robot_summary(status: dict[str, Any]) -> dict[str, dict[str, Any]]:

@@ -715,6 +715,14 @@ def cmd_deploy(args: argparse.Namespace) -> int:
 def _deploy(args: argparse.Namespace) -> int:
     from vista_cli import deploy
 
+    if args.deploy_cmd == "certs":
+        from vista_core.deploy.tls import make_certificates
+
+        paths = make_certificates(args.out, args.name or [])
+        print(f"CA {paths['ca']} (every node), router certificate {paths['cert']} and key {paths['key']} (the host only, 0600)")
+        print(f"use tls/HOST:PORT endpoints and `tls: {{ca: {paths['ca']}, cert: {paths['cert']}, key: {paths['key']}}}`")
+        return 0
+
     if args.deploy_cmd == "keys":
         from vista_core.deploy.config import generate_keys, load_deploy_config
 
@@ -733,18 +741,15 @@ def _deploy(args: argparse.Namespace) -> int:
         return deploy.run_robot_sim(args.config, args.id, verbose=not args.quiet)
     if args.deploy_cmd == "status":
         try:
+            if args.watch:
+                return deploy.watch_status(args.config, interval=args.interval, timeout=args.timeout)
             st = deploy.fetch_status(args.config, timeout=args.timeout)
         except TimeoutError as exc:
             raise UsageError(str(exc)) from None
         if args.json:
             print(dumps(st, indent=None))
             return 0
-        for rid, r in st["robots"].items():
-            print(f"{rid:<12} {r['embodiment']:<7} on {r['satellite'] or '-':<8} sent {r['commands_sent']:>6}  rejected "
-                  f"{r['commands_rejected']:>4}  late {r['commands_late']:>4}  {r['control_hz']:6.1f} Hz  model {r['model_version']}")
-        for sid, s in st["satellites"].items():
-            print(f"{sid:<12} {'alive' if s['alive'] else 'dead':<6} robots {','.join(s['assigned']) or '-'}  mean batch "
-                  f"{s.get('mean_batch') or 0:.2f}  inference p50 {s.get('inference_ms_p50') or 0:.1f} ms")
+        print(deploy.status_table(st))
         return 0
     if args.deploy_cmd == "demo":
         out = deploy.run_demo(args.seconds, args.config)
@@ -1002,15 +1007,20 @@ def build_parser() -> argparse.ArgumentParser:
     dk.add_argument("config")
     dk.add_argument("--out", required=True, help="folder for the <user>.key files (mode 0600)")
     dk.add_argument("--force", action="store_true", help="replace existing keys")
+    dc = dsub.add_parser("certs", help="make a local CA and the router's TLS certificate (for tls/ endpoints)")
+    dc.add_argument("--out", required=True, help="folder for ca.pem, router.pem, router.key")
+    dc.add_argument("--name", action="append", help="a host name or address the router is reached at (repeatable)")
     dst = dsub.add_parser("status", help="the host's per-robot and per-satellite statistics")
     dst.add_argument("--config", required=True)
     dst.add_argument("--timeout", type=number(positive=True), default=3.0, help="seconds to wait for the host")
     dst.add_argument("--json", action="store_true")
+    dst.add_argument("--watch", action="store_true", help="refresh the table until Ctrl-C")
+    dst.add_argument("--interval", type=number(positive=True), default=1.0, help="seconds between refreshes (--watch)")
     dd = dsub.add_parser("demo", help="3 simulated robots + 2 satellites + the host on loopback, for N seconds")
     dd.add_argument("--seconds", type=number(positive=True), default=10.0)
     dd.add_argument("--config", help="deployment config (default examples/deploy/demo.yaml)")
     dd.add_argument("--json", action="store_true")
-    for x in (du, ds, dr, dst, dd, dk):
+    for x in (du, ds, dr, dst, dd, dk, dc):
         x.add_argument("--quiet", action="store_true")
         x.set_defaults(func=cmd_deploy)
 

@@ -72,6 +72,24 @@ class SecurityConfig(BaseModel):
         return Security(users={u: self.password(u) for u in sorted(users | {self.host_user})}, host_user=self.host_user)
 
 
+class TLSConfig(BaseModel):
+    """TLS on the service's links (``tls/HOST:PORT`` endpoints; see :mod:`vista_core.deploy.tls`).
+    Paths are relative to the config file's folder."""
+
+    ca: str = Field(description="the CA certificate every node verifies the router against (PEM)")
+    cert: str | None = Field(None, description="the router's certificate (PEM; the host only)")
+    key: str | None = Field(None, description="the router's private key (PEM; the host only)")
+
+    def router(self) -> dict[str, Any]:
+        if not (self.cert and self.key):
+            raise ValueError("tls: the host needs tls.cert and tls.key (vista deploy certs --out DIR makes them)")
+        return {"transport/link/tls": {"listen_certificate": self.cert, "listen_private_key": self.key,
+                                       "root_ca_certificate": self.ca}}
+
+    def client(self) -> dict[str, Any]:
+        return {"transport/link/tls": {"root_ca_certificate": self.ca}}
+
+
 class SafetyConfig(BaseModel):
     """Limits every robot node enforces on each queued target (robot task frame, metres / radians)."""
 
@@ -124,6 +142,7 @@ class DeployConfig(BaseModel):
     listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
     connect: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
     security: SecurityConfig = Field(default_factory=SecurityConfig)
+    tls: TLSConfig | None = Field(None, description="TLS for tls/ endpoints (a CA, the router's certificate and key)")
     robots: list[RobotConfig]
     satellites: list[SatelliteEntry]
     model: dict[str, Any] | str = Field(default_factory=lambda: {"kind": "scripted"},
@@ -179,6 +198,14 @@ class DeployConfig(BaseModel):
             sec.satellites = {s.id: self.satellite_user(s) for s in self.satellites}
         return sec
 
+    def router_extra(self) -> dict[str, Any] | None:
+        """Zenoh settings of the router beyond endpoints and security (TLS)."""
+        return self.tls.router() if self.tls else None
+
+    def client_extra(self) -> dict[str, Any] | None:
+        """Zenoh settings of every client session (TLS: the CA to verify the router with)."""
+        return self.tls.client() if self.tls else None
+
     def credentials(self, user: str) -> Credentials | None:
         """One user's credentials (only that user's secret is read)."""
         return Credentials(user, self.security.password(user)) if self.security.enabled else None
@@ -192,6 +219,11 @@ def load_deploy_config(path: str | Path) -> DeployConfig:
         cfg.model = cfg.policy_config(base)
     if cfg.security.keys_dir and not Path(cfg.security.keys_dir).is_absolute():
         cfg.security.keys_dir = str(base / cfg.security.keys_dir)
+    if cfg.tls is not None:
+        for name in ("ca", "cert", "key"):
+            value = getattr(cfg.tls, name)
+            if value and not Path(value).is_absolute():
+                setattr(cfg.tls, name, str(base / value))
     return cfg
 
 

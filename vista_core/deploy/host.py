@@ -68,8 +68,8 @@ class Host:
         self.cfg = cfg
         security = cfg.security_model()
         self.workdir = Path(workdir or cfg.workdir)
-        self.router = open_router(cfg.listen, security, self.workdir) if router else None
-        self.session = open_client(cfg.connect, security.credentials(security.host_user))
+        self.router = open_router(cfg.listen, security, self.workdir, cfg.router_extra()) if router else None
+        self.session = open_client(cfg.connect, security.credentials(security.host_user), cfg.client_extra())
         self.model = cfg.policy_config()
         self.lock = threading.RLock()
         self.links = {r.id: RobotLink(r, cfg.ensemble) for r in cfg.robots}
