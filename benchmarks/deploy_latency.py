@@ -8,12 +8,17 @@ measures over a window:
   moment the first command computed from the chunk answering it is in the robot's queue
   (p50 / p99 over every robot);
 * achievable control rate: each robot asks for ``--hz`` commands per second; the rate the host
-  actually delivers (commands accepted per second per robot, mean and minimum), and the late ones.
+  actually delivers (commands accepted per second per robot, mean and minimum), and the late ones;
+* the breakdown of that latency, from the host's ``latency_breakdown_ms`` (one clock: every
+  process runs on this machine): observation publish -> satellite receipt, the satellite's wait
+  for its batch, inference (model time), chunk publish -> host receipt, the host's wait for the
+  robot's next control tick (up to one period: commands go out at the robot's rate), and the
+  command query -> queued reply.
 
 Baseline in the same run: a bare Zenoh query/reply round trip on the same router with a payload
 of one command, in a tight loop from one client — the transport's own ceiling for one robot.
 
-Usage: python benchmarks/deploy_latency.py [--robots 1,2,4,8] [--hz 100] [--seconds 5]
+Usage: python benchmarks/deploy_latency.py [--robots 1,3,8] [--hz 30] [--seconds 5]
 """
 
 from __future__ import annotations
@@ -40,9 +45,9 @@ USERS = {"host": "bench-h", "robot": "bench-r", "satellite": "bench-s"}
 def config(n: int, hz: float, port: int, root: Path) -> Path:
     ep = f"tcp/127.0.0.1:{port}"
     cfg = {"listen": [ep], "connect": [ep], "security": {"users": {u: {"password": p} for u, p in USERS.items()}},
-           "robots": [{"id": f"r{i}", "embodiment": "echo", "sim": "echo", "control_hz": hz, "obs_hz": 20, "image_size": 16}
-                      for i in range(n)],
-           "satellites": [{"id": "sat"}], "model": {"kind": "hold", "chunk_size": 50, "version": "dummy"},
+           "robots": [{"id": f"r{i}", "embodiment": "echo", "sim": "echo", "control_hz": hz, "obs_hz": 20, "image_size": 16,
+                       "user": "robot"} for i in range(n)],
+           "satellites": [{"id": "sat", "user": "satellite"}], "model": {"kind": "hold", "chunk_size": 50, "version": "dummy"},
            "timing": {"startup_wait_s": 1.0}, "workdir": str(root / "work"), "max_batch": 16,
            "safety": {"workspace_min": [-2, -2, -2], "workspace_max": [2, 2, 2]}}
     path = root / f"bench-{n}.yaml"
@@ -79,8 +84,8 @@ def main() -> None:
     from vista_cli.deploy import Service
 
     ap = argparse.ArgumentParser()
-    ap.add_argument("--robots", default="1,2,4,8")
-    ap.add_argument("--hz", type=float, default=100.0)
+    ap.add_argument("--robots", default="1,3,8")
+    ap.add_argument("--hz", type=float, default=30.0)
     ap.add_argument("--seconds", type=float, default=5.0)
     args = ap.parse_args()
     root = Path(tempfile.mkdtemp(prefix="vista-deploy-bench-"))
@@ -105,6 +110,12 @@ def main() -> None:
         p99 = max(s1["robots"][r]["robot"]["latency_ms_p99"] for r in s1["robots"])
         batch = s1["satellites"]["sat"].get("mean_batch", 0.0)
         print(f"{n:>6} {np.mean(rates):>8.1f} {min(rates):>7.1f} {late:>6} {p50:>13.1f} ms {p99:>5.1f} ms {batch:>10.2f}")
+        b = s1.get("latency_breakdown_ms")
+        if b:
+            print("       breakdown p50/p99 ms: " + ", ".join(f"{k} {v['p50']:.1f}/{v['p99']:.1f}" for k, v in b.items()))
+            beyond = {k: v for k, v in b.items() if k not in ("inference", "host_wait_for_tick", "total")}
+            print(f"       pipeline beyond model time and the tick wait: p50 {sum(v['p50'] for v in beyond.values()):.1f} ms, "
+                  f"sum of p99s {sum(v['p99'] for v in beyond.values()):.1f} ms")
 
 
 if __name__ == "__main__":

@@ -61,6 +61,13 @@ class RobotLink:
         self.queue_len = 0
         self.queue_len_max = 0
         self.awaiting_since: float | None = None  # set on reassignment: time of the satellite's death
+        self.stages: dict[int, tuple[float, ...]] = {}  # obs time -> its chunk's stage times (ns)
+        self.reported_source = 0
+        self.breakdown: collections.deque[tuple[float, ...]] = collections.deque(maxlen=500)
+
+
+#: the stages of observation -> queued command (ms), as :meth:`Host.status` reports them
+STAGES = ("obs_to_satellite", "satellite_wait", "inference", "chunk_to_host", "host_wait_for_tick", "command_to_queued", "total")
 
 
 class Host:
@@ -234,6 +241,10 @@ class Host:
                 return
             link.ensembler.add(Chunk(ch.t_start_ns, ch.dt_s, ch.poses, ch.gripper, ch.model_version))
             link.counters["chunks"] += 1
+            if ch.obs_received_ns and ch.published_ns:
+                link.stages[ch.t_start_ns] = (ch.t_start_ns, ch.obs_received_ns, ch.inference_ms, ch.published_ns, time.time_ns())
+                while len(link.stages) > 16:
+                    link.stages.pop(next(iter(link.stages)))
             if link.awaiting_since is not None:
                 waited = time.monotonic() - link.awaiting_since
                 link.awaiting_since = None
@@ -261,10 +272,13 @@ class Host:
                 link.seq += 1
                 cmd = P.Command(rid, link.seq, t_cmd, target.poses, target.gripper, target.model_version, target.source_t_ns)
                 reply = None
+                sent_ns = time.time_ns()
                 for r in self.session.get(P.key_cmd(rid), payload=P.encode(cmd), timeout=t.command_timeout_s):
                     if r.ok is not None:
                         reply = r.ok
                         break  # the robot's one reply: the command is in its queue
+                if reply is not None and target.source_t_ns != link.reported_source:
+                    self._record_stages(link, target.source_t_ns, sent_ns, time.time_ns())
                 link.counters["sent"] += 1
                 link.send_times.append(time.perf_counter())
                 if reply is None:
@@ -295,6 +309,28 @@ class Host:
             else:
                 t_next = time.perf_counter()
 
+    def _record_stages(self, link: RobotLink, source_t_ns: int, sent_ns: int, replied_ns: int) -> None:
+        """The latency of the first command made from a new chunk, stage by stage (ms)."""
+        link.reported_source = source_t_ns
+        with link.lock:
+            st = link.stages.pop(source_t_ns, None)
+        if st is None:
+            return
+        obs_t, recv, infer_ms, published, host_recv = st
+        ms = 1e-6
+        link.breakdown.append(((recv - obs_t) * ms, (published - recv) * ms - infer_ms, infer_ms, (host_recv - published) * ms,
+                               (sent_ns - host_recv) * ms, (replied_ns - sent_ns) * ms, (replied_ns - obs_t) * ms))
+
+    @staticmethod
+    def _percentiles(rows: list[tuple[float, ...]]) -> dict[str, dict[str, float]] | None:
+        if not rows:
+            return None
+        import numpy as np
+
+        a = np.asarray(rows)
+        return {name: {"p50": round(float(np.percentile(a[:, i], 50)), 3), "p99": round(float(np.percentile(a[:, i], 99)), 3)}
+                for i, name in enumerate(STAGES)}
+
     # --- status --------------------------------------------------------------------------------
     def status(self) -> dict[str, Any]:
         robots = {}
@@ -310,11 +346,14 @@ class Host:
                                "chunks_rejected": c["chunks_rejected"],
                                "reject_reasons": dict(link.reject_reasons), "control_hz": round(hz, 2),
                                "control_hz_target": link.cfg.control_hz, "model_version": link.model_version,
-                               "queue_len": link.queue_len, "queue_len_max": link.queue_len_max, "robot": link.health}
+                               "queue_len": link.queue_len, "queue_len_max": link.queue_len_max, "robot": link.health,
+                               "latency_breakdown_ms": self._percentiles(list(link.breakdown))}
         with self.lock:
             sats = {s: {"alive": s in self.alive, "assigned": self.assignment.get(s, []), **self.sat_status.get(s, {})}
                     for s in sorted(set(self.sat_status) | set(self.alive) | set(self.assignment))}
+            every = [row for link in self.links.values() for row in list(link.breakdown)]
             return {"uptime_s": round(time.time() - self.started, 2), "robots": robots, "satellites": sats,
+                    "latency_breakdown_ms": self._percentiles(every),
                     "reassignments": list(self.reassignments), "config_errors": list(self.config_errors),
                     "generation": self.generation}
 

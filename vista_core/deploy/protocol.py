@@ -165,6 +165,8 @@ class ActionChunk(Message):
     model_version: str
     satellite_id: str = ""
     inference_ms: float = 0.0
+    obs_received_ns: int = 0   # when the satellite received the observation (latency breakdown)
+    published_ns: int = 0      # when the satellite published this chunk
 
     def validate(self) -> None:
         check_id(self.robot_id, "robot_id")

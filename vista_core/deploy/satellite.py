@@ -58,6 +58,7 @@ class Satellite:
         self.rejected_obs = 0
         self.rejected_by_robot: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
         self.seq_state: dict[str, tuple[int, int]] = {}  # robot -> (epoch, last accepted seq)
+        self.received_ns: dict[str, int] = {}  # robot -> when its latest observation arrived
         self.infer_errors = 0
         self.reloads = 0
         self._pub_health = session.declare_publisher(P.key_health("satellites", self.id))
@@ -145,6 +146,7 @@ class Satellite:
                     problem = f"seq jump: {obs.seq} after {last} (more than {SEQ_WINDOW} ahead)"
             if problem is None:
                 self.seq_state[rid] = (obs.epoch, obs.seq)
+                self.received_ns[rid] = time.time_ns()
                 self.latest[rid] = obs
                 self._fresh.set()
         if problem is not None:
@@ -198,6 +200,7 @@ class Satellite:
             fresh = sorted(fresh, key=lambda o: o.t_ns)[: cfg.max_batch if cfg else 1]
             for o in fresh:
                 self.answered[o.robot_id] = o.seq
+            received = {o.robot_id: self.received_ns.get(o.robot_id, 0) for o in fresh}
             rates = {rid: float(r.get("control_hz", 20.0)) for rid, r in self.robots.items()}
         if not fresh or policy is None:
             return 0
@@ -214,7 +217,8 @@ class Satellite:
             return len(fresh)
         ms = (time.perf_counter() - t0) * 1000
         for o, dt, (poses, grip) in zip(fresh, dts, chunks):
-            msg = P.ActionChunk(o.robot_id, o.seq, o.t_ns, dt, poses, grip, policy.version, self.id, ms)
+            msg = P.ActionChunk(o.robot_id, o.seq, o.t_ns, dt, poses, grip, policy.version, self.id, ms,
+                                received[o.robot_id], time.time_ns())
             pub = self._pubs.get(o.robot_id)
             if pub is not None:
                 pub.put(P.encode(msg))
