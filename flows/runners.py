@@ -37,7 +37,8 @@ def ray_runner(address: str = "", num_cpus: int | None = None):
     if api:
         env["PREFECT_API_URL"] = str(api)
     env.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
-    init = {"include_dashboard": False, "runtime_env": {"env_vars": env}, "log_to_driver": False}
+    init = {"include_dashboard": False, "runtime_env": {"env_vars": env}, "log_to_driver": False,
+            "logging_level": os.environ.get("VISTA_RAY_LOGGING_LEVEL", "INFO")}
     if address:
         return RayTaskRunner(address=address, init_kwargs=init)
     if num_cpus:

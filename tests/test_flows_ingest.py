@@ -30,9 +30,15 @@ def raw(tmp_path_factory):
 
 
 def ingest(raw, catalog, *extra):
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k != "PREFECT_LOGGING_LEVEL"}  # the CLI's own defaults, as a user gets them
     proc = subprocess.run([VISTA, "ingest", raw, "--catalog", catalog, "--embodiment", "rm75,acone", "--batch-size", "2",
-                           "--ray-num-cpus", "2", "--json", *map(str, extra)], capture_output=True, text=True, timeout=900)
+                           "--ray-num-cpus", "2", "--json", *map(str, extra)], capture_output=True, text=True, timeout=900, env=env)
     assert proc.returncode == 0, proc.stderr[-3000:]
+    # a normal run is quiet: no Prefect/Ray INFO banners, no telemetry ERROR, no traceback
+    noise = [line for line in proc.stderr.splitlines() if any(w in line for w in (" INFO ", "| INFO", "ERROR", "Traceback"))]
+    assert not noise, noise[:5]
     return json.loads(proc.stdout[proc.stdout.index("{"):])
 
 

@@ -782,10 +782,72 @@ def cmd_vqa_fisheye(args: argparse.Namespace) -> int:
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors: ``vista CMD: error: ...`` (and where to find help)."""
+    """argparse with one-line errors: ``vista CMD: error: ...`` (and where to find help), and
+    "did you mean" for a mistyped command or choice."""
 
     def error(self, message: str):  # type: ignore[override]
+        import difflib
+        import re
+
+        m = re.search(r"invalid choice: '([^']*)' \(choose from (.*)\)", message)
+        if m:
+            choices = re.findall(r"'([^']*)'", m.group(2))
+            close = difflib.get_close_matches(m.group(1), choices, n=1, cutoff=0.6)
+            hint = f"; did you mean '{close[0]}'?" if close else f" (one of: {', '.join(choices)})"
+            message = f"{message[:m.start()]}invalid choice '{m.group(1)}'{hint}"
         self.exit(2, f"{self.prog}: error: {message} (see `{self.prog} --help`)\n")
+
+
+WEIGHTS_HELP = ("weights of S = (w1 s_tc + w2 s_sr + w3 s_ef) / 3: w1 continuity, w2 self-collision risk, "
+                "w3 execution fidelity; >= 0, summing to 3 (default 1,1,1)")
+#: help for options that have the same meaning wherever they appear
+COMMON_HELP = {
+    "--json": "print standard JSON (null, never NaN) instead of text",
+    "--quiet": "log warnings only",
+    "--format": "force a reader instead of auto-detection (see `vista formats`)",
+    "--fps": "sample rate (Hz) for files that store no timestamps",
+    "--state-layout": "LeRobot observation.state layout: quat16, quat8, rotvec14, rotvec7 (default: from names, else width)",
+    "--weights": WEIGHTS_HELP,
+    "--seed": "random seed (the same seed gives the same result)",
+    "--catalog": "catalog folder or s3:// URI",
+    "--embodiment": "robot names or folders, comma-separated (see `vista robots list`)",
+    "--retime-max": "largest slow-down factor --retime tries (default 3)",
+    "--home": "which home the replay starts from: default, or 'paper' (the authors' published one)",
+    "--no-collision-avoidance": "replay without the IK's self-collision constraint (to see what it prevents)",
+    "--diagnostics": "keep per-tick replay diagnostics (Parquet) for plots and the report",
+    "--ray-num-cpus": "CPUs of the local Ray (default: all)",
+    "--ray-address": "a Ray cluster's address (default: start a local Ray)",
+    "--batch-size": "items per Ray task (default: automatic)",
+    "--out": "output file or folder",
+    "--config": "the deployment config (YAML)",
+    "--id": "which robot or satellite of the config this process is",
+    "--episodes": "how many episodes",
+    "--registry": "the checkpoint registry folder",
+    "--name": "the model name in the registry",
+    "--version": "the version number to publish",
+    "--user": "Zenoh user to announce as (the host's)",
+    "--width": "image width in pixels",
+    "--height": "image height in pixels",
+    "--size": "image size in pixels (square)",
+    "--arms": "one or two hands per episode",
+    "--seconds": "how long the demo runs (s)",
+    "--policy": "pretrain: threshold S_cross over every robot; finetune: threshold one robot's S (--embodiment)",
+    "--score-version": "which score version to select on (default: the newest)",
+    "--cron": "the nightly ingest's schedule (cron syntax, default 02:00)",
+    "--no-schedule": "register the deployments without a schedule",
+    "--annotator": "groundtruth: QA from the episode's own data; openai: an OpenAI-compatible VLM (--endpoint)",
+    "--strength": "fisheye strength (larger: stronger barrel distortion)",
+}
+
+
+def _fill_help(parser: argparse.ArgumentParser) -> None:
+    """Every option gets its help text (the common ones from :data:`COMMON_HELP`)."""
+    for a in parser._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            for sp in a.choices.values():
+                _fill_help(sp)
+        elif a.option_strings and not a.help:
+            a.help = COMMON_HELP.get(a.option_strings[-1])
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -823,7 +885,7 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--format")
     sc.add_argument("--fps", type=number(positive=True), help="sample rate (Hz) for files that store no timestamps")
     sc.add_argument("--state-layout", help="LeRobot observation.state layout (see `vista precheck --help`)")
-    sc.add_argument("--weights", help="w1,w2,w3 (>= 0, summing to 3; default 1,1,1)")
+    sc.add_argument("--weights", help=WEIGHTS_HELP)
     sc.add_argument("--control-hz", type=number(positive=True, maximum=10000), default=50.0, help="replay control rate (Hz)")
     sc.add_argument("--no-collision-avoidance", action="store_true")
     sc.add_argument("--jobs", type=number(int, minimum=1), help="worker processes (default: every core)")
@@ -1028,7 +1090,21 @@ def build_parser() -> argparse.ArgumentParser:
     de.add_argument("--out", default="vista-out/demo", help="working folder")
     de.add_argument("--seed", type=int, default=0)
     de.set_defaults(func=cmd_demo, starts_services=True)
+    _fill_help(p)
     return p
+
+
+def quiet_services() -> None:
+    """A normal run prints only what the command itself says: Prefect's telemetry off (no
+    "Failed to send telemetry" ERROR offline), its INFO lines kept for the API and the UI but off
+    the terminal, Ray's start-up banner off. ``VISTA_VERBOSE=1`` shows Prefect's and Ray's INFO
+    lines; a user's own PREFECT_* settings win."""
+    os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
+    os.environ.setdefault("DO_NOT_TRACK", "1")
+    if os.environ.get("VISTA_VERBOSE", "") not in ("", "0"):
+        return
+    os.environ.setdefault("PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL", "WARNING")
+    os.environ.setdefault("VISTA_RAY_LOGGING_LEVEL", "WARNING")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -1043,6 +1119,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         reaper.install()
         # Prefect's temporary API server can take longer than its default 20 s on a loaded machine
         os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "120")
+        quiet_services()
     try:
         return int(args.func(args) or 0)
     except UsageError as exc:

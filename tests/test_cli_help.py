@@ -1,0 +1,37 @@
+"""The command line as a stranger meets it: every option explains itself, a typo gets a suggestion."""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+from pathlib import Path
+
+from vista_cli.main import build_parser
+
+VISTA = str(Path(sys.executable).parent / "vista")
+
+
+def test_every_option_of_every_command_has_help():
+    missing = []
+
+    def walk(parser: argparse.ArgumentParser, path: str) -> None:
+        for a in parser._actions:
+            if isinstance(a, argparse._SubParsersAction):
+                for name, sp in a.choices.items():
+                    walk(sp, f"{path} {name}")
+            elif a.option_strings and not isinstance(a, argparse._HelpAction) and not a.help:
+                missing.append(f"{path} {a.option_strings[-1]}")
+
+    walk(build_parser(), "vista")
+    assert not missing, missing
+    ingest = build_parser()._subparsers._group_actions[0].choices["ingest"]
+    weights = next(a for a in ingest._actions if "--weights" in a.option_strings)
+    assert all(w in weights.help for w in ("continuity", "self-collision", "execution fidelity"))
+
+
+def test_a_mistyped_command_or_choice_gets_one_line_with_a_suggestion():
+    for argv, want in ((["scor", "x"], "did you mean 'score'?"), (["deploy", "stauts"], "did you mean 'status'?"),
+                       (["export", "c", "--out", "o", "--policy", "pretrian"], "did you mean 'pretrain'?")):
+        p = subprocess.run([VISTA, *argv], capture_output=True, text=True, timeout=60)
+        assert p.returncode == 2 and want in p.stderr and len(p.stderr.strip().splitlines()) == 1, (argv, p.stderr)
