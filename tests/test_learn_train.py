@@ -135,3 +135,25 @@ def test_policy_output_respects_normalization(data, tmp_path):
     expected = np.where(pol.pre.delta_mask, item["state"] + mid, mid)
     assert chunk.shape == (pol.horizon, 16)
     np.testing.assert_allclose(chunk, np.broadcast_to(expected, chunk.shape), atol=1e-6)
+
+
+def test_a_rerun_shorter_than_every_kept_checkpoint_trains_from_the_start_or_the_newest_point_before(data, tmp_path):
+    """After a 12-step run keeping the points at 8 and 12, steps=4 starts over (nothing kept at or
+    before 4) and steps=10 resumes from 8; neither deletes what it saved or what the longer run kept."""
+    over = ("checkpoint_every=4", "keep_checkpoints=2", "log_every=1", "data.cache_samples=false")
+    reg = tmp_path / "reg"
+    full: list[float] = []
+    train(cfg_for(data, reg, "stage1", "steps=12", *over), on_log=lambda m: full.append(m["loss"]))
+    cfg4 = cfg_for(data, reg, "stage1", "steps=4", *over)
+    from vista_core.learn.trainer import input_fingerprints
+
+    run_id = cfg4.run_id(input_fingerprints(cfg4, Registry(reg)))
+    assert [p.name for p in Registry(reg).step_checkpoints("tiny", run_id)] == ["step-00000008", "step-00000012"]
+    short: list[float] = []
+    out4 = train(cfg4, on_log=lambda m: short.append(m["loss"]))
+    assert out4["resumed_from"] is None and out4["steps_this_run"] == 4 and Path(out4["checkpoint"]).exists()
+    assert len(short) == 4
+    out10 = train(cfg_for(data, reg, "stage1", "steps=10", *over))
+    assert out10["resumed_from"].endswith("step-00000008") and out10["steps_this_run"] == 2
+    assert [p.name for p in Registry(reg).step_checkpoints("tiny", run_id)] == \
+        ["step-00000008", "step-00000010", "step-00000012"]  # the newest 2 at or before 10, and the longer run's 12

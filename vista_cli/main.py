@@ -648,9 +648,13 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.config and not Path(args.config).is_file():
         raise UsageError(f"no such config file: {args.config}")
     try:
-        load_config(args.config, args.stage, args.set)  # fail here, with a readable message, not inside the flow
+        cfg = load_config(args.config, args.stage, args.set)  # fail here, with a readable message, not inside the flow
     except ValueError as exc:
         raise UsageError(str(exc).splitlines()[-1] if "validation error" in str(exc) else str(exc)) from None
+    import json as _json
+
+    # what will run, every default included (the checkpoint stores the same as train_config)
+    print(f"effective config: {_json.dumps(cfg.model_dump(mode='json'), sort_keys=True)}", file=sys.stderr)
     summary = FLOWS[args.stage](config=str(Path(args.config).resolve()) if args.config else None, overrides=args.set)
     if args.json:
         print(dumps(summary, indent=None))

@@ -91,6 +91,56 @@ def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+class ConfigKeyError(ValueError):
+    """A key the configuration schema does not have (the message names the nearest valid ones)."""
+
+
+def _schema_at(path: list[str], where: str) -> Any:
+    """The schema class the dotted ``path`` leads to in :class:`TrainConfig` (``model.*`` is the
+    model preset's :class:`~vista_core.learn.model.config.ModelConfig`); None for a plain or
+    free-form value. Raises :class:`ConfigKeyError`, naming the nearest valid keys, for a key the
+    schema does not have."""
+    import difflib
+
+    from vista_core.learn.model.config import ModelConfig
+
+    cls: Any = TrainConfig
+    for i, part in enumerate(path):
+        fields = getattr(cls, "model_fields", None)
+        if fields is None:
+            return None  # inside a free-form value: nothing more to check
+        if part not in fields:
+            prefix = ".".join(path[:i])
+            names = sorted(fields)
+            near = difflib.get_close_matches(part, names, n=3, cutoff=0.5)
+            shown = [f"{prefix}.{n}" if prefix else n for n in (near or names)]
+            raise ConfigKeyError(f"{where}: unknown key {'.'.join(path[:i + 1])!r}; "
+                                 f"{'did you mean' if near else 'valid keys here:'} {', '.join(shown)}")
+        cls = ModelConfig if (cls is TrainConfig and part == "model") else _model_in(fields[part].annotation)
+    return cls
+
+
+def _model_in(annotation: Any) -> Any:
+    """The BaseModel class ``annotation`` is, or holds (``X | None``); None when there is none."""
+    import typing
+
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    for a in typing.get_args(annotation):
+        if isinstance(a, type) and issubclass(a, BaseModel):
+            return a
+    return None
+
+
+def _check_mapping(d: dict[str, Any], where: str, prefix: list[str] | None = None) -> None:
+    """Every key of a (nested) config mapping must exist in the schema."""
+    for k, v in d.items():
+        path = [*(prefix or []), str(k)]
+        sub = _schema_at(path, where)
+        if isinstance(v, dict) and sub is not None:
+            _check_mapping(v, where, path)
+
+
 def parse_override(item: str) -> dict[str, Any]:
     """``a.b=value`` -> ``{"a": {"b": value}}`` (value parsed as YAML)."""
     if "=" not in item:
@@ -111,9 +161,26 @@ def load_config(path: str | Path | None, stage: str, overrides: list[str] | None
         if not isinstance(raw, dict):
             raise ValueError(f"{path}: a training config is a mapping")
     sections = {s: raw.pop(s, None) or {} for s in STAGES}
+    where = str(path) if path is not None else "config"
+    _check_mapping(raw, where)
+    for name, sec in sections.items():
+        if not isinstance(sec, dict):
+            raise ValueError(f"{where}: {name}: a stage section is a mapping")
+        _check_mapping(sec, f"{where} ({name}:)")
     merged = _merge(raw, sections[stage])
     for item in overrides or []:
-        merged = _merge(merged, parse_override(item))
+        over = parse_override(item)
+        key = next(iter(over))
+        if key in STAGES:  # `stage1.steps=60`: that stage's section; for another stage, nothing to do now
+            _check_mapping(over[key] if isinstance(over[key], dict) else {}, f"--set {item}")
+            if not isinstance(over[key], dict):
+                raise ConfigKeyError(f"--set {item}: a stage section takes keys (e.g. {key}.steps=100)")
+            if key != stage:
+                continue
+            over = over[key]
+        else:
+            _check_mapping(over, f"--set {item}")
+        merged = _merge(merged, over)
     merged = _merge(merged, extra or {})
     merged["stage"] = stage
     return TrainConfig.model_validate(merged)

@@ -216,7 +216,10 @@ def train(cfg: TrainConfig, *, device: torch.device | None = None,
             save_checkpoint(path, model, pre, optimizer=opt, train_config=cfg.model_dump(mode="json"), selection=selection,
                             meta={"stage": cfg.stage, "step": step, "run_id": run_id, "name": cfg.name, "history": history, **init},
                             text_tokenizer_src=cfg.weights)
-        for old in registry.step_checkpoints(cfg.name, run_id)[:-cfg.keep_checkpoints]:
+        # keep the newest `keep_checkpoints` at or before this step; points past it belong to a longer
+        # run of the same config and stay (a shorter re-run must never delete what it just saved)
+        mine = [p for p in registry.step_checkpoints(cfg.name, run_id) if int(p.name.split("-")[1]) <= step]
+        for old in mine[:-cfg.keep_checkpoints]:
             shutil.rmtree(old, ignore_errors=True)
         return path
 
