@@ -69,3 +69,24 @@ def test_score_usage_errors(source):
     assert run("score", source, "--embodiment", "nope").returncode == 2
     proc = run("score", source, "--embodiment", "rm75", "--weights", "1,1,2")
     assert proc.returncode == 2 and "sum to 3" in proc.stderr
+
+
+def test_score_with_placement_search_and_retiming_and_a_stored_dataset_placement(source, tmp_path):
+    """The placement and retiming options through the console script: S_placed >= S_home (home is a
+    candidate), the placement inside its box, a retime factor in [1, 3] or null; `vista placement
+    --save` writes a placement that `score --placement-file` replays as a fixed one."""
+    proc = run("score", source / "episode_0.hdf5", "--embodiment", "acone", "--placement", "search", "--retime", "--json")
+    assert proc.returncode == 0, proc.stderr
+    (r,) = json.loads(proc.stdout)
+    assert r["placement_mode"] == "search" and r["S_placed"] >= r["S_home"] - 1e-9
+    assert len(r["placement_offset_m"]) == 3 and max(abs(x) for x in r["placement_offset_m"]) <= 0.25 + 1e-9
+    assert abs(r["placement_yaw_deg"]) <= 60 + 1e-9
+    assert r["retime_factor"] is None or 1.0 <= r["retime_factor"] <= 3.05
+    saved = tmp_path / "placement.json"
+    proc = run("placement", source / "episode_0.hdf5", "--embodiment", "acone", "--threshold", "0", "--save", saved, "--json")
+    assert proc.returncode == 0, proc.stderr
+    stored = json.loads(saved.read_text())
+    proc = run("score", source / "episode_0.hdf5", "--embodiment", "acone", "--placement-file", saved, "--json")
+    assert proc.returncode == 0, proc.stderr
+    (f,) = json.loads(proc.stdout)
+    assert f["placement_mode"] == "fixed" and f["placement_offset_m"] == pytest.approx(stored["offset_m"])

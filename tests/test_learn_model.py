@@ -140,3 +140,33 @@ def test_pi05_preset_has_paligemma_3b_sizes():
     expert_core = sum(p.numel() for n, p in m.expert.named_parameters() if "layernorm" not in n and not n.startswith("norm."))
     assert 2.90e9 < backbone < 2.95e9  # PaliGemma-3B: 2.92 B
     assert 0.30e9 < expert_core < 0.33e9  # Gemma-300M-sized layers (+ the adaptive-norm projections)
+
+
+@pytest.mark.parametrize("impl", ["sdpa", "eager"])
+def test_prefix_lm_attention_bidirectional_prefix_causal_targets_padding_masked(impl):
+    """Positions 0..4 are the prefix (images + prompt), 5..7 the targets, 8..9 padding."""
+    torch.manual_seed(0)
+    cfg = preset("tiny").model_copy(update={"attn_implementation": impl})
+    backbone = VistaModel(cfg).backbone.eval()
+    d = cfg.text.hidden_size
+    emb = torch.randn(1, 10, d)
+    valid = torch.tensor([[True] * 8 + [False] * 2])
+    prefix = torch.tensor([5])
+
+    def run(x: torch.Tensor) -> torch.Tensor:
+        with torch.no_grad():
+            return backbone.hidden(x, valid, prefix).last_hidden_state[0]
+
+    base = run(emb)
+    later_prefix = emb.clone()
+    later_prefix[0, 4] += 1.0
+    out = run(later_prefix)
+    assert (out[0] - base[0]).abs().max() > 1e-4  # an earlier prefix token sees a later one
+    target = emb.clone()
+    target[0, 6] += 1.0
+    out = run(target)
+    assert torch.equal(out[:6], base[:6])  # no earlier position sees a target token
+    assert (out[7] - base[7]).abs().max() > 1e-4  # a later target does
+    pad = emb.clone()
+    pad[0, 8:] = torch.randn(2, d) * 100
+    assert torch.equal(run(pad)[:8], base[:8])  # padding is invisible

@@ -897,6 +897,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="home: the demonstration's start at the robot's home TCP (the paper's rule); search: the best rigid "
                          "placement within +-0.25 m and +-60 deg (S_home, S_placed and the placement are reported)")
     sc.add_argument("--home", default="default", help="which home the placement starts from ('paper': the authors')")
+    sc.add_argument("--placement-file", help="one stored dataset placement for every episode (from `vista placement --save`)")
     sc.add_argument("--retime", action="store_true", help="find the smallest slow-down (1..--retime-max) that makes s_ef reach 90")
     sc.add_argument("--retime-max", type=number(minimum=1, maximum=20), default=3.0)
     sc.add_argument("--diagnostics", help="folder for per-tick Parquet diagnostics")

@@ -4,7 +4,9 @@ Module names follow Hugging Face PaliGemma (``vision_tower``, ``multi_modal_proj
 ``language_model``), so PaliGemma checkpoints load by renaming keys only (:mod:`.weights`).
 
 Sequence layout per sample (right-padded in a batch): the image tokens of each present camera
-(``tokens_per_image`` each), then the text tokens. Attention is causal over that sequence.
+(``tokens_per_image`` each), then the text tokens. Attention is prefix-LM, as in PaliGemma and
+π0-FAST: bidirectional within the prefix (images + prompt), causal over the target tokens after
+it, padding masked (:func:`prefix_lm_mask`).
 Images are ``float`` in [-1, 1], shape (3, S, S), S = ``vision.image_size``.
 """
 
@@ -87,6 +89,24 @@ class Backbone(nn.Module):
             mask[i, : r.shape[0]] = True
         return out, mask, torch.tensor(starts, device=images.device)
 
-    def hidden(self, embeds: torch.Tensor, mask: torch.Tensor, use_cache: bool = False):
-        """Decoder pass; returns the model output (``last_hidden_state``, ``past_key_values``)."""
-        return self.text_model(inputs_embeds=embeds, attention_mask=mask.long(), use_cache=use_cache)
+    def hidden(self, embeds: torch.Tensor, mask: torch.Tensor, prefix_len: torch.Tensor | None = None, use_cache: bool = False):
+        """Decoder pass with prefix-LM attention; returns the model output (``last_hidden_state``,
+        ``past_key_values``). ``prefix_len`` (B,): tokens of each sample's prefix (default: all its
+        valid tokens, i.e. the whole sequence is prefix)."""
+        if prefix_len is None:
+            prefix_len = mask.sum(dim=1)
+        attn = prefix_lm_mask(mask, prefix_len, embeds.dtype)
+        return self.text_model(inputs_embeds=embeds, attention_mask=attn, use_cache=use_cache)
+
+
+def prefix_lm_mask(valid: torch.Tensor, prefix_len: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+    """Additive attention mask (B, 1, L, L): query ``q`` may attend key ``k`` iff ``k`` is a valid
+    token and (``k < prefix_len`` or ``k <= q``) -- bidirectional over the prefix, causal after it.
+    A padding query attends to itself only (no row is all masked)."""
+    b, length = valid.shape
+    q = torch.arange(length, device=valid.device)[:, None]
+    k = torch.arange(length, device=valid.device)[None, :]
+    allowed = ((k <= q)[None] | (k[None] < prefix_len.to(valid.device)[:, None, None])) & valid[:, None, :]
+    allowed = allowed | torch.eye(length, dtype=torch.bool, device=valid.device)[None]
+    zero = torch.zeros((), dtype=dtype, device=valid.device)
+    return torch.where(allowed, zero, torch.finfo(dtype).min)[:, None]

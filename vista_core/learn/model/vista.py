@@ -49,7 +49,8 @@ class VistaModel(nn.Module):
         """Per-sample mean next-token cross-entropy over target tokens, averaged over samples with targets."""
         seqs = [torch.cat([p, t]) for p, t in zip(batch.prompt, batch.target)]
         emb, mask, starts = self.backbone.embed_sequence(batch.images, batch.image_mask, seqs)
-        h = self.backbone.hidden(emb, mask).last_hidden_state
+        prefix = starts + torch.tensor([p.numel() for p in batch.prompt], device=starts.device)  # images + prompt
+        h = self.backbone.hidden(emb, mask, prefix).last_hidden_state
         rows, cols, labels, owner = [], [], [], []
         for i, (p, t) in enumerate(zip(batch.prompt, batch.target)):
             if t.numel() == 0:
