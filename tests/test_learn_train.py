@@ -41,11 +41,20 @@ def test_example_data_is_a_lerobot_dataset_and_a_vqa_build(data):
     assert manifest["n_qa"] == data["qa_pairs"] > 100 and all(n > 0 for n in manifest["subsets"].values())
 
 
-def test_both_stages_overfit_and_stage2_freezes_the_backbone(data, tmp_path):
+def test_both_stages_overfit_and_stage2_freezes_the_backbone(data, tmp_path, caplog):
+    import logging
+
     reg = tmp_path / "registry"
-    s1 = train(cfg_for(data, reg, "stage1", "steps=250"))
+    with caplog.at_level(logging.INFO, logger="vista.train"):
+        s1 = train(cfg_for(data, reg, "stage1", "steps=250", "log_every=50"))
     assert s1["stage"] == "stage1" and s1["version"] == 1
     assert s1["loss_last10"] < 0.65 * s1["loss_first10"], s1  # measured 6.2 -> 3.4
+    # the loss at every log_every steps (and the last), with rate and ETA; the curve beside the weights
+    lines = [r.getMessage() for r in caplog.records if r.name == "vista.train"]
+    assert [line.split()[2] for line in lines] == ["1/250", "51/250", "101/250", "151/250", "201/250", "250/250"]
+    assert all("loss" in line and "ETA" in line for line in lines)
+    curve = (Path(s1["checkpoint"]) / "loss.csv").read_text().splitlines()
+    assert curve[0] == "step,loss" and len(curve) == 251 and (Path(s1["checkpoint"]) / "loss.png").stat().st_size > 5000
 
     s2 = train(cfg_for(data, reg, "stage2", "steps=250"))
     assert s2["version"] == 2 and s2["backbone_unchanged"] is True

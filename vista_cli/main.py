@@ -655,6 +655,13 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     # what will run, every default included (the checkpoint stores the same as train_config)
     print(f"effective config: {_json.dumps(cfg.model_dump(mode='json'), sort_keys=True)}", file=sys.stderr)
+    import logging
+
+    train_log = logging.getLogger("vista.train")  # the loss every log_every steps, at the terminal
+    train_log.setLevel(logging.INFO)
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("%(message)s"))
+    train_log.addHandler(handler)
     summary = FLOWS[args.stage](config=str(Path(args.config).resolve()) if args.config else None, overrides=args.set)
     if args.json:
         print(dumps(summary, indent=None))
@@ -665,7 +672,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         print(f"  {summary['samples_per_s']:.1f} samples/s on {summary['device']} x {summary['workers']}")
     if summary.get("backbone_unchanged") is not None:
         print(f"  backbone bit-identical after stage 2: {summary['backbone_unchanged']}")
-    print(f"checkpoint v{summary['version']}: {summary['checkpoint']}")
+    print(f"checkpoint v{summary['version']}: {summary['checkpoint']} (loss curve: loss.csv, loss.png)")
     return 0
 
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import math
 import shutil
 import time
@@ -38,6 +39,8 @@ from vista_core.learn.fast import FastTokenizer
 from vista_core.learn.model import ModelConfig, VistaModel, preset
 from vista_core.learn.normalize import QuantileStats
 from vista_core.learn.stages import OBJECTIVE, fingerprint, flow_draws, set_trainable
+
+log = logging.getLogger("vista.train")
 from vista_core.learn.text import make_text_tokenizer
 
 
@@ -251,8 +254,15 @@ def train(cfg: TrainConfig, *, device: torch.device | None = None,
             value = value / ctx.world
         history.append([step, float(value)])
         samples += len(batch) * ctx.world
-        if on_log is not None and (step % cfg.log_every == 0 or step == cfg.steps - 1):
-            on_log({"step": step, "loss": float(value), "lr": lr, "grad_norm": grad_norm})
+        if step % cfg.log_every == 0 or step == cfg.steps - 1:
+            if on_log is not None:
+                on_log({"step": step, "loss": float(value), "lr": lr, "grad_norm": grad_norm})
+            if ctx.is_main:
+                spent = time.perf_counter() - t0
+                rate = (step + 1 - start) / spent if spent > 0 else 0.0
+                eta = (cfg.steps - step - 1) / rate if rate > 0 else float("nan")
+                log.info("%s step %d/%d  loss %.4f  lr %.2e  grad norm %.2f  %.1f samples/s  ETA %.0f s", cfg.stage, step + 1,
+                         cfg.steps, float(value), lr, grad_norm, samples / spent if spent > 0 else 0.0, eta)
         if ctx.is_main and (step + 1) % cfg.checkpoint_every == 0 and step + 1 < cfg.steps:
             save_point(step + 1)
         if ctx.world > 1 and (step + 1) % cfg.checkpoint_every == 0:
@@ -269,6 +279,7 @@ def train(cfg: TrainConfig, *, device: torch.device | None = None,
             torch.distributed.barrier()
         return None
     final = save_point(cfg.steps)
+    write_loss_curve(history, final, f"{cfg.name} {cfg.stage}")
     losses = [v for _, v in history]
     summary = {"stage": cfg.stage, "steps": cfg.steps, "loss_first": losses[0] if losses else None,
                "loss_last": losses[-1] if losses else None, "loss_first10": float(np.mean(losses[:10])) if losses else None,
@@ -279,3 +290,31 @@ def train(cfg: TrainConfig, *, device: torch.device | None = None,
     if ctx.world > 1:
         torch.distributed.barrier()
     return {**summary, "checkpoint": entry["path"], "version": entry["version"], "reused": False}
+
+
+def write_loss_curve(history: list[list[float]], folder: Path, title: str) -> tuple[Path, Path | None]:
+    """``folder/loss.csv`` (step, loss: every step of the run, resumed steps included) and
+    ``folder/loss.png`` (the curve, with a 25-step running mean); the PNG is skipped without matplotlib."""
+    csv = folder / "loss.csv"
+    csv.write_text("step,loss\n" + "".join(f"{int(s)},{v:.6g}\n" for s, v in history))
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return csv, None
+    png = folder / "loss.png"
+    steps = np.array([h[0] for h in history], float)
+    loss = np.array([h[1] for h in history], float)
+    fig, ax = plt.subplots(figsize=(6, 3.2), dpi=100)
+    if len(loss):
+        ax.plot(steps, loss, lw=0.8, alpha=0.5, label="loss")
+        k = min(25, len(loss))
+        ax.plot(steps[k - 1:], np.convolve(loss, np.ones(k) / k, mode="valid"), lw=1.6, label=f"mean of {k}")
+        ax.legend()
+    ax.set(xlabel="step", ylabel="loss", title=title)
+    fig.tight_layout()
+    fig.savefig(png)
+    plt.close(fig)
+    return csv, png
