@@ -42,12 +42,22 @@ def run_host(config: str, verbose: bool = True) -> int:
     _logging(verbose)
     cfg = load_deploy_config(config)
     stop = _stop_on_signals()
-    host = Host(cfg)
+    host = Host(cfg, arms={r.id: _n_arms(r.embodiment) for r in cfg.robots})
     host.start()
     print(f"vista deploy: host up on {', '.join(cfg.listen)}: {len(cfg.robots)} robots, {len(cfg.satellites)} satellites", flush=True)
     stop.wait()
     host.stop()
     return 0
+
+
+def _n_arms(embodiment: str) -> int:
+    """Arms of a shipped or user robot (2 when it is not one we can load: its policy will say)."""
+    try:
+        import robots
+
+        return len(robots.load(embodiment).arms)
+    except Exception:  # noqa: BLE001
+        return 2
 
 
 def _cpu_threads(n: int) -> None:

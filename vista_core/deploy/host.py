@@ -71,7 +71,10 @@ STAGES = ("obs_to_satellite", "satellite_wait", "inference", "chunk_to_host", "h
 
 
 class Host:
-    def __init__(self, cfg: DeployConfig, workdir: str | Path | None = None, router: bool = True):
+    def __init__(self, cfg: DeployConfig, workdir: str | Path | None = None, router: bool = True,
+                 arms: dict[str, int] | None = None):
+        """``arms``: robot id -> its embodiment's arm count (an observation's state has 8 values
+        per arm; default 2, every shipped robot's)."""
         self.cfg = cfg
         security = cfg.security_model()
         self.workdir = Path(workdir or cfg.workdir)
@@ -81,7 +84,7 @@ class Host:
         self.lock = threading.RLock()
         self.links = {r.id: RobotLink(r, cfg.ensemble) for r in cfg.robots}
         self.known_satellites = {s.id for s in cfg.satellites}
-        self.state_dims = {r.id: 8 * _n_arms(r.embodiment) for r in cfg.robots}
+        self.state_dims = {r.id: 8 * (arms or {}).get(r.id, 2) for r in cfg.robots}
         self.alive: dict[str, float] = {}          # satellite -> last health time (monotonic)
         self.tokens: set[str] = set()
         self.sat_status: dict[str, dict[str, Any]] = {}
@@ -381,16 +384,6 @@ class Host:
         self.session.close()
         if self.router is not None:
             self.router.close()
-
-
-def _n_arms(embodiment: str) -> int:
-    """Arms of a shipped or user robot (the observation's state has 8 values per arm)."""
-    try:
-        import robots
-
-        return len(robots.load(embodiment).arms)
-    except Exception:  # noqa: BLE001 - an unknown robot: the satellite's policy will say so
-        return 2
 
 
 def query_status(session: Any, timeout: float = 3.0) -> dict[str, Any]:
