@@ -809,8 +809,8 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see `{self.prog} --help`)\n")
 
 
-WEIGHTS_HELP = ("weights of S = (w1 s_tc + w2 s_sr + w3 s_ef) / 3: w1 continuity, w2 self-collision risk, "
-                "w3 execution fidelity; >= 0, summing to 3 (default 1,1,1)")
+WEIGHTS_HELP = ("w1,w2,w3, the exponents of S = 100 (s_tc/100)^w1 (s_sr/100)^w2 (s_ef/100)^w3: w1 continuity, "
+                "w2 self-collision risk, w3 execution fidelity; >= 0, summing to 3 (default 1,1,1)")
 #: help for options that have the same meaning wherever they appear
 COMMON_HELP = {
     "--json": "print standard JSON (null, never NaN) instead of text",
