@@ -63,7 +63,8 @@ class SecurityConfig(BaseModel):
             if not value:
                 raise ValueError(f"user {user!r}: {path} is empty")
             return value
-        raise ValueError(f"no credentials for user {user!r}: not in security.users and no security.keys_dir")
+        raise ValueError(f"no credentials for user {user!r}: not in security.users and no security.keys_dir "
+                         "(make the fleet's keys with `vista deploy keys CONFIG --out DIR`, then set security.keys_dir: DIR)")
 
     def security(self, users: set[str]) -> Security:
         """Every user's secret (the host's router needs them all)."""
