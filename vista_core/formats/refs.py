@@ -44,13 +44,14 @@ def iter_refs(source: str | Path, format: str | None = None, options: ReadOption
     remote = str(source) if objectstore.is_remote(source) else None
     if remote:
         source, base = staging.listing_mirror(remote)
+        single = source.is_file()  # known from the mirror: no request per container
     else:
         source = Path(source)
         base = source if source.is_dir() else source.parent
     opts = options or ReadOptions()
     for path, fmt in discover(source, format):
         eid = episode_id_for(path, base)
-        container = staging.remote_container(path, base, remote) if remote else str(path)
+        container = staging.remote_container(path, base, remote, single) if remote else str(path)
         spec = FORMATS[fmt]
         try:
             ids = list(spec.list_ids(path, eid, opts)) if spec.list_ids else [eid]

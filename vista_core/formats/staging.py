@@ -40,11 +40,12 @@ def listing_mirror(source: str) -> tuple[Path, Path]:
     return local, dest
 
 
-def remote_container(local: Path, mirror_base: Path, source: str) -> str:
-    """The URI of a container found at ``local`` in the listing mirror rooted at ``mirror_base``."""
+def remote_container(local: Path, mirror_base: Path, source: str, single: bool) -> str:
+    """The URI of a container found at ``local`` in the listing mirror rooted at ``mirror_base``
+    (``single``: the source is one object, which is then the container). No request is made."""
     loc = Location(source.rstrip("/"))
     rel = Path(local).relative_to(mirror_base).as_posix()
-    if not loc.is_dir():  # the source is one object: mirror_base holds only it
+    if single:
         return loc.uri
     return loc.uri if rel == "." else loc.child(*rel.split("/")).uri
 
