@@ -101,10 +101,10 @@ def work_alone(raw: Path, robots_: list[str], batch: int, limit: int, jobs: int)
 def child(spec: dict) -> None:
     """Run one flow; print its wall time, summary and this process's peak RSS as JSON."""
     sys.path.insert(0, str(ROOT))
-    from flows.ingest import IngestParameters, ingest_and_validate
+    from flows.ingest import IngestParameters, run_ingest
 
     t = time.perf_counter()
-    stats = ingest_and_validate(IngestParameters(source=spec["source"], catalog=spec["catalog"], embodiments=spec["robots"],
+    stats = run_ingest(IngestParameters(source=spec["source"], catalog=spec["catalog"], embodiments=spec["robots"],
                                                  batch_size=spec["batch"], ray_num_cpus=spec["cpus"]))
     wall = time.perf_counter() - t
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB -> MiB (Linux)

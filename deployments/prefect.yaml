@@ -14,34 +14,31 @@ deployments:
       - cron: "0 2 * * *"
         timezone: UTC
     parameters:
-      params:
-        source: "{{ $VISTA_SOURCE }}"
-        catalog: "{{ $VISTA_CATALOG }}"
+      source: "{{ $VISTA_SOURCE }}"
+      catalog: "{{ $VISTA_CATALOG }}"
+      compute:
         ray_address: "{{ $VISTA_RAY_ADDRESS }}"
     work_pool:
       name: vista
   - name: on-demand
     entrypoint: flows/rescore.py:rescore
     parameters:
-      params:
-        catalog: "{{ $VISTA_CATALOG }}"
+      catalog: "{{ $VISTA_CATALOG }}"
     work_pool:
       name: vista
   - name: on-demand
     entrypoint: flows/export.py:select_and_export
     parameters:
-      params:
-        catalog: "{{ $VISTA_CATALOG }}"
-        out: "{{ $VISTA_CATALOG }}-export"
+      catalog: "{{ $VISTA_CATALOG }}"
+      out: "{{ $VISTA_CATALOG }}-export"
     work_pool:
       name: vista
   - name: on-demand
     entrypoint: flows/vqa.py:build_umi_vqa
     parameters:
-      params:
-        source: "{{ $VISTA_SOURCE }}"
-        out: "{{ $VISTA_CATALOG }}-umi-vqa"
-        ray_address: "{{ $VISTA_RAY_ADDRESS }}"
+      source: "{{ $VISTA_SOURCE }}"
+      out: "{{ $VISTA_CATALOG }}-umi-vqa"
+      ray_address: "{{ $VISTA_RAY_ADDRESS }}"
     work_pool:
       name: vista
   - name: on-demand

@@ -18,32 +18,33 @@ from __future__ import annotations
 
 from prefect.deployments.runner import EntrypointType
 
-from flows.export import ExportParameters, select_and_export
+from flows.export import select_and_export
 from flows.ingest import IngestParameters, ingest_and_validate
 from flows.publish import publish_checkpoint
-from flows.rescore import RescoreParameters, rescore
+from flows.rescore import rescore
 from flows.train import finetune, train_stage1, train_stage2
-from flows.vqa import VQAParameters, build_umi_vqa
+from flows.vqa import build_umi_vqa
 
 NIGHTLY_CRON = "0 2 * * *"
 
 
 def build_deployments(source: str, catalog: str, embodiments: list[str] | None = None, cron: str | None = NIGHTLY_CRON):
-    ingest_params = IngestParameters(source=source, catalog=catalog, **({"embodiments": embodiments} if embodiments else {}))
+    """The deployments ``vista serve`` registers (every flow; defaults for the configured source and catalog)."""
+    ingest = IngestParameters(source=source, catalog=catalog, **({"embodiments": embodiments} if embodiments else {}))
     # module entrypoints (flows.ingest:...): Ray workers must import the flow's module by that name
     mod = {"entrypoint_type": EntrypointType.MODULE_PATH}
     return [
-        ingest_and_validate.to_deployment(name="nightly", cron=cron, parameters={"params": ingest_params.model_dump(mode="json")},
+        ingest_and_validate.to_deployment(name="nightly", cron=cron,
+                                          parameters={"source": source, "catalog": catalog, "embodiments": ingest.embodiments},
                                           description="discover -> pre-check -> replay scores -> catalog, incremental",
                                           tags=["vista", "validation"], **mod),
-        rescore.to_deployment(name="on-demand", parameters={"params": RescoreParameters(catalog=catalog).model_dump(mode="json")},
+        rescore.to_deployment(name="on-demand", parameters={"catalog": catalog},
                               description="new weights/curves/thresholds from raw measures, no replay", tags=["vista"], **mod),
-        select_and_export.to_deployment(name="on-demand", parameters={"params": ExportParameters(
-            catalog=catalog, out=f"{catalog.rstrip('/')}-export").model_dump(mode="json")},
-            description="threshold policy -> LeRobot v3 dataset", tags=["vista", "export"], **mod),
-        build_umi_vqa.to_deployment(name="on-demand", parameters={"params": VQAParameters(
-            source=source, out=f"{catalog.rstrip('/')}-umi-vqa").model_dump(mode="json")},
-            description="frames -> de-dup -> VLM annotation -> clean -> UMI-VQA shards", tags=["vista", "vqa"], **mod),
+        select_and_export.to_deployment(name="on-demand", parameters={"catalog": catalog, "out": f"{catalog.rstrip('/')}-export"},
+                                        description="threshold policy -> LeRobot v3 dataset", tags=["vista", "export"], **mod),
+        build_umi_vqa.to_deployment(name="on-demand", parameters={"source": source, "out": f"{catalog.rstrip('/')}-umi-vqa"},
+                                    description="frames -> de-dup -> VLM annotation -> clean -> UMI-VQA shards",
+                                    tags=["vista", "vqa"], **mod),
         *[f.to_deployment(name="on-demand", description=(f.description or "").strip(), tags=["vista", "train"], **mod)
           for f in (train_stage1, train_stage2, finetune)],
         publish_checkpoint.to_deployment(name="on-demand", description="mark a registry version published; notify the service",

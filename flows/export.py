@@ -4,7 +4,7 @@ selection recorded in the dataset (``meta/vista_selection.json``) and in the cat
 from __future__ import annotations
 
 import uuid
-from typing import Any
+from typing import Annotated, Any
 
 from prefect import flow, get_run_logger
 from prefect.runtime import flow_run
@@ -24,7 +24,23 @@ class ExportParameters(BaseModel):
 
 
 @flow(name="select_and_export")
-def select_and_export(params: ExportParameters) -> dict[str, Any]:
+def select_and_export(
+    out: Annotated[str, Field(description="new folder for the LeRobot v3 dataset")],
+    catalog: Annotated[str, Field(description="catalog folder or s3:// URI")] = "vista-out/catalog",
+    selection: Annotated[SelectionPolicy, Field(description="threshold policy: pretrain S >= 40 on every robot, finetune S >= 80 on one")] = SelectionPolicy(),
+    fps: Annotated[int, Field(gt=0, description="frame rate of the exported dataset (Hz)")] = 30,
+    retime: Annotated[bool, Field(description="write each episode slowed by its retime factor (needs an ingest with retime)")] = False,
+) -> dict[str, Any]:
+    """Select episodes by a threshold policy and export them as a LeRobot v3 dataset."""
+    return _export(ExportParameters(catalog=catalog, out=out, selection=selection, fps=fps, retime=retime))
+
+
+def run_export(params: ExportParameters) -> dict[str, Any]:
+    """Run :func:`select_and_export` with the settings of ``params``."""
+    return select_and_export(**{k: getattr(params, k) for k in ExportParameters.model_fields})
+
+
+def _export(params: ExportParameters) -> dict[str, Any]:
     run_id = str(flow_run.get_id() or uuid.uuid4())
     selected, sv = select_episodes(params.catalog, params.selection)
     pol = params.selection

@@ -15,29 +15,36 @@ import math
 import sys
 import uuid
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
 from prefect import flow, get_run_logger
 from prefect.runtime import flow_run
 from pydantic import BaseModel, Field
 
+from flows.forms import (AdvancedSettings, ComputeSettings, ReaderSettings, Weights, curves_of, robot_list,
+                         score_params, verdict_params)
 from flows.runners import ray_runner
 from tasks.validation import list_episodes, validate_batch, write_report
 from vista_core.catalog.query import known_state
 from vista_core.catalog.store import Catalog
 from vista_core.formats import ReadOptions
 from vista_core.precheck import PrecheckConfig
+from vista_core.progress import progress
 from vista_core.replay.engine import ReplayParams
 from vista_core.replay.verdict import VerdictParams
 from vista_core.scoring.aggregate import ScoreParams
 
 
+DEFAULT_ROBOTS = ["rm75", "acone", "r1pro"]
+
+
 class IngestParameters(BaseModel):
-    """What a user sets in the Prefect UI (rendered as a form)."""
+    """Every setting of one ingest run, flat (the CLI and code build this; the flow's form groups
+    the same settings: :func:`ingest_and_validate`)."""
 
     source: str = Field(description="folder or file of raw episodes, or an s3:// URI")
     catalog: str = Field("vista-out/catalog", description="catalog folder or s3:// URI (created if missing)")
-    embodiments: list[str] = Field(default_factory=lambda: ["rm75", "acone", "r1pro"])
+    embodiments: list[str] = Field(default_factory=lambda: list(DEFAULT_ROBOTS))
     format: str | None = Field(None, description="force a reader (default: auto-detect)")
     fps: float | None = Field(None, gt=0, description="sample rate (Hz) for files that store no timestamps")
     state_layout: str | None = Field(None, description="LeRobot observation.state layout (default: from names, else width)")
@@ -52,6 +59,20 @@ class IngestParameters(BaseModel):
     ray_address: str = Field("", description="Ray cluster address; empty = a local Ray")
     ray_num_cpus: int | None = Field(None, description="CPUs for a local Ray (default: all)")
     diagnostics: bool = Field(False, description="write per-tick Parquet diagnostics next to the catalog")
+
+    def flow_kwargs(self) -> dict[str, Any]:
+        """The same settings as :func:`ingest_and_validate`'s parameters."""
+        v = self.verdict
+        return {"source": self.source, "catalog": self.catalog, "embodiments": list(self.embodiments),
+                "weights": Weights.of(self.scoring.weights), "placement": v.placement, "retime": v.retime is not None,
+                "keep_diagnostics": self.diagnostics,
+                "reader": ReaderSettings(format=self.format, fps=self.fps, state_layout=self.state_layout),
+                "compute": ComputeSettings(batch_size=self.batch_size, ray_address=self.ray_address,
+                                           ray_num_cpus=self.ray_num_cpus, lock_wait_s=self.lock_wait_s),
+                "advanced": AdvancedSettings(scoring=curves_of(self.scoring), precheck=self.precheck, replay=self.replay,
+                                             placement_search=v.search, fixed_offset_m=v.fixed_offset_m,
+                                             fixed_yaw_deg=v.fixed_yaw_deg,
+                                             **({"retime_search": v.retime} if v.retime is not None else {}))}
 
 
 MAX_AUTO_BATCH = 200
@@ -111,10 +132,7 @@ def _ingest_locked(params: IngestParameters, run_id: str, catalog: Catalog, opts
                                      {r.episode_id: known[r.episode_id] for r in b if r.episode_id in known},
                                      opts, params.verdict, diag, params.catalog)
                for b in _chunks(refs, size)]
-    if sys.stderr.isatty() and futures:  # a progress bar for people at a terminal
-        from tqdm import tqdm
-
-        futures = tqdm(futures, desc="episode batches", unit="batch", file=sys.stderr)
+    futures = progress(futures, total=len(futures), desc="ingest", unit="batch")  # at a terminal
     totals: dict[str, int] = {"listed": 0, "passed": 0, "episode_rows": 0, "replays": 0, "skipped": 0}
     nodes: set[str] = set()
     for f in futures:  # each batch wrote its own catalog parts when it finished; the driver keeps counts
@@ -127,14 +145,45 @@ def _ingest_locked(params: IngestParameters, run_id: str, catalog: Catalog, opts
              "episode_rows_written": totals["episode_rows"], "precheck_passed": totals["passed"],
              "precheck_failed": totals["listed"] - totals["passed"], "replays": totals["replays"],
              "skipped_already_scored": totals["skipped"], "tasks": len(futures), "nodes_used": len(nodes)}
-    stats["report"] = write_report(params.catalog, params.model_dump(mode="json"), run_id)
-    log.info("ingest: %s", stats)
     return stats
 
 
+Robots = robot_list(DEFAULT_ROBOTS)
+
+
 @flow(name="ingest_and_validate")
-def ingest_and_validate(params: IngestParameters) -> dict[str, Any]:
-    """Validate raw episodes into the scored catalog (heavy work as Ray tasks)."""
+def ingest_and_validate(
+    source: Annotated[str, Field(description="folder or file of raw episodes, or an s3:// URI")],
+    catalog: Annotated[str, Field(description="catalog folder or s3:// URI (created if missing)")] = "vista-out/catalog",
+    embodiments: Robots = DEFAULT_ROBOTS,
+    weights: Annotated[Weights, Field(description="S = 100 (s_tc/100)^w1 (s_sr/100)^w2 (s_ef/100)^w3")] = Weights(),
+    placement: Annotated[Literal["home", "search", "fixed"], Field(description=(
+        "where the demonstration sits relative to each robot: home (the paper's rule), search (the best rigid "
+        "placement), fixed (advanced: fixed offset and yaw)"))] = "home",
+    retime: Annotated[bool, Field(description="also find the slow-down that makes each demonstration executable")] = False,
+    keep_diagnostics: Annotated[bool, Field(description=(
+        "write per-tick Parquet diagnostics beside the catalog (for `vista view`, `plot-replay` and the report's plots)"))] = False,
+    reader: ReaderSettings = ReaderSettings(),
+    compute: ComputeSettings = ComputeSettings(),
+    advanced: AdvancedSettings = AdvancedSettings(),
+) -> dict[str, Any]:
+    """Validate raw episodes into the scored catalog: pre-check, replay on every robot, scores (heavy
+    work as Ray tasks). Incremental: a re-run scores only what is new or changed."""
+    params = IngestParameters(
+        source=source, catalog=catalog, embodiments=embodiments, format=reader.format, fps=reader.fps,
+        state_layout=reader.state_layout, lock_wait_s=compute.lock_wait_s, scoring=score_params(weights, advanced.scoring),
+        precheck=advanced.precheck, replay=advanced.replay, verdict=verdict_params(placement, retime, advanced),
+        batch_size=compute.batch_size, ray_address=compute.ray_address, ray_num_cpus=compute.ray_num_cpus,
+        diagnostics=keep_diagnostics)
     run_id = str(flow_run.get_id() or uuid.uuid4())
     runner = ray_runner(params.ray_address, params.ray_num_cpus)
-    return _ingest.with_options(task_runner=runner)(params, run_id)
+    stats = _ingest.with_options(task_runner=runner)(params, run_id)
+    # the report and its summary artifact belong to the run the user started (not the inner subflow)
+    stats["report"] = write_report(params.catalog, params.model_dump(mode="json"), run_id)
+    get_run_logger().info("ingest: %s", stats)
+    return stats
+
+
+def run_ingest(params: IngestParameters) -> dict[str, Any]:
+    """Run :func:`ingest_and_validate` with the settings of ``params``."""
+    return ingest_and_validate(**params.flow_kwargs())

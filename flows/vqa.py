@@ -11,7 +11,7 @@ request ledger covers half-finished annotation).
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 from prefect import flow, get_run_logger
 from pydantic import BaseModel, Field
@@ -19,6 +19,7 @@ from pydantic import BaseModel, Field
 from flows.runners import ray_runner
 from tasks.validation import list_episodes
 from tasks.vqa import annotate, finalize, prepare_frames, prepare_supplement
+from vista_core.progress import progress
 from vista_core.vqa.build import VQAConfig, frames_key, load_supplement
 
 
@@ -34,6 +35,11 @@ class VQAParameters(BaseModel):
     batch_size: int = Field(25, ge=1, description="episodes per Ray task")
     ray_address: str = Field("", description="Ray cluster address; empty = a local Ray")
     ray_num_cpus: int | None = None
+
+
+def run_vqa(params: VQAParameters) -> dict[str, Any]:
+    """Run :func:`build_umi_vqa` with the settings of ``params``."""
+    return build_umi_vqa(**{k: getattr(params, k) for k in VQAParameters.model_fields})
 
 
 def _chunks(items: list, n: int) -> list[list]:
@@ -52,10 +58,11 @@ def _build(params: VQAParameters) -> dict[str, Any]:
     if params.supplement:
         items = load_supplement(params.supplement)
         sup_futures = [prepare_supplement.submit(b, cfg, work) for b in _chunks(items, 200)]
-    summaries = [f.result() for f in frame_futures]
+    summaries = [f.result() for f in progress(frame_futures, total=len(frame_futures), desc="vqa frames", unit="batch")]
     parts = [str(Path(work) / "frames" / f"{frames_key(b, cfg)}.parquet") for b in batches]
     if cfg.annotator == "groundtruth":
-        reply_lists = [f.result() for f in [annotate.submit([p], cfg, work) for p in parts]]
+        futures = [annotate.submit([p], cfg, work) for p in parts]
+        reply_lists = [f.result() for f in progress(futures, total=len(futures), desc="vqa annotate", unit="part")]
     else:
         reply_lists = [annotate.submit(parts, cfg, work).result()] if parts else []
     replies = [r for lst in reply_lists for r in lst]
@@ -69,7 +76,19 @@ def _build(params: VQAParameters) -> dict[str, Any]:
 
 
 @flow(name="build_umi_vqa")
-def build_umi_vqa(params: VQAParameters) -> dict[str, Any]:
+def build_umi_vqa(
+    source: Annotated[str, Field(description="folder or file of raw episodes")],
+    out: Annotated[str, Field(description="output folder: shards + manifest.json")] = "vista-out/umi-vqa",
+    vqa: Annotated[VQAConfig, Field(description="frames, de-dup, fisheye, annotator and cleaning")] = VQAConfig(),
+    supplement: Annotated[str | None, Field(description="JSONL of perspective images with QA to convert to fisheye")] = None,
+    format: Annotated[str | None, Field(description="force a reader (default: auto-detect)")] = None,
+    work: Annotated[str | None, Field(description="work folder for resumable stages (default OUT/_work)")] = None,
+    batch_size: Annotated[int, Field(ge=1, description="episodes per Ray task")] = 25,
+    ray_address: Annotated[str, Field(description="Ray cluster address; empty = a local Ray")] = "",
+    ray_num_cpus: Annotated[int | None, Field(ge=1, description="CPUs for a local Ray (default: all)")] = None,
+) -> dict[str, Any]:
     """Build UMI-VQA shards from raw episodes (decode/de-dup/fisheye as Ray tasks)."""
+    params = VQAParameters(source=source, out=out, work=work, format=format, supplement=supplement, vqa=vqa,
+                           batch_size=batch_size, ray_address=ray_address, ray_num_cpus=ray_num_cpus)
     runner = ray_runner(params.ray_address, params.ray_num_cpus)
     return _build.with_options(task_runner=runner)(params)

@@ -6,6 +6,7 @@ scored is skipped by content and replay hashes), and hashing large inputs would 
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 from prefect import task
@@ -78,7 +79,10 @@ def export_lerobot(selected, out: str, fps: int, selection: dict[str, Any], reti
     from vista_core.catalog.export import export_lerobot as _export, slowed
 
     factors = {s.episode_id: (s.retime_factor or 1.0) if retime else 1.0 for s in selected}
-    items = (it if not hasattr(it, "arms") else slowed(it, factors.get(it.episode_id, 1.0)) for it in _selected_episodes(selected))
+    from vista_core.progress import progress
+
+    items = (it if not hasattr(it, "arms") else slowed(it, factors.get(it.episode_id, 1.0))
+             for it in progress(_selected_episodes(selected), total=len(selected), desc="export", unit="ep"))
     try:
         res = _export(items, out, fps=fps, selection=selection)
     finally:  # staged copies of remote sources were kept while the export held their episodes
@@ -103,14 +107,18 @@ def _selected_episodes(selected):
 
 @task(name="write-report", cache_policy=NO_CACHE)
 def write_report(catalog: str, run: dict[str, Any], run_id: str) -> str:
-    """HTML report next to the catalog + a Prefect markdown artifact with the summary table."""
-    from prefect.artifacts import create_markdown_artifact
+    """HTML report next to the catalog + Prefect artifacts on the calling run: the summary table
+    (markdown) and a link to the report."""
+    from prefect.artifacts import create_link_artifact, create_markdown_artifact
 
     from vista_core.report.html import summary_markdown, write_report as _write
 
     cat = Catalog(catalog)
     path = _write(cat, cat.root / "reports" / f"report-{run_id[:8]}.html", run=run)
     where = cat.put_file(path, f"reports/{path.name}")  # a remote catalog keeps its reports too
-    create_markdown_artifact(markdown=summary_markdown(cat, where), key="vista-validation-summary",
+    link = where if "://" in where else Path(where).resolve().as_uri()
+    create_markdown_artifact(markdown=summary_markdown(cat, link), key="vista-validation-summary",
                              description="VISTA validation summary")
+    create_link_artifact(link=link, link_text=f"VISTA report {path.name}", key="vista-validation-report",
+                         description="the self-contained HTML report (open in a browser)")
     return where

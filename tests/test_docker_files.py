@@ -34,5 +34,13 @@ def test_prefect_yaml_deployments_point_at_real_flows():
     for dep in spec["deployments"]:
         path, func = dep["entrypoint"].split(":")
         module = importlib.import_module(path.removesuffix(".py").replace("/", "."))
-        assert callable(getattr(module, func))
+        flow = getattr(module, func)
+        assert callable(flow)
         assert dep["work_pool"]["name"] == "vista"
+        # every parameter the file sets is a top-level parameter of the flow (nested: a field of its group)
+        props = flow.parameters.properties
+        for key, value in (dep.get("parameters") or {}).items():
+            assert key in props, (dep["entrypoint"], key)
+            if isinstance(value, dict):
+                ref = props[key]["$ref"].rsplit("/", 1)[-1]
+                assert set(value) <= set(flow.parameters.definitions[ref]["properties"]), (dep["entrypoint"], key)

@@ -76,7 +76,7 @@ def stack(tmp_path_factory, free_port):
             return names if len(names) >= SERVED else None
 
         wait_for(deployments, 180, "the served deployments", serve)
-        yield {"api": api, "root": root, "raw": raw, "catalog": root / "catalog"}
+        yield {"api": api, "root": root, "raw": raw, "catalog": root / "catalog", "env": env_client}
     finally:
         if serve is not None:
             stop(serve)
@@ -110,8 +110,8 @@ def run_and_wait(api: str, flow: str, name: str, parameters: dict, timeout: floa
 
 def test_ui_triggered_runs_through_the_prefect_api(stack):
     api, cat_dir = stack["api"], stack["catalog"]
-    params = {"params": {"source": str(stack["raw"]), "catalog": str(cat_dir), "embodiments": ["rm75", "acone"],
-                         "batch_size": 2, "ray_num_cpus": 2}}
+    params = {"source": str(stack["raw"]), "catalog": str(cat_dir), "embodiments": ["rm75", "acone"],
+              "compute": {"batch_size": 2, "ray_num_cpus": 2}}
     run_and_wait(api, "ingest_and_validate", "nightly", params)
     cat = Catalog(cat_dir)
     eps = {r["episode_id"]: r for r in cat.read("episodes").to_pylist()}
@@ -123,10 +123,35 @@ def test_ui_triggered_runs_through_the_prefect_api(stack):
     run_and_wait(api, "ingest_and_validate", "nightly", params)  # a re-run of the same deployment: nothing new
     assert len(cat.parts("scores")) == parts and cat.read("scores").num_rows == 4
 
-    weights = {"params": {"catalog": str(cat_dir), "scoring": {"weights": [0.5, 2.0, 0.5]}}}
+    weights = {"catalog": str(cat_dir), "weights": {"continuity": 0.5, "self_collision": 2.0, "fidelity": 0.5}}
     run_and_wait(api, "rescore", "on-demand", weights)
     rows = query(cat, "SELECT weights, s_tc, s_sr, s_ef, S FROM scores").to_pylist()
     new = [r for r in rows if r["weights"] == [0.5, 2.0, 0.5]]
     assert len(new) == 4 and len(rows) == 8
     for r in new:
         assert r["S"] == pytest.approx(100 * (r["s_tc"] / 100) ** 0.5 * (r["s_sr"] / 100) ** 2 * (r["s_ef"] / 100) ** 0.5, abs=1e-9)
+
+
+def test_prefect_cli_deployment_run_with_one_parameter(stack):
+    """What the README tells a user: `prefect deployment run ingest_and_validate/nightly --param source=DIR`;
+    the run they started carries the summary artifact and the report link."""
+    api, raw = stack["api"], stack["root"] / "raw-cli"
+    cfg = SynthConfig(image_size=16, n_waypoints=1)
+    write_episodes([synth_episode(450, cfg)], "fastumi_hdf5", raw, "episode_cli", fps=30.0)
+    cat_dir = stack["root"] / "catalog-cli"
+    proc = subprocess.run([str(BIN / "prefect"), "deployment", "run", "ingest_and_validate/nightly", "--param", f"source={raw}",
+                           "--param", f"catalog={cat_dir}", "--watch", "--watch-timeout", "600"],
+                          env=stack["env"], capture_output=True, text=True, timeout=700)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    runs = httpx.post(f"{api}/flow_runs/filter", json={"deployments": {"id": {"any_": [deployment_id(api, "ingest_and_validate", "nightly")]}},
+                                                       "sort": "EXPECTED_START_TIME_DESC", "limit": 1}, timeout=10).json()
+    run = runs[0]
+    assert run["parameters"]["source"] == str(raw) and run["state"]["type"] == "COMPLETED"
+    assert [r["episode_id"] for r in Catalog(cat_dir).read("scores").to_pylist()] == ["episode_cli.hdf5"]  # rm75: the served default
+    arts = httpx.post(f"{api}/artifacts/filter", json={"artifacts": {"flow_run_id": {"any_": [run["id"]]}}}, timeout=10).json()
+    by_key = {a["key"]: a for a in arts}
+    assert "vista-validation-summary" in by_key and "1 episodes" in by_key["vista-validation-summary"]["data"]
+    import re
+
+    link = re.search(r"\]\((file://[^)]+)\)", by_key["vista-validation-report"]["data"]).group(1)  # Prefect stores links as markdown
+    assert Path(link[len("file://"):]).is_file() and link in by_key["vista-validation-summary"]["data"]
