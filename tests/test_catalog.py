@@ -79,6 +79,16 @@ def test_report_and_markdown(tmp_path):
     text = out.read_text()
     assert "Pre-check" in text and "non_finite" in text and "data:image/png;base64," in text and "/raw" in text
     assert "Worst episodes" in text and "score version <code>v2</code>" in text  # the latest version is reported
+    # self-contained: every image is embedded; the summary comes first, the run parameters last and folded
+    import re
+
+    srcs = re.findall(r'<img[^>]*src="([^"]*)"', text)
+    assert srcs and all(x.startswith("data:image/png;base64,") for x in srcs)
+    assert 'alt="histograms of s_tc, s_sr, s_ef and S per robot"' in text and 'alt="histogram of S_cross"' in text
+    assert text.index("<h2>Summary</h2>") < text.index("Score distributions") < text.index("<details><summary>Run parameters")
+    # per robot at v2: rm75 S 20 (h1), acone S 40 (h1) over 3 episodes; S_cross 30
+    assert "S &ge; 40 (pre-training): 0/3 (0 %)" in text and "S &ge; 40 (pre-training): 1/3 (33 %)" in text
+    assert "<td>bad</td>" in text  # a failed episode by name, with its reason
     md = summary_markdown(cat, out)
     assert "| rm75 | 1 | 20.0 | 20.0 |" in md and "| S_cross | 1 | 30.0 | 30.0 |" in md and str(out) in md
 

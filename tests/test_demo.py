@@ -30,6 +30,7 @@ def test_demo_runs_the_ingest_flow_and_matches_the_previous_path(tmp_path):
     assert cat.read("episodes").num_rows == 30 and cat.read("scores").num_rows == 60
     report = out.split("report: ")[1].strip()
     assert Path(report).is_file()
+    assert Path(report).read_text().count('alt="replay of ') == 9  # the demo keeps diagnostics: 3 worst per robot, plotted
 
     ref = json.loads(REFERENCE.read_text())
     episodes = {r["episode_id"]: r for r in cat.read("episodes").to_pylist()}
