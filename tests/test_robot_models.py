@@ -431,6 +431,44 @@ def test_render_home_png(tmp_path):
 
     img = cv2.imread(str(out))
     assert img.shape == (240, 320, 3) and img.std() > 10  # a scene, not a blank frame
+    bad = subprocess.run([str(Path(sys.executable).parent / "vista"), "robots", "render", "rm75", "--out", str(out),
+                          "--pose", "0.1,0.2"], capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "rm75 has 14 arm joints; the pose gives 2" in bad.stderr
+
+
+MASK_STATS = """
+import json, sys
+import cv2
+import robots
+from vista_core.render import pose_qpos, render_array
+out = {}
+for name in ("rm75", "acone", "r1pro"):
+    emb = robots.load(name)
+    for pose in ("home", "random"):
+        mask = render_array(emb, pose_qpos(emb, pose, seed=3), width=320, height=240, segmentation=True)
+        n, _, stats, _ = cv2.connectedComponentsWithStats(mask.astype("uint8"), connectivity=8)
+        out[f"{name}/{pose}"] = {"share": float(mask.mean()), "pixels": int(mask.sum()),
+                                 "areas": sorted((int(a) for a in stats[1:, cv2.CC_STAT_AREA]), reverse=True)[:5],
+                                 "edge": bool(mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any())}
+print(json.dumps(out))
+"""
+
+
+def test_render_shows_the_whole_robot_as_one_region():
+    """The default camera frames the whole robot, at home and in a random pose: its pixels (a
+    segmentation render of the same view) form one connected region, inside the frame, filling a
+    reasonable share of it. (In a subprocess: MuJoCo picks its GL backend when first imported.)"""
+    import os
+
+    proc = subprocess.run([sys.executable, "-c", MASK_STATS], capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "MUJOCO_GL": "osmesa"}, cwd=Path(__file__).resolve().parents[1])
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    stats = json.loads(proc.stdout)
+    assert len(stats) == 6
+    for key, st in stats.items():
+        assert 0.04 < st["share"] < 0.6, (key, st)
+        assert st["areas"][0] >= 0.99 * st["pixels"], (key, st)  # one region (a few stray edge pixels at most)
+        assert not st["edge"], (key, st)  # whole: nothing runs off the frame
 
 
 URDF = """<robot name="two_link">
