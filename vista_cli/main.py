@@ -22,13 +22,11 @@ class UsageError(Exception):
     pass
 
 
-def _progress(iterable, total: int | None = None, desc: str = ""):
+def _progress(iterable, total: int | None = None, desc: str = "", unit: str = "ep"):
     """A progress bar on stderr when it is a terminal; the bare iterable otherwise."""
-    if not sys.stderr.isatty():
-        return iterable
-    from tqdm import tqdm
+    from vista_core.progress import progress
 
-    return tqdm(iterable, total=total, desc=desc, unit="ep", file=sys.stderr, leave=False)
+    return progress(iterable, total=total, desc=desc, unit=unit)
 
 
 def _check_format(name: str | None) -> None:
@@ -186,7 +184,7 @@ def cmd_synth(args: argparse.Namespace) -> int:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     """Sample episodes -> ingest_and_validate (Prefect ephemeral API, local Ray) -> catalog + report."""
-    from flows.ingest import IngestParameters, ingest_and_validate
+    from flows.ingest import IngestParameters, run_ingest
     from vista_core.catalog.query import using
     from vista_core.catalog.select import latest_score_version
     from vista_core.catalog.store import Catalog
@@ -199,7 +197,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print(f"generating sample episodes in {episodes} ...", file=sys.stderr)
     plan = make_mixed_dataset(episodes, seed=args.seed)
     print("running ingest_and_validate (Prefect ephemeral API, local Ray) on rm75, acone, r1pro ...", file=sys.stderr)
-    stats = ingest_and_validate(IngestParameters(source=str(episodes), catalog=str(out / "catalog"), batch_size=10))
+    stats = run_ingest(IngestParameters(source=str(episodes), catalog=str(out / "catalog"), batch_size=10,
+                                        diagnostics=True))  # the report plots the worst replays
     cat = Catalog(out / "catalog")
     sv = latest_score_version(cat) or ""
     failed, rows = using(cat, lambda con: (
@@ -294,10 +293,13 @@ def cmd_robots_render(args: argparse.Namespace) -> int:
     if os.environ.pop("VISTA_MUJOCO_GL_DEFAULTED", None):  # inherited from a vista that did not render
         os.environ.pop("MUJOCO_GL", None)
     os.environ.setdefault("MUJOCO_GL", "osmesa")  # headless CPU rendering; EGL where a GPU exists
-    from vista_core.render import render_home
+    from vista_core.render import render_pose
 
     e = _load_robot(args.robot)
-    out = render_home(e, Path(args.out), width=args.width, height=args.height)
+    try:
+        out = render_pose(e, Path(args.out), args.pose, width=args.width, height=args.height, seed=args.seed)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
     print(out)
     return 0
 
@@ -378,7 +380,7 @@ def cmd_score(args: argparse.Namespace) -> int:
                    diagnostics_dir=args.diagnostics)
     results: list[list[dict]] = [[] for _ in chunks]
     if jobs == 1:
-        for i in _progress(range(len(chunks)), total=len(chunks), desc="score"):
+        for i in _progress(range(len(chunks)), total=len(chunks), desc="score", unit="batch"):
             results[i] = work(chunks[i])
     else:  # worker processes, forked from this one (models and imports already loaded)
         import multiprocessing
@@ -386,7 +388,7 @@ def cmd_score(args: argparse.Namespace) -> int:
 
         with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("fork")) as pool:
             futures = {pool.submit(work, c): i for i, c in enumerate(chunks)}
-            for f in _progress(as_completed(futures), total=len(futures), desc=f"score ({jobs} jobs)"):
+            for f in _progress(as_completed(futures), total=len(futures), desc=f"score ({jobs} jobs)", unit="batch"):
                 results[futures[f]] = f.result()
     rows = [r for part in results for r in part]
     if args.json:
@@ -450,6 +452,123 @@ def cmd_placement(args: argparse.Namespace) -> int:
     return 0
 
 
+def _show_or_save(recs: list, out: str | None, names: list[str]) -> list[Path]:
+    """Save each recording (``out``: a .rrd file for one, a folder for several) or spawn the viewer."""
+    from vista_core import view
+
+    if out is None:
+        hint = "write a file with --out FILE.rrd and open it with `rerun FILE.rrd` where there is a display"
+        if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            raise UsageError(f"no display here to open the rerun viewer on; {hint}")
+        # the viewer binary ships in the environment's bin folder (rerun-sdk), which need not be on PATH
+        os.environ["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}"
+        try:
+            for rec in recs:
+                rec.spawn()
+        except Exception as exc:  # the viewer cannot start
+            raise UsageError(f"cannot start the rerun viewer ({clean(str(exc).splitlines()[0])}); {hint}") from None
+        return []
+    target = Path(out)
+    if len(recs) == 1 and target.suffix == ".rrd":
+        return [view.save(recs[0], target)]
+    if target.suffix == ".rrd":
+        raise UsageError(f"{len(recs)} recordings: give --out a folder (one .rrd per replay), not {clean(out)}")
+    return [view.save(rec, target / f"{name}.rrd") for rec, name in zip(recs, names)]
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    """An episode (and its replay on a robot) or a catalog's worst replays, in rerun."""
+    from vista_core.replay.diagnostics import safe_name
+
+    src = Path(args.source)
+    if not src.exists():
+        raise UsageError(f"no such file or folder: {clean(src)}")
+    if (src / "catalog.json").is_file():
+        recs, names = _view_worst(src, args)
+    else:
+        recs, names = _view_episode(src, args)
+    for path in _show_or_save(recs, args.out, [safe_name(n) for n in names]):
+        print(path)
+    return 0
+
+
+def _view_episode(src: Path, args: argparse.Namespace):
+    from vista_core import view
+    from vista_core.episode import Episode
+    from vista_core.formats import read_source
+    from vista_core.precheck import precheck
+    from vista_core.replay.engine import ReplayParams, score_episode
+
+    _check_source(src, args.format)
+    emb = _load_robot(args.embodiment) if args.embodiment else None
+    found, item, others = None, None, 0
+    for it in read_source(src, args.format, _read_options(args)):
+        if args.episode is None or it.episode_id == args.episode:
+            if found is None:
+                found, item = it.episode_id, it
+                continue
+        others += 1
+    if item is None:
+        raise UsageError(f"no episode {clean(args.episode)} under {clean(src)}")
+    if others and args.episode is None:
+        print(f"viewing {clean(found)} ({others} more under {clean(src)}: pick one with --episode ID)", file=sys.stderr)
+    pc = precheck(item)
+    if not isinstance(item, Episode):
+        raise UsageError(f"{clean(found)} cannot be read: {'; '.join(pc.details) or ', '.join(pc.reasons)}")
+    result = None
+    if emb is not None:
+        if not pc.passed:
+            raise UsageError(f"{clean(found)} fails the pre-check ({', '.join(pc.reasons)}): there is no replay to view; "
+                             "drop --embodiment to view the episode and its findings")
+        result = score_episode(item, emb, ReplayParams(keep_diagnostics=True, home=args.home), _parse_weights(args.weights))
+        print(f"{clean(found)} on {emb.name}: s_tc {result.s_tc:.1f}  s_sr {result.s_sr:.1f}  s_ef {result.s_ef:.1f}  "
+              f"S {result.S:.1f}  ({clean(result.cause)})", file=sys.stderr)
+    name = f"{found}__{emb.name}" if emb is not None else found
+    return [view.record(item, pc, emb, result, _parse_weights(args.weights), name=name)], [name]
+
+
+def _view_worst(cat_dir: Path, args: argparse.Namespace):
+    """The catalog's ``--worst`` lowest-S replays (latest score version), replayed again with
+    diagnostics at the placement they were scored at."""
+    from vista_core import view
+    from vista_core.catalog.query import using
+    from vista_core.catalog.select import latest_score_version
+    from vista_core.episode import Episode
+    from vista_core.formats.refs import EpisodeRef, load_refs
+    from vista_core.ingest import options_from_json
+    from vista_core.precheck import precheck
+    from vista_core.replay.alignment import Placement
+    from vista_core.replay.engine import ReplayParams, score_episode
+
+    cat = _open_catalog(str(cat_dir))
+    sv = latest_score_version(cat)
+    if sv is None:
+        raise UsageError(f"{clean(cat_dir)} has no scores yet")
+    where = "AND s.embodiment = ?" if args.embodiment else ""
+    rows = using(cat, lambda con: con.execute(f"""
+        SELECT s.episode_id, s.embodiment, s."S", e.source, e.format, e.read_options, s.placement_offset_m, s.placement_yaw_deg
+        FROM scores s JOIN (SELECT DISTINCT ON (content_hash) * FROM episodes) e USING (content_hash)
+        WHERE s.score_version = ? AND s."S" IS NOT NULL {where} ORDER BY s."S", s.episode_id, s.embodiment LIMIT ?""",
+        [sv, *([args.embodiment] if args.embodiment else []), args.worst]).fetchall())
+    if not rows:
+        raise UsageError(f"no scored replays in {clean(cat_dir)}" + (f" on {clean(args.embodiment)}" if args.embodiment else ""))
+    recs, names = [], []
+    for k, (eid, emb_name, S, source, fmt, opts, off, yaw) in enumerate(_progress(rows, total=len(rows), desc="replay"), 1):
+        emb = _load_robot(emb_name)
+        (_, item), = list(load_refs([EpisodeRef(source, fmt, eid)], options_from_json(opts)))
+        if not isinstance(item, Episode):
+            print(f"skipped {clean(eid)}: its source cannot be read now ({clean(source)})", file=sys.stderr)
+            continue
+        placement = Placement(tuple(off), float(yaw or 0.0)) if off is not None else None
+        result = score_episode(item, emb, ReplayParams(keep_diagnostics=True), _parse_weights(args.weights), placement=placement)
+        name = f"{k:02d}-{emb_name}-{eid}"
+        print(f"{k}. {clean(eid)} on {emb_name}: S {S:.1f} in the catalog, {result.S:.1f} replayed now ({clean(result.cause)})",
+              file=sys.stderr)
+        recs.append(view.record(item, precheck(item), emb, result, _parse_weights(args.weights), name=name))
+        names.append(name)
+    return recs, names
+
+
 def cmd_plot_replay(args: argparse.Namespace) -> int:
     from vista_core.replay.diagnostics import plot_replay
 
@@ -472,7 +591,7 @@ def cmd_ingest(args: argparse.Namespace) -> int:
     opts = _read_options(args)
     scoring = _scoring(args)
     _open_catalog(args.catalog, create=True)
-    from flows.ingest import IngestParameters, ingest_and_validate
+    from flows.ingest import IngestParameters, run_ingest
     from vista_core.catalog.store import CatalogLocked
 
     vp = _verdict_params(args)
@@ -483,7 +602,7 @@ def cmd_ingest(args: argparse.Namespace) -> int:
                               batch_size=args.batch_size, ray_address=args.ray_address, ray_num_cpus=args.ray_num_cpus,
                               diagnostics=args.diagnostics, lock_wait_s=args.wait_lock, verdict=vp)
     try:
-        stats = ingest_and_validate(params)
+        stats = run_ingest(params)
     except CatalogLocked as exc:
         raise UsageError(f"{exc}; try again later or pass --wait-lock SECONDS") from None
     print(dumps(stats) if args.json else
@@ -494,9 +613,9 @@ def cmd_ingest(args: argparse.Namespace) -> int:
 
 def cmd_rescore(args: argparse.Namespace) -> int:
     _open_catalog(args.catalog)
-    from flows.rescore import RescoreParameters, rescore
+    from flows.rescore import RescoreParameters, run_rescore
 
-    stats = rescore(RescoreParameters(catalog=_uri(args.catalog), scoring=_scoring(args)))
+    stats = run_rescore(RescoreParameters(catalog=_uri(args.catalog), scoring=_scoring(args)))
     print(dumps(stats) if args.json else f"re-scored {stats['rescored']} rows as score version {stats['score_version']} (no replay)")
     return 0
 
@@ -505,7 +624,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     _open_catalog(args.catalog)
     if Path(args.out).exists():
         raise UsageError(f"{args.out} exists; export into a new folder")
-    from flows.export import ExportParameters, select_and_export
+    from flows.export import ExportParameters, run_export
     from vista_core.catalog.select import SelectionPolicy
 
     try:
@@ -513,7 +632,7 @@ def cmd_export(args: argparse.Namespace) -> int:
                                  score_version=args.score_version, score="S_retimed" if args.retime and args.score == "S" else args.score)
     except ValueError as exc:
         raise UsageError(str(exc).splitlines()[-1]) from None
-    stats = select_and_export(ExportParameters(catalog=_uri(args.catalog), out=str(Path(args.out).resolve()),
+    stats = run_export(ExportParameters(catalog=_uri(args.catalog), out=str(Path(args.out).resolve()),
                                                selection=policy, fps=args.fps, retime=args.retime))
     if args.json:
         print(dumps(stats))
@@ -536,6 +655,42 @@ def cmd_serve(args: argparse.Namespace) -> int:
     serve_all(str(Path(args.source).resolve()), str(Path(args.catalog).resolve()),
               [e for e in args.embodiment.split(",") if e], None if args.no_schedule else args.cron)
     return 0
+
+
+def cmd_server_start(args: argparse.Namespace) -> int:
+    """``prefect server start`` whose UI calls its own API (PREFECT_UI_API_URL set to the same port)."""
+    import socket
+
+    with socket.socket() as probe:
+        if probe.connect_ex(("127.0.0.1" if args.host in ("0.0.0.0", "::") else args.host, args.port)) == 0:
+            raise UsageError(f"port {args.port} is in use (a Prefect server already running? then export "
+                             f"PREFECT_API_URL=http://127.0.0.1:{args.port}/api); or pick another with --port")
+    ui_host = "127.0.0.1" if args.host in ("0.0.0.0", "::") else args.host
+    api = args.ui_api_url or f"http://{ui_host}:{args.port}/api"
+    env = {**os.environ, "PREFECT_UI_API_URL": api, "PREFECT_SERVER_ANALYTICS_ENABLED": "false", "DO_NOT_TRACK": "1"}
+    print(f"Prefect UI  http://{ui_host}:{args.port}   (its API: {api})\n"
+          f"In another terminal:  export PREFECT_API_URL={api}\n"
+          f"then `vista serve --source DIR --catalog DIR` registers the deployments, and vista ingest/rescore/export/"
+          f"train report their runs here.", file=sys.stderr)
+    prefect = str(Path(sys.executable).with_name("prefect"))
+    os.execve(prefect, [prefect, "server", "start", "--host", args.host, "--port", str(args.port)], env)
+    return 0  # not reached
+
+
+def _check_prefect_api() -> None:
+    """With ``PREFECT_API_URL`` set, flows report to that server: refuse at once when it is not there."""
+    url = os.environ.get("PREFECT_API_URL", "").rstrip("/")
+    if not url:
+        return  # Prefect starts a temporary server of its own
+    import httpx
+
+    try:
+        ok = httpx.get(f"{url}/health", timeout=5).status_code == 200
+    except httpx.HTTPError:
+        ok = False
+    if not ok:
+        raise UsageError(f"no Prefect server answers at PREFECT_API_URL={url}: start one with `vista server start`, "
+                         "or unset PREFECT_API_URL to use a temporary one")
 
 
 def _open_catalog(path: str, create: bool = False):
@@ -606,7 +761,7 @@ def cmd_catalog_query(args: argparse.Namespace) -> int:
 def cmd_vqa_build(args: argparse.Namespace) -> int:
     if not Path(args.source).exists():
         raise UsageError(f"no such file or folder: {args.source}")
-    from flows.vqa import VQAParameters, build_umi_vqa
+    from flows.vqa import VQAParameters, run_vqa
     from vista_core.vqa.build import OpenAIParams, VQAConfig
 
     if args.annotator == "openai" and not args.endpoint:
@@ -620,7 +775,7 @@ def cmd_vqa_build(args: argparse.Namespace) -> int:
         raise UsageError(str(exc).splitlines()[-1]) from None
     if args.supplement and not Path(args.supplement).is_file():
         raise UsageError(f"no such supplement file: {args.supplement}")
-    m = build_umi_vqa(VQAParameters(source=str(Path(args.source).resolve()), out=str(Path(args.out).resolve()), format=args.format,
+    m = run_vqa(VQAParameters(source=str(Path(args.source).resolve()), out=str(Path(args.out).resolve()), format=args.format,
                                     supplement=str(Path(args.supplement).resolve()) if args.supplement else None,
                                     vqa=cfg, batch_size=args.batch_size, ray_address=args.ray_address, ray_num_cpus=args.ray_num_cpus))
     if args.json:
@@ -925,6 +1080,22 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--json", action="store_true")
     pl.set_defaults(func=cmd_placement)
 
+    vw = sub.add_parser("view", help="look at an episode, its replay on a robot, or a catalog's worst replays (rerun viewer)")
+    vw.add_argument("source", help="an episode file or folder, or a catalog folder (with --worst)")
+    vw.add_argument("--embodiment", default=None, help="replay the episode on this robot and show the replay (catalog: "
+                                                       "only this robot's replays)")
+    vw.add_argument("--out", default=None, help="write FILE.rrd (a folder for several replays) instead of opening the "
+                                                "viewer; open it later with `rerun FILE.rrd`")
+    vw.add_argument("--worst", type=int, default=3, help="catalog: how many of the lowest-S replays to show")
+    vw.add_argument("--episode", default=None, help="which episode of a folder or container (default: the first)")
+    vw.add_argument("--format", default=None, help="force a reader (see `vista formats`)")
+    vw.add_argument("--fps", type=float, default=None, help="sample rate (Hz) for files that store no timestamps")
+    vw.add_argument("--state-layout", default=None, help="LeRobot observation.state layout (default: from names, else width)")
+    vw.add_argument("--home", default="default", help="which home of the robot the demonstration is placed at")
+    vw.add_argument("--weights", default=None, help="w1,w2,w3 for S = 100 (s_tc/100)^w1 (s_sr/100)^w2 (s_ef/100)^w3 "
+                                                    "(continuity, self-collision, fidelity; sum 3)")
+    vw.set_defaults(func=cmd_view)
+
     pr = sub.add_parser("plot-replay", help="plot a replay's diagnostics: desired vs reached, errors, scores")
     pr.add_argument("diagnostics", help="a Parquet file written by `vista score --diagnostics`")
     pr.add_argument("--out", required=True)
@@ -983,6 +1154,15 @@ def build_parser() -> argparse.ArgumentParser:
     sv.add_argument("--no-schedule", action="store_true")
     sv.set_defaults(func=cmd_serve, starts_services=True)
 
+    srv = sub.add_parser("server", help="a Prefect server whose UI talks to its own API")
+    srvsub = srv.add_subparsers(dest="server_command", required=True)
+    sst = srvsub.add_parser("start", help="run `prefect server start` with PREFECT_UI_API_URL set to the same port")
+    sst.add_argument("--host", default="127.0.0.1", help="address to listen on (0.0.0.0: every interface)")
+    sst.add_argument("--port", type=int, default=4200, help="port of the UI and its API (default 4200)")
+    sst.add_argument("--ui-api-url", default=None, help="the API URL the UI calls, when browsers reach this machine by "
+                                                        "another name (default http://HOST:PORT/api)")
+    sst.set_defaults(func=cmd_server_start)
+
     ca = sub.add_parser("catalog", help="inspect a scored catalog (DuckDB)")
     csub = ca.add_subparsers(dest="catalog_command", required=True)
     cs = csub.add_parser("summary")
@@ -1007,11 +1187,14 @@ def build_parser() -> argparse.ArgumentParser:
                     help="step (m) of the room sweep (up to 0.30 m per direction; 0.001 is the tests' resolution)")
     rs.add_argument("--json", action="store_true")
     rs.set_defaults(func=cmd_robots_show)
-    rr = rsub.add_parser("render", help="render the robot at home to a PNG (offscreen)")
-    rr.add_argument("robot")
-    rr.add_argument("--out", required=True)
-    rr.add_argument("--width", type=number(int, minimum=16, maximum=8192), default=960)
-    rr.add_argument("--height", type=number(int, minimum=16, maximum=8192), default=720)
+    rr = rsub.add_parser("render", help="render the whole robot from the front at three-quarters to a PNG (offscreen)")
+    rr.add_argument("robot", help="a robot name (`vista robots list`) or folder")
+    rr.add_argument("--out", required=True, help="the PNG to write")
+    rr.add_argument("--pose", default="home", help="home, random, another home's name, or comma-separated arm joint "
+                                                   "angles in rad (`vista robots show` order)")
+    rr.add_argument("--seed", type=int, default=0, help="random seed for --pose random")
+    rr.add_argument("--width", type=number(int, minimum=16, maximum=8192), default=960, help="image width (pixels)")
+    rr.add_argument("--height", type=number(int, minimum=16, maximum=8192), default=720, help="image height (pixels)")
     rr.set_defaults(func=cmd_robots_render)
 
     vq = sub.add_parser("vqa", help="UMI-VQA: build the fisheye VQA dataset, convert images")
@@ -1133,6 +1316,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "120")
         quiet_services()
     try:
+        if getattr(args, "starts_services", False):
+            _check_prefect_api()
         return int(args.func(args) or 0)
     except UsageError as exc:
         print(f"vista: error: {exc}", file=sys.stderr)

@@ -34,6 +34,7 @@ import torch
 
 from vista_core.learn.checkpoint import Registry, load_checkpoint, load_optimizer, load_preprocessor, save_checkpoint
 from vista_core.learn.config import OptimConfig, TrainConfig
+from vista_core.progress import progress
 from vista_core.learn.data import ActionSource, MixtureSampler, Preprocessor, VQASource, delta_mask_for
 from vista_core.learn.fast import FastTokenizer
 from vista_core.learn.model import ModelConfig, VistaModel, preset
@@ -208,7 +209,8 @@ def train(cfg: TrainConfig, *, device: torch.device | None = None,
         net = DistributedDataParallel(model, device_ids=[ctx.device.index] if ctx.device.type == "cuda" else None)
 
     ratio = cfg.data.action_ratio if vqa is not None else 1.0
-    sampler = MixtureSampler(len(actions), len(vqa) if vqa is not None else 0, ratio, cfg.batch_size, cfg.seed)
+    sampler = MixtureSampler(len(actions), len(vqa) if vqa is not None else 0, ratio, cfg.batch_size, cfg.seed,
+                             vqa_order=vqa.order(cfg.seed) if vqa is not None else None)  # VQA rows streamed
     amp = torch.autocast(ctx.device.type, dtype=torch.bfloat16, enabled=cfg.precision == "bf16")
     selection = actions.selection
     run_dir = registry.run_dir(cfg.name, run_id)
@@ -230,7 +232,9 @@ def train(cfg: TrainConfig, *, device: torch.device | None = None,
     if cfg.stage == "stage2":
         model.backbone.eval()
     t0, samples = time.perf_counter(), 0
-    for step in range(start, cfg.steps):
+    steps = range(start, cfg.steps)
+    bar = progress(steps, total=cfg.steps, desc=cfg.stage, unit="step", initial=start) if ctx.is_main else steps
+    for step in bar:
         lr = lr_at(step, cfg.steps, cfg.optim)
         for g in opt.param_groups:
             g["lr"] = lr
@@ -254,6 +258,8 @@ def train(cfg: TrainConfig, *, device: torch.device | None = None,
             value = value / ctx.world
         history.append([step, float(value)])
         samples += len(batch) * ctx.world
+        if hasattr(bar, "set_postfix"):
+            bar.set_postfix(loss=f"{float(value):.4f}", refresh=False)
         if step % cfg.log_every == 0 or step == cfg.steps - 1:
             if on_log is not None:
                 on_log({"step": step, "loss": float(value), "lr": lr, "grad_norm": grad_norm})
