@@ -100,33 +100,46 @@ class ActionSource:
 
 
 class VQASource:
-    """QA pairs of a built UMI-VQA dataset (following its manifest)."""
+    """QA pairs of a built UMI-VQA dataset (following its manifest), streamed: rows are read one
+    Parquet row group at a time (at most ``max_row_groups`` held) and decoded images kept in a
+    bounded cache (``image_cache`` entries), so memory does not grow with the dataset. Draw
+    indices in :meth:`order` (a windowed shuffle over the row groups) to read each row group once
+    per window instead of once per sample."""
 
-    def __init__(self, root: str | Path):
-        from vista_core.vqa.shards import read_shards
+    def __init__(self, root: str | Path, *, max_row_groups: int = 8, image_cache: int = 1024):
+        from vista_core.learn.stream import LRU, ParquetRows
 
         self.root = Path(root)
         if not (self.root / "manifest.json").exists():
             raise FileNotFoundError(f"{self.root} is not a UMI-VQA build (no manifest.json)")
-        table = read_shards(self.root)
-        self.questions = table.column("question").to_pylist()
-        self.answers = table.column("answer").to_pylist()
-        self.images = table.column("image")
-        self._decoded: dict[int, np.ndarray] = {}
+        manifest = json.loads((self.root / "manifest.json").read_text())
+        files = [self.root / s["path"] for s in manifest.get("shard_details", [])]
+        self.rows = ParquetRows(files, ["question", "answer", "image"], max_groups=max_row_groups)
+        self.window = max_row_groups
+        self._images = LRU(image_cache)
 
     def __len__(self) -> int:
-        return len(self.questions)
+        return len(self.rows)
+
+    def order(self, seed: int = 0):
+        """The stream order (position -> row) for ``seed``: a windowed shuffle whose window is the
+        row groups this source holds at once (:class:`~vista_core.learn.stream.WindowedOrder`)."""
+        from vista_core.learn.stream import WindowedOrder
+
+        return WindowedOrder(self.rows.group_rows, window=self.window, seed=seed)
 
     def __getitem__(self, i: int) -> dict[str, Any]:
         import cv2
 
-        if i not in self._decoded:
-            buf = np.frombuffer(self.images[i].as_py(), dtype=np.uint8)
-            img = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+        row = self.rows.row(int(i))
+
+        def decode() -> np.ndarray:
+            img = cv2.imdecode(np.frombuffer(row["image"], dtype=np.uint8), cv2.IMREAD_COLOR)
             if img is None:
                 raise ValueError(f"VQA row {i}: image bytes do not decode")
-            self._decoded[i] = img[:, :, ::-1].copy()  # RGB
-        return {"image": self._decoded[i], "question": self.questions[i], "answer": self.answers[i]}
+            return img[:, :, ::-1].copy()  # RGB
+
+        return {"image": self._images.get(int(i), decode), "question": row["question"], "answer": row["answer"]}
 
 
 # --- preprocessing shared by training and inference -------------------------------------------
@@ -221,13 +234,16 @@ class Preprocessor:
 @dataclass(frozen=True)
 class MixtureSampler:
     """Batch composition for step ``k``: each slot is an action sample with probability
-    ``action_ratio``, else a VQA sample; indices uniform. Pure function of (seed, step)."""
+    ``action_ratio``, else a VQA sample. Action indices uniform; VQA indices uniform, or with
+    ``vqa_order`` (a stream order, :meth:`VQASource.order`) the row at stream position
+    ``k * batch_size + slot``. Pure function of (seed, step): a resumed run draws the same."""
 
     n_action: int
     n_vqa: int
     action_ratio: float
     batch_size: int
     seed: int = 0
+    vqa_order: Any = field(default=None, compare=False, repr=False)
 
     def indices(self, step: int) -> list[tuple[str, int]]:
         rng = np.random.default_rng([self.seed, step])
@@ -237,9 +253,11 @@ class MixtureSampler:
         if self.n_action == 0:
             kinds[:] = False
         out = []
-        for is_action in kinds:
+        for slot, is_action in enumerate(kinds):
             if is_action:
                 out.append(("action", int(rng.integers(self.n_action))))
+            elif self.vqa_order is not None:
+                out.append(("vqa", self.vqa_order(step * self.batch_size + slot)))
             else:
                 out.append(("vqa", int(rng.integers(self.n_vqa))))
         return out
