@@ -170,3 +170,52 @@ def test_prefix_lm_attention_bidirectional_prefix_causal_targets_padding_masked(
     pad = emb.clone()
     pad[0, 8:] = torch.randn(2, d) * 100
     assert torch.equal(run(pad)[:8], base[:8])  # padding is invisible
+
+
+def test_learn_gradient_checkpointing_gives_the_same_loss_and_gradients():
+    """The GPU path trains pi05 with gradient checkpointing: it must change memory, not results."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from train_step import synthetic_batch
+
+    torch.manual_seed(0)
+    cfg = preset("tiny")
+    m = VistaModel(cfg).train()
+    batch = synthetic_batch(cfg, 2, 10, 8, torch.device("cpu"))
+    noise, tau = torch.randn(2, cfg.horizon, cfg.action_dim), torch.rand(2)
+
+    def run(objective):
+        m.zero_grad(set_to_none=True)
+        loss = m(batch, objective, noise, tau)
+        loss.backward()
+        return float(loss), [p.grad.clone() for p in m.parameters() if p.grad is not None]
+
+    plain = {o: run(o) for o in ("token", "flow")}
+    m.gradient_checkpointing_enable()
+    for o, (loss, grads) in plain.items():
+        loss2, grads2 = run(o)
+        assert loss2 == loss and len(grads2) == len(grads) and all(torch.equal(a, b) for a, b in zip(grads, grads2)), o
+
+
+@pytest.mark.slow
+def test_learn_train_step_benchmark_exercises_the_pi05_path_on_cpu():
+    """`benchmarks/train_step.py --preset pi05` without a GPU runs the reduced pi05-shaped model
+    (same widths, one layer per stack) through the GPU path's code: gradient checkpointing, Stage
+    1 and Stage 2 steps, and one action chunk's inference latency."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    proc = subprocess.run([sys.executable, str(root / "benchmarks" / "train_step.py"), "--preset", "pi05", "--pi05-batches", "1"],
+                          capture_output=True, text=True, timeout=900, cwd=root)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    out = proc.stdout
+    assert "pi05-reduced:" in out and "gradient checkpointing" in out and "2 x 224 px images" in out
+    import re
+
+    assert float(re.search(r"one action chunk at inference: ([\d.]+) ms", out).group(1)) > 0
+    rates = re.findall(r"stage[12]\s+([\d.]+) samples/s", out)
+    assert len(rates) == 2 and all(float(r) > 0 for r in rates)

@@ -37,9 +37,12 @@ IMAGE_PREFIX = "observation.images."
 
 # --- raw sources -------------------------------------------------------------------------------
 class ActionSource:
-    """Action samples of a LeRobot dataset (one per frame), read through lerobot's API."""
+    """Action samples of a LeRobot dataset (one per frame), read through lerobot's API (its Parquet
+    tables memory-mapped by Arrow; video frames decoded per sample). ``cache`` keeps up to
+    ``cache_size`` decoded samples (least recently used evicted), so memory stays bounded."""
 
-    def __init__(self, root: str | Path, horizon: int, cache: bool = False, repo_id: str = "vista/export"):
+    def __init__(self, root: str | Path, horizon: int, cache: bool = False, repo_id: str = "vista/export",
+                 cache_size: int = 4096):
         from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
 
         self.root = Path(root)
@@ -55,7 +58,9 @@ class ActionSource:
         self.action_names = list(feats["action"]["names"] or [f"a{i}" for i in range(feats["action"]["shape"][0])])
         self.state_dim = int(feats["observation.state"]["shape"][0])
         self.action_dim = int(feats["action"]["shape"][0])
-        self._cache: dict[int, dict[str, Any]] | None = {} if cache else None
+        from vista_core.learn.stream import LRU
+
+        self._cache = LRU(cache_size) if cache else None
         selection = self.root / "meta" / "vista_selection.json"
         self.selection = json.loads(selection.read_text()) if selection.exists() else None
 
@@ -63,15 +68,15 @@ class ActionSource:
         return len(self.ds)
 
     def __getitem__(self, i: int) -> dict[str, Any]:
-        if self._cache is not None and i in self._cache:
-            return self._cache[i]
-        item = self.ds[int(i)]
-        out = {"images": [item[k] for k in self.camera_keys], "state": item["observation.state"].numpy().astype(np.float64),
-               "actions": item["action"].numpy().astype(np.float64), "is_pad": item["action_is_pad"].numpy().astype(bool),
-               "task": item["task"]}
         if self._cache is not None:
-            self._cache[i] = out
-        return out
+            return self._cache.get(int(i), lambda: self._read(int(i)))
+        return self._read(int(i))
+
+    def _read(self, i: int) -> dict[str, Any]:
+        item = self.ds[i]
+        return {"images": [item[k] for k in self.camera_keys], "state": item["observation.state"].numpy().astype(np.float64),
+                "actions": item["action"].numpy().astype(np.float64), "is_pad": item["action_is_pad"].numpy().astype(bool),
+                "task": item["task"]}
 
     def raw_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(episode index (N,), state (N, Ds), action (N, Da)) of every frame, from the Parquet files."""

@@ -117,6 +117,7 @@ class ActionExpert(nn.Module):
         rope_cfg = GemmaConfig(head_dim=e.head_dim, hidden_size=e.hidden_size, num_attention_heads=e.num_heads,
                                max_position_embeddings=cfg.text.max_positions, rope_theta=cfg.text.rope_theta)
         self.rotary = GemmaRotaryEmbedding(rope_cfg)
+        self.gradient_checkpointing = False  # recompute each layer's activations in backward (memory for time)
 
     def forward(self, x_tau: torch.Tensor, tau: torch.Tensor, prefix_kv: list[tuple[torch.Tensor, torch.Tensor]],
                 prefix_mask: torch.Tensor) -> torch.Tensor:
@@ -131,5 +132,10 @@ class ActionExpert(nn.Module):
         cos, sin = self.rotary(x, pos)
         key_mask = torch.cat([prefix_mask, torch.ones(b, h, dtype=torch.bool, device=x.device)], dim=1)
         for layer, (pk, pv) in zip(self.layers, prefix_kv):
-            x = layer(x, cond, cos, sin, pk, pv, key_mask)
+            if self.gradient_checkpointing and self.training and torch.is_grad_enabled():
+                from torch.utils.checkpoint import checkpoint
+
+                x = checkpoint(layer, x, cond, cos, sin, pk, pv, key_mask, use_reentrant=False)
+            else:
+                x = layer(x, cond, cos, sin, pk, pv, key_mask)
         return self.action_out_proj(self.norm(x, cond)[0])

@@ -30,6 +30,13 @@ class VistaModel(nn.Module):
         self.backbone = Backbone(cfg)
         self.expert = ActionExpert(cfg)
 
+    def gradient_checkpointing_enable(self) -> None:
+        """Recompute layer activations in the backward pass (vision tower, decoder, expert): peak
+        activation memory ~ one layer's instead of all layers', for ~30 % more compute."""
+        self.backbone.vision_tower.gradient_checkpointing_enable({"use_reentrant": False})
+        self.backbone.language_model.gradient_checkpointing_enable({"use_reentrant": False})
+        self.expert.gradient_checkpointing = True
+
     def forward(self, batch: Batch, objective: str, noise: torch.Tensor | None = None, tau: torch.Tensor | None = None,
                 token_weight: float = 1.0) -> torch.Tensor:
         """One training objective (a single ``forward`` per step, as DDP wants):
@@ -73,7 +80,15 @@ class VistaModel(nn.Module):
     def prefix_kv(self, batch: Batch) -> tuple[list[tuple[torch.Tensor, torch.Tensor]], torch.Tensor]:
         """Per-layer (keys, values) of the prefix (images + prompt) and its mask (B, L)."""
         emb, mask, _ = self.backbone.embed_sequence(batch.images, batch.image_mask, batch.prompt)
-        cache = self.backbone.hidden(emb, mask, use_cache=True).past_key_values
+        # the expert needs the decoder's cache, which gradient checkpointing would drop: off for this call
+        flagged = [m for m in self.backbone.text_model.modules() if getattr(m, "gradient_checkpointing", False)]
+        for m in flagged:
+            m.gradient_checkpointing = False
+        try:
+            cache = self.backbone.hidden(emb, mask, use_cache=True).past_key_values
+        finally:
+            for m in flagged:
+                m.gradient_checkpointing = True
         return [(layer.keys, layer.values) for layer in cache.layers], mask
 
     def velocity(self, x_tau, tau, kv, mask) -> torch.Tensor:
