@@ -119,3 +119,25 @@ def test_learn_stream_memory_is_bounded_over_200k_qa_pairs(tmp_path):
     print(got)
     assert got["rows"] == 200_000 and got["row_groups"] == 400 and got["each_once"]
     assert got["growth_mb"] < 500, got
+
+
+def test_learn_stream_builder_shards_are_row_groups_a_reader_can_hold(tmp_path):
+    """The UMI-VQA builder writes row groups of ROW_GROUP_ROWS rows, and VQASource streams them."""
+    import cv2
+    import pyarrow.parquet as pq
+
+    from vista_core.learn.data import VQASource
+    from vista_core.vqa.shards import ROW_GROUP_ROWS, SHARD_SCHEMA, write_manifest, write_shards
+
+    jpg = cv2.imencode(".jpg", np.full((8, 8, 3), 128, np.uint8))[1].tobytes()
+    base = {name: None for name in SHARD_SCHEMA.names}
+    rows = [{**base, "qa_id": f"q{i}", "image_id": f"i{i}", "image": jpg, "question": f"q {i}?", "answer": f"a {i}"}
+            for i in range(2 * ROW_GROUP_ROWS + 10)]
+    shards = write_shards(rows, tmp_path)
+    write_manifest(tmp_path, {"shard_details": shards, "shards": [s["path"] for s in shards]})
+    meta = pq.ParquetFile(tmp_path / shards[0]["path"]).metadata
+    assert meta.num_row_groups == 3 and meta.row_group(0).num_rows == ROW_GROUP_ROWS
+    src = VQASource(tmp_path, max_row_groups=1)
+    order = src.order(seed=1)
+    got = sorted(order(p) for p in range(len(src)))
+    assert got == list(range(len(rows))) and src[7]["question"] == "q 7?" and src[7]["image"].shape == (8, 8, 3)

@@ -43,11 +43,13 @@ def write_json(path: str | Path, obj: Any, fsync: bool = False) -> Path:
     return write_text(path, json.dumps(obj, indent=1, sort_keys=True, default=str), fsync)
 
 
-def write_parquet(path: str | Path, table: pa.Table, compression: str | None = "zstd", fsync: bool = False) -> Path:
+def write_parquet(path: str | Path, table: pa.Table, compression: str | None = "zstd", fsync: bool = False,
+                  row_group_size: int | None = None) -> Path:
     path = Path(path)
     tmp = _tmp(path)
+    kw = {"row_group_size": row_group_size} if row_group_size else {}
     if compression is None:
-        pq.write_table(table, tmp)
+        pq.write_table(table, tmp, **kw)
     else:
-        pq.write_table(table, tmp, compression=compression)
+        pq.write_table(table, tmp, compression=compression, **kw)
     return _finish(tmp, path, fsync)

@@ -47,9 +47,12 @@ SHARD_SCHEMA = pa.schema([
 ])
 
 
+ROW_GROUP_ROWS = 256  # rows per Parquet row group: what a streaming reader holds at a time (a few MB)
+
+
 def write_shards(rows: Iterable[dict[str, Any]], out: str | Path, max_shard_bytes: int = 64 << 20) -> list[dict[str, Any]]:
-    """Write ``rows`` (already grouped by image) into size-bounded shards; returns
-    ``[{"path", "rows", "bytes"}]`` with paths relative to ``out``."""
+    """Write ``rows`` (already grouped by image) into size-bounded shards of row groups of
+    ``ROW_GROUP_ROWS`` rows; returns ``[{"path", "rows", "bytes"}]`` with paths relative to ``out``."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     groups: list[list[dict[str, Any]]] = [[]]
@@ -68,7 +71,7 @@ def write_shards(rows: Iterable[dict[str, Any]], out: str | Path, max_shard_byte
     for k, g in enumerate(groups or [[]]):
         name = f"shard-{k:05d}-of-{n:05d}.parquet"
         table = pa.Table.from_pylist(g, schema=SHARD_SCHEMA)
-        atomic.write_parquet(out / name, table)
+        atomic.write_parquet(out / name, table, row_group_size=ROW_GROUP_ROWS)
         written.append({"path": name, "rows": len(g), "bytes": (out / name).stat().st_size})
     return written
 
