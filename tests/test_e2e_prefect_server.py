@@ -155,3 +155,28 @@ def test_prefect_cli_deployment_run_with_one_parameter(stack):
 
     link = re.search(r"\]\((file://[^)]+)\)", by_key["vista-validation-report"]["data"]).group(1)  # Prefect stores links as markdown
     assert Path(link[len("file://"):]).is_file() and link in by_key["vista-validation-summary"]["data"]
+
+
+def test_vista_server_start_serves_a_ui_that_calls_its_own_api(tmp_path, free_port):
+    """`vista server start --port P` (not Prefect's default 4200): the UI's settings name P's API."""
+    port = free_port()
+    env = {**os.environ, "PREFECT_HOME": str(tmp_path / "prefect"),
+           "PREFECT_API_DATABASE_CONNECTION_URL": f"sqlite+aiosqlite:///{tmp_path / 'prefect.db'}"}
+    env.pop("PREFECT_UI_API_URL", None)
+    proc = subprocess.Popen([str(BIN / "vista"), "server", "start", "--port", str(port)], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        base = f"http://127.0.0.1:{port}"
+        wait_for(lambda: httpx.get(f"{base}/api/health", timeout=5).status_code == 200, 180, "vista server start", proc)
+        settings = httpx.get(f"{base}/ui-settings", timeout=10).json()
+        assert settings["api_url"] == f"{base}/api"
+        busy = subprocess.run([str(BIN / "vista"), "server", "start", "--port", str(port)], env=env, capture_output=True,
+                              text=True, timeout=60)
+        assert busy.returncode == 2 and f"port {port} is in use" in busy.stderr
+        # a flow command pointed at no server says so at once, in one line
+        dead = subprocess.run([str(BIN / "vista"), "rescore", str(tmp_path / "nocat"), "--weights", "1,1,1"],
+                              env={**env, "PREFECT_API_URL": f"http://127.0.0.1:{free_port()}/api"}, capture_output=True,
+                              text=True, timeout=120)
+        assert dead.returncode == 2 and len(dead.stderr.strip().splitlines()) == 1, dead.stderr
+    finally:
+        stop(proc)
