@@ -160,7 +160,9 @@ def test_s3_ingest_flow_is_idempotent_and_exports_from_object_storage(s3_env, ra
 
     ingest = ("ingest", f"s3://{b}/raw", "--catalog", f"s3://{b}/catalog", "--embodiment", "acone", "--ray-num-cpus", "2")
     first = vista(*ingest)
-    assert (first["listed"], first["precheck_failed"], first["replays"]) == (5, 1, 4)
+    failed = subprocess.run([VISTA, "catalog", "query", f"s3://{b}/catalog", "SELECT episode_id, details FROM episodes "
+                             "WHERE NOT precheck_passed ORDER BY 1"], capture_output=True, text=True, timeout=300, env=env).stdout
+    assert (first["listed"], first["precheck_failed"], first["replays"]) == (5, 1, 4), failed
     assert first["catalog"] == f"s3://{b}/catalog" and first["report"].startswith(f"s3://{b}/catalog/reports/")
     parts = [i.path for i in s3_env["fs"].get_file_info(pafs.FileSelector(f"{b}/catalog", recursive=True))
              if i.type == pafs.FileType.File and "/part-" in i.path]

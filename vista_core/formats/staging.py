@@ -11,10 +11,13 @@ this machine's cache (:func:`vista_core.objectstore.cache_root`):
 - **Reading** stages one container at a time: the object (HDF5, zarr.zip), its folder (LeRobot
   dataset, FastUMI Pro session), or for a SLAM csv the files beside it (its video). Mirrors are
   incremental: an object whose size and modification time are unchanged is not downloaded again.
+  Each process stages into a folder of its own (``episodes/<pid>/``): two workers reading
+  episodes of one container at once never see each other's half-written or removed copy.
 """
 
 from __future__ import annotations
 
+import os
 import shutil
 from pathlib import Path
 
@@ -53,7 +56,7 @@ def remote_container(local: Path, mirror_base: Path, source: str, single: bool) 
 def stage(container: str, fmt: str) -> Path:
     """A local copy of the remote ``container`` that format ``fmt``'s reader can open; its path."""
     loc = Location(container.rstrip("/"))
-    dest = objectstore.stage_dir(loc.uri, "episodes")
+    dest = _episode_dir(loc.uri)
     if FORMATS[fmt].is_dir_format:
         return objectstore.mirror(loc, dest / loc.name)
     if fmt == "slam_csv":  # camera_trajectory.csv reads the demo's video beside it
@@ -68,4 +71,9 @@ def stage(container: str, fmt: str) -> Path:
 
 def unstage(container: str) -> None:
     """Remove the staged copy of ``container`` (the next read stages it again)."""
-    shutil.rmtree(objectstore.stage_dir(Location(container.rstrip("/")).uri, "episodes"), ignore_errors=True)
+    shutil.rmtree(_episode_dir(Location(container.rstrip("/")).uri), ignore_errors=True)
+
+
+def _episode_dir(uri: str) -> Path:
+    """This process's staging folder for ``uri`` (per process: concurrent readers stay apart)."""
+    return objectstore.stage_dir(uri, f"episodes/{os.getpid()}")
