@@ -433,7 +433,7 @@ def test_render_home_png(tmp_path):
     assert img.shape == (240, 320, 3) and img.std() > 10  # a scene, not a blank frame
     bad = subprocess.run([str(Path(sys.executable).parent / "vista"), "robots", "render", "rm75", "--out", str(out),
                           "--pose", "0.1,0.2"], capture_output=True, text=True, timeout=300)
-    assert bad.returncode == 2 and "rm75 has 14 arm joints; the pose gives 2" in bad.stderr
+    assert bad.returncode == 2 and "rm75 has 14 arm joints; the pose gives 2 values" in bad.stderr
 
 
 MASK_STATS = """

@@ -501,6 +501,9 @@ def _view_episode(src: Path, args: argparse.Namespace):
 
     _check_source(src, args.format)
     emb = _load_robot(args.embodiment) if args.embodiment else None
+    if emb is not None and args.home not in emb.home_names:
+        raise UsageError(f"{emb.name} has no home '{args.home}' (known: {', '.join(emb.home_names)})")
+    weights = _parse_weights(args.weights)
     found, item, others = None, None, 0
     for it in read_source(src, args.format, _read_options(args)):
         if args.episode is None or it.episode_id == args.episode:
@@ -520,11 +523,11 @@ def _view_episode(src: Path, args: argparse.Namespace):
         if not pc.passed:
             raise UsageError(f"{clean(found)} fails the pre-check ({', '.join(pc.reasons)}): there is no replay to view; "
                              "drop --embodiment to view the episode and its findings")
-        result = score_episode(item, emb, ReplayParams(keep_diagnostics=True, home=args.home), _parse_weights(args.weights))
+        result = score_episode(item, emb, ReplayParams(keep_diagnostics=True, home=args.home), weights)
         print(f"{clean(found)} on {emb.name}: s_tc {result.s_tc:.1f}  s_sr {result.s_sr:.1f}  s_ef {result.s_ef:.1f}  "
               f"S {result.S:.1f}  ({clean(result.cause)})", file=sys.stderr)
     name = f"{found}__{emb.name}" if emb is not None else found
-    return [view.record(item, pc, emb, result, _parse_weights(args.weights), name=name)], [name]
+    return [view.record(item, pc, emb, result, weights, name=name)], [name]
 
 
 def _view_worst(cat_dir: Path, args: argparse.Namespace):
@@ -541,6 +544,7 @@ def _view_worst(cat_dir: Path, args: argparse.Namespace):
     from vista_core.replay.engine import ReplayParams, score_episode
 
     cat = _open_catalog(str(cat_dir))
+    weights = _parse_weights(args.weights)
     sv = latest_score_version(cat)
     if sv is None:
         raise UsageError(f"{clean(cat_dir)} has no scores yet")
@@ -560,11 +564,11 @@ def _view_worst(cat_dir: Path, args: argparse.Namespace):
             print(f"skipped {clean(eid)}: its source cannot be read now ({clean(source)})", file=sys.stderr)
             continue
         placement = Placement(tuple(off), float(yaw or 0.0)) if off is not None else None
-        result = score_episode(item, emb, ReplayParams(keep_diagnostics=True), _parse_weights(args.weights), placement=placement)
+        result = score_episode(item, emb, ReplayParams(keep_diagnostics=True), weights, placement=placement)
         name = f"{k:02d}-{emb_name}-{eid}"
         print(f"{k}. {clean(eid)} on {emb_name}: S {S:.1f} in the catalog, {result.S:.1f} replayed now ({clean(result.cause)})",
               file=sys.stderr)
-        recs.append(view.record(item, precheck(item), emb, result, _parse_weights(args.weights), name=name))
+        recs.append(view.record(item, precheck(item), emb, result, weights, name=name))
         names.append(name)
     return recs, names
 
@@ -661,11 +665,11 @@ def cmd_server_start(args: argparse.Namespace) -> int:
     """``prefect server start`` whose UI calls its own API (PREFECT_UI_API_URL set to the same port)."""
     import socket
 
+    ui_host = "127.0.0.1" if args.host in ("0.0.0.0", "::") else args.host  # where this machine reaches it
     with socket.socket() as probe:
-        if probe.connect_ex(("127.0.0.1" if args.host in ("0.0.0.0", "::") else args.host, args.port)) == 0:
+        if probe.connect_ex((ui_host, args.port)) == 0:
             raise UsageError(f"port {args.port} is in use (a Prefect server already running? then export "
                              f"PREFECT_API_URL=http://127.0.0.1:{args.port}/api); or pick another with --port")
-    ui_host = "127.0.0.1" if args.host in ("0.0.0.0", "::") else args.host
     api = args.ui_api_url or f"http://{ui_host}:{args.port}/api"
     env = {**os.environ, "PREFECT_UI_API_URL": api, "PREFECT_SERVER_ANALYTICS_ENABLED": "false", "DO_NOT_TRACK": "1"}
     print(f"Prefect UI  http://{ui_host}:{args.port}   (its API: {api})\n"
@@ -1086,7 +1090,7 @@ def build_parser() -> argparse.ArgumentParser:
                                                        "only this robot's replays)")
     vw.add_argument("--out", default=None, help="write FILE.rrd (a folder for several replays) instead of opening the "
                                                 "viewer; open it later with `rerun FILE.rrd`")
-    vw.add_argument("--worst", type=int, default=3, help="catalog: how many of the lowest-S replays to show")
+    vw.add_argument("--worst", type=number(int, minimum=1), default=3, help="catalog: how many of the lowest-S replays to show")
     vw.add_argument("--episode", default=None, help="which episode of a folder or container (default: the first)")
     vw.add_argument("--format", default=None, help="force a reader (see `vista formats`)")
     vw.add_argument("--fps", type=float, default=None, help="sample rate (Hz) for files that store no timestamps")

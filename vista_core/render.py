@@ -43,8 +43,10 @@ def pose_qpos(emb, pose: str = "home", *, seed: int = 0) -> np.ndarray:
         raise ValueError(f"unknown pose '{pose}': use home, random, a home name ({', '.join(emb.home_names)}) "
                          "or comma-separated joint angles (rad)") from None
     adrs = [qa for arm in emb.arms.values() for qa in arm.qpos_adr]
-    if len(values) != len(adrs) or not np.isfinite(values).all():
-        raise ValueError(f"{emb.name} has {len(adrs)} arm joints; the pose gives {len(values)} finite values")
+    if len(values) != len(adrs):
+        raise ValueError(f"{emb.name} has {len(adrs)} arm joints; the pose gives {len(values)} values")
+    if not np.isfinite(values).all():
+        raise ValueError(f"the pose's joint angles must be finite numbers, got {pose}")
     q = emb.home_qpos.copy()
     q[adrs] = values
     return q
@@ -65,10 +67,8 @@ def frame_camera(emb, d, aspect: float = 4 / 3):
     radii = m.geom_rbound[geoms]
     lo, hi = (centres - radii[:, None]).min(0), (centres + radii[:, None]).max(0)
     centre = (lo + hi) / 2
-    import mujoco as mj
-
     home = emb.make_data()  # the robot's front: where its arms reach at home, whatever the pose shown
-    mj.mj_kinematics(m, home)
+    mujoco.mj_kinematics(m, home)
     root = home.xpos[1] if m.nbody > 1 else np.zeros(3)
     reach = np.mean([home.site_xpos[a.ee_site_id] for a in emb.arms.values()], axis=0) - root
     forward = np.arctan2(reach[1], reach[0]) if np.hypot(reach[0], reach[1]) > 1e-3 else 0.0

@@ -29,6 +29,7 @@ class VistaModel(nn.Module):
         self.cfg = cfg.check()
         self.backbone = Backbone(cfg)
         self.expert = ActionExpert(cfg)
+        self._checkpointed_decoder: list[nn.Module] = []  # decoder modules with checkpointing on
 
     def gradient_checkpointing_enable(self) -> None:
         """Recompute layer activations in the backward pass (vision tower, decoder, expert): peak
@@ -36,6 +37,7 @@ class VistaModel(nn.Module):
         self.backbone.vision_tower.gradient_checkpointing_enable({"use_reentrant": False})
         self.backbone.language_model.gradient_checkpointing_enable({"use_reentrant": False})
         self.expert.gradient_checkpointing = True
+        self._checkpointed_decoder = [m for m in self.backbone.text_model.modules() if getattr(m, "gradient_checkpointing", False)]
 
     def forward(self, batch: Batch, objective: str, noise: torch.Tensor | None = None, tau: torch.Tensor | None = None,
                 token_weight: float = 1.0) -> torch.Tensor:
@@ -81,14 +83,15 @@ class VistaModel(nn.Module):
         """Per-layer (keys, values) of the prefix (images + prompt) and its mask (B, L)."""
         emb, mask, _ = self.backbone.embed_sequence(batch.images, batch.image_mask, batch.prompt)
         # the expert needs the decoder's cache, which gradient checkpointing would drop: off for this call
-        flagged = [m for m in self.backbone.text_model.modules() if getattr(m, "gradient_checkpointing", False)]
+        flagged = self._checkpointed_decoder
+        before = [m.gradient_checkpointing for m in flagged]
         for m in flagged:
             m.gradient_checkpointing = False
         try:
             cache = self.backbone.hidden(emb, mask, use_cache=True).past_key_values
         finally:
-            for m in flagged:
-                m.gradient_checkpointing = True
+            for m, on in zip(flagged, before):
+                m.gradient_checkpointing = on
         return [(layer.keys, layer.values) for layer in cache.layers], mask
 
     def velocity(self, x_tau, tau, kv, mask) -> torch.Tensor:
