@@ -45,3 +45,21 @@ from hypothesis import settings as _hsettings
 
 _hsettings.register_profile("vista", derandomize=True, deadline=None, print_blob=True)
 _hsettings.load_profile("vista")
+
+
+def score_into_catalog(source, catalog_dir, robot_names, run_id: str = "run-1", diagnostics_dir=None):
+    """Score ``source`` on ``robot_names`` with the default settings through the ingest's own batch
+    call (no Prefect, no Ray) and write the rows into a new catalog; returns (catalog, batch result)."""
+    import robots
+    from vista_core.catalog.store import Catalog
+    from vista_core.ingest import list_refs, validate_batch
+    from vista_core.precheck import PrecheckConfig
+    from vista_core.replay.engine import ReplayParams
+    from vista_core.scoring.aggregate import ScoreParams
+
+    cat = Catalog(catalog_dir)
+    res = validate_batch(list_refs(source), [str(robots.resolve(n)) for n in robot_names], PrecheckConfig(), ReplayParams(),
+                         ScoreParams(), run_id, diagnostics_dir=None if diagnostics_dir is None else str(diagnostics_dir))
+    cat.append("episodes", res.episode_rows, run_id)
+    cat.append("scores", res.score_rows, run_id)
+    return cat, res

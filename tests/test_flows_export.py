@@ -7,12 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from vista_core import ingest
+from conftest import score_into_catalog
 from vista_core.catalog.query import query
-from vista_core.catalog.store import Catalog
-from vista_core.precheck import PrecheckConfig
-from vista_core.replay.engine import ReplayParams
-from vista_core.scoring.aggregate import ScoreParams
 from vista_core.synth.generate import SynthConfig, synth_episode, write_episodes
 
 pytestmark = pytest.mark.slow
@@ -26,14 +22,7 @@ def catalog(tmp_path_factory):
     cfg = SynthConfig(image_size=16, n_waypoints=1)
     write_episodes([synth_episode(300 + k, cfg) for k in range(4)], "lerobot_v21", root / "raw", "ds", fps=30.0)
     write_episodes([synth_episode(310, cfg)], "fastumi_session", root / "raw", "s0", fps=60.0)  # own clocks, 60 Hz
-    import robots
-
-    refs = ingest.list_refs(root / "raw")
-    cat = Catalog(root / "catalog")
-    res = ingest.validate_batch(refs, [str(robots.resolve(e)) for e in ("rm75", "r1pro")], PrecheckConfig(), ReplayParams(),
-                                ScoreParams(), "r1")
-    cat.append("episodes", res.episode_rows, "r1")
-    cat.append("scores", res.score_rows, "r1")
+    cat, _ = score_into_catalog(root / "raw", root / "catalog", ("rm75", "r1pro"), run_id="r1")
     return cat
 
 

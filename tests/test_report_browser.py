@@ -14,14 +14,8 @@ import subprocess
 import numpy as np
 import pytest
 
-import robots
-from vista_core.catalog.store import Catalog
-from vista_core.formats.refs import list_refs
-from vista_core.ingest import validate_batch
-from vista_core.precheck import PrecheckConfig
-from vista_core.replay.engine import ReplayParams
+from conftest import score_into_catalog
 from vista_core.report.html import write_report
-from vista_core.scoring.aggregate import ScoreParams
 from vista_core.synth.generate import SynthConfig, inject, synth_episode, write_episodes
 
 pytestmark = pytest.mark.slow
@@ -51,12 +45,7 @@ def report(tmp_path_factory):
     for k in range(3):
         write_episodes([synth_episode(600 + k, cfg)], "fastumi_hdf5", raw, f"episode_{k}", fps=30.0)
     write_episodes([inject(synth_episode(699, cfg), "time_gap", "fastumi_hdf5")], "fastumi_hdf5", raw, "episode_gap", fps=30.0)
-    cat = Catalog(root / "catalog")
-    folders = [str(robots.resolve(n)) for n in ("rm75", "acone")]
-    out = validate_batch(list_refs(raw), folders, PrecheckConfig(), ReplayParams(), ScoreParams(), "run-1",
-                         diagnostics_dir=str(root / "catalog" / "diagnostics"))
-    cat.append("episodes", out.episode_rows, "run-1")
-    cat.append("scores", out.score_rows, "run-1")
+    cat, _ = score_into_catalog(raw, root / "catalog", ("rm75", "acone"), diagnostics_dir=root / "catalog" / "diagnostics")
     return write_report(cat, root / "report.html", run={"source": str(raw)}, worst=2)
 
 

@@ -128,17 +128,9 @@ def test_cli_view_writes_rrd_files(raw, tmp_path):
 
 @pytest.mark.slow
 def test_cli_view_of_a_catalog_shows_its_worst_replays(raw, tmp_path):
-    from vista_core.catalog.store import Catalog
-    from vista_core.formats.refs import list_refs
-    from vista_core.ingest import validate_batch
-    from vista_core.precheck import PrecheckConfig
-    from vista_core.scoring.aggregate import ScoreParams
+    from conftest import score_into_catalog
 
-    cat = Catalog(tmp_path / "catalog")
-    res = validate_batch(list_refs(raw), [str(robots.resolve("rm75")), str(robots.resolve("acone"))], PrecheckConfig(),
-                         ReplayParams(), ScoreParams(), "run-1")
-    cat.append("episodes", res.episode_rows, "run-1")
-    cat.append("scores", res.score_rows, "run-1")
+    _, res = score_into_catalog(raw, tmp_path / "catalog", ("rm75", "acone"))
     worst = min(res.score_rows, key=lambda r: r["S"])
     proc = subprocess.run([str(BIN / "vista"), "view", str(tmp_path / "catalog"), "--worst", "2", "--out", str(tmp_path / "worst")],
                           capture_output=True, text=True, timeout=300)
