@@ -12,7 +12,7 @@ from pydantic import BaseModel, Field
 
 from tasks.validation import export_lerobot, select_episodes, write_part
 from vista_core.catalog.select import SelectionPolicy
-from vista_core.catalog.store import utcnow
+from vista_core.clock import utcnow
 
 
 class ExportParameters(BaseModel):

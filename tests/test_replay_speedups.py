@@ -54,10 +54,11 @@ def test_frame_residual_is_minks(name):
         task.set_target(pos, quat)
         ref = mink.FrameTask(emb.spec.arms[arm].ee_site, "site", position_cost=1.0, orientation_cost=0.3)
         ref.set_target(mink.SE3.from_rotation_and_translation(mink.SO3(quat), pos))
-        wj, we, mu = ref.compute_qp_residual(cfg)
+        ref_cfg = mink.Configuration(emb.model, cfg.q.copy())
+        wj, we, mu = ref.compute_qp_residual(ref_cfg)
         J, e = task.residual(cfg, ik.dofs)
         assert mu == 0.0
         np.testing.assert_allclose(J, wj[:, ik.dofs], atol=1e-12)
         np.testing.assert_allclose(e, we, atol=1e-12)
-        np.testing.assert_allclose(task.error(cfg), ref.compute_error(cfg), atol=1e-12)
+        np.testing.assert_allclose(task.error(cfg), ref.compute_error(ref_cfg), atol=1e-12)
         assert isinstance(task, _FrameTask)

@@ -229,11 +229,13 @@ def _num(v, width: int, digits: int = 1) -> str:
 
 
 def _load_robot(name: str):
+    """The named robot, from the process's cache (the scoring path asks for it again by folder)."""
     import robots
     from vista_core.embodiment import EmbodimentError
+    from vista_core.ingest import robot
 
     try:
-        return robots.load(name)
+        return robot(robots.resolve(name))
     except EmbodimentError as exc:
         raise UsageError(str(exc)) from None
 
@@ -603,8 +605,9 @@ def cmd_ingest(args: argparse.Namespace) -> int:
         raise UsageError("--diagnostics writes local files beside the catalog: use a local catalog folder with it")
     params = IngestParameters(source=_uri(args.source), catalog=_uri(args.catalog), embodiments=embs,
                               format=args.format, fps=opts.fps, state_layout=opts.state_layout, scoring=scoring,
-                              batch_size=args.batch_size, ray_address=args.ray_address, ray_num_cpus=args.ray_num_cpus,
-                              diagnostics=args.diagnostics, lock_wait_s=args.wait_lock, verdict=vp)
+                              runner=args.runner, batch_size=args.batch_size, ray_address=args.ray_address,
+                              ray_num_cpus=args.ray_num_cpus, diagnostics=args.diagnostics, lock_wait_s=args.wait_lock,
+                              verdict=vp)
     try:
         stats = run_ingest(params)
     except CatalogLocked as exc:
@@ -1116,6 +1119,9 @@ def build_parser() -> argparse.ArgumentParser:
     ig.add_argument("--weights")
     ig.add_argument("--batch-size", type=number(int, minimum=1), default=None,
                     help="episodes per Ray task (default: about 4 tasks per worker CPU, at most 200 each)")
+    ig.add_argument("--runner", choices=("auto", "ray", "local"), default="auto",
+                    help="auto (default): this process for at most 8 episodes when no --ray-address / --ray-num-cpus is "
+                         "given (a Ray start costs ~15 s), else Ray; ray or local: always that")
     ig.add_argument("--ray-address", default="", help="Ray cluster address (default: a local Ray)")
     ig.add_argument("--ray-num-cpus", type=number(int, minimum=1))
     ig.add_argument("--diagnostics", action="store_true")

@@ -23,8 +23,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any, Iterable
 
-from vista_core.catalog.schema import RAW_MEASURES, REPLAY_RAW
-from vista_core.catalog.store import utcnow
+from vista_core.clock import utcnow
 from vista_core.embodiment import Embodiment, load_embodiment
 from vista_core.episode import Episode, LoadFailure
 from vista_core.formats import ReadOptions
@@ -33,7 +32,7 @@ from vista_core.precheck import PrecheckConfig, precheck
 from vista_core.replay.diagnostics import write_diagnostics
 from vista_core.replay.engine import SCORER_VERSION, ReplayParams
 from vista_core.replay.verdict import VerdictParams, verdict
-from vista_core.scoring.aggregate import RawMeasures, ScoreParams, rescore
+from vista_core.scoring.aggregate import RAW_MEASURES, REPLAY_RAW, RawMeasures, ScoreParams, rescore
 from vista_core.scoring.continuity import continuity_measures, continuity_score
 
 __all__ = ["EpisodeRef", "Known", "list_refs", "load_refs", "validate_batch", "score_item", "score_row", "replay_hash",

@@ -21,11 +21,20 @@ import shutil
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
+from typing import TYPE_CHECKING
 from urllib.parse import urlparse
 
-import pyarrow.fs as pafs
+if TYPE_CHECKING:
+    import pyarrow.fs as pafs
 
 SCHEMES = ("s3://",)
+
+
+def pyarrow_fs():
+    """pyarrow's file systems, imported on first use (75 ms a local run need not pay)."""
+    import pyarrow.fs
+
+    return pyarrow.fs
 
 
 def is_remote(uri: str | Path) -> bool:
@@ -43,7 +52,7 @@ def _s3(endpoint: str | None, region: str) -> pafs.S3FileSystem:
     if endpoint:
         u = urlparse(endpoint if "://" in endpoint else f"https://{endpoint}")
         kw.update(endpoint_override=u.netloc, scheme=u.scheme or "https")
-    return pafs.S3FileSystem(**kw)
+    return pyarrow_fs().S3FileSystem(**kw)
 
 
 def s3_filesystem() -> pafs.S3FileSystem:
@@ -78,15 +87,15 @@ class Location:
         return _call(self, lambda: self.fs.get_file_info(self.path))
 
     def exists(self) -> bool:
-        return self.info().type != pafs.FileType.NotFound
+        return self.info().type != pyarrow_fs().FileType.NotFound
 
     def is_dir(self) -> bool:
-        return self.info().type == pafs.FileType.Directory
+        return self.info().type == pyarrow_fs().FileType.Directory
 
     def files(self, recursive: bool = True) -> list[pafs.FileInfo]:
         """The objects under this prefix (none when it does not exist), sorted by path."""
-        sel = pafs.FileSelector(self.path, recursive=recursive, allow_not_found=True)
-        return sorted((i for i in _call(self, lambda: self.fs.get_file_info(sel)) if i.type == pafs.FileType.File),
+        sel = pyarrow_fs().FileSelector(self.path, recursive=recursive, allow_not_found=True)
+        return sorted((i for i in _call(self, lambda: self.fs.get_file_info(sel)) if i.type == pyarrow_fs().FileType.File),
                       key=lambda i: i.path)
 
     def read_bytes(self) -> bytes:
@@ -133,9 +142,9 @@ def mirror(src: Location, dest: Path, *, skip_suffixes: tuple[str, ...] = ()) ->
     empty file (listing needs to know a video exists, not to read it). Returns ``dest`` -- for one
     object, the file's path inside it."""
     info = src.info()
-    if info.type == pafs.FileType.NotFound:
+    if info.type == pyarrow_fs().FileType.NotFound:
         raise FileNotFoundError(f"{src.uri}: no such object or prefix")
-    single = info.type == pafs.FileType.File
+    single = info.type == pyarrow_fs().FileType.File
     objects = [info] if single else src.files()
     base = src.path.rsplit("/", 1)[0] if single else src.path
     dest.mkdir(parents=True, exist_ok=True)

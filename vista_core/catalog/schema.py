@@ -30,6 +30,8 @@ from __future__ import annotations
 
 import pyarrow as pa
 
+from vista_core.scoring.aggregate import RAW_MEASURES, REPLAY_RAW
+
 SCHEMA_VERSION = 2
 #: catalogs this code reads (older parts lack the newer columns)
 READABLE_VERSIONS = (1, 2)
@@ -42,8 +44,6 @@ EPISODES = pa.schema([
     ("s_tc", pa.float64()), ("max_step_pos_m", pa.float64()), ("max_step_rot_deg", pa.float64()),
     ("sample_hz", pa.float64()), ("run_id", pa.string()), ("ingested_at", pa.timestamp("us", tz="UTC")),
 ])
-
-RAW_MEASURES = ("max_step_pos_m", "max_step_rot_deg", "min_collision_dist_m", "max_track_pos_err_m", "max_track_rot_err_deg")
 
 SCORES = pa.schema([
     ("episode_id", pa.string()), ("content_hash", pa.string()), ("embodiment", pa.string()),
@@ -59,8 +59,7 @@ SCORES = pa.schema([
     *[(f"{k}_raw", pa.list_(pa.float64())) for k in ("home", "placed", "retimed")],
     ("run_id", pa.string()), ("scored_at", pa.timestamp("us", tz="UTC")),
 ])
-#: per replay kept for re-scoring S_home / S_placed / S_retimed: [min_collision_dist_m, max_track_pos_err_m, max_track_rot_err_deg]
-REPLAY_RAW = ("min_collision_dist_m", "max_track_pos_err_m", "max_track_rot_err_deg")
+#: REPLAY_RAW (from vista_core.scoring.aggregate): per replay kept for re-scoring S_home / S_placed / S_retimed
 
 SELECTIONS = pa.schema([
     ("selection_id", pa.string()), ("policy", pa.string()), ("threshold", pa.float64()), ("embodiment", pa.string()),

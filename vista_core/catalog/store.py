@@ -35,13 +35,13 @@ import threading
 import time
 import uuid
 from contextlib import contextmanager
-from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator
 
 import pyarrow as pa
 
 from vista_core import atomic, objectstore
+from vista_core.clock import utcnow
 from vista_core.objectstore import Location
 from vista_core.catalog.schema import KEYS, READABLE_VERSIONS, SCHEMA_VERSION, TABLES
 
@@ -52,10 +52,6 @@ class CatalogError(RuntimeError):
 
 class CatalogLocked(CatalogError):
     """Another live run holds the catalog's write lock."""
-
-
-def utcnow() -> datetime:
-    return datetime.now(timezone.utc)
 
 
 class Catalog:
@@ -445,7 +441,7 @@ class _RemoteLock:
 
     def age(self) -> float | None:
         info = self.loc.info()
-        if info.type == objectstore.pafs.FileType.NotFound or info.mtime_ns is None:
+        if info.type == objectstore.pyarrow_fs().FileType.NotFound or info.mtime_ns is None:
             return None
         return time.time() - info.mtime_ns / 1e9
 

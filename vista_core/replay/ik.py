@@ -32,24 +32,42 @@ for every arm, or after ``max_iters``.
 
 from __future__ import annotations
 
+import importlib.machinery
+import importlib.util
 import math
 from dataclasses import dataclass
+from pathlib import Path
+from types import ModuleType
 
 import daqp
-import mink
 import mujoco
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from mink.limits.collision_avoidance_limit import compute_contact_normal_jacobian as _normal_jacobian
-
-try:  # mink's compiled SE(3) operations: the frame task's residual without its per-call objects
-    from mink.lie import _lie_ops_c as _lie
-except ImportError:  # pragma: no cover - mink without its extension
-    _lie = None
-
 from vista_core.embodiment import COLLISION_GEOM_GROUP, Embodiment
 from vista_core.replay.collisions import PairDistances
+
+
+def _compiled_lie_ops() -> ModuleType:
+    """mink's compiled SE(3) operations (``mink.lie._lie_ops_c``), loaded from mink's folder
+    without importing the ``mink`` package: its ``solve_ik`` imports qpsolvers and with it
+    scipy.sparse (about 0.7 s of a ``vista score`` run) for a solver path the replay does not take."""
+    spec = importlib.util.find_spec("mink")
+    if spec is not None and spec.origin:
+        folder = Path(spec.origin).parent / "lie"
+        for suffix in importlib.machinery.EXTENSION_SUFFIXES:
+            path = folder / f"_lie_ops_c{suffix}"
+            if path.exists():
+                loader = importlib.machinery.ExtensionFileLoader("mink.lie._lie_ops_c", str(path))
+                module = importlib.util.module_from_spec(importlib.util.spec_from_loader(loader.name, loader, origin=str(path)))
+                loader.exec_module(module)
+                return module
+    from mink.lie import _lie_ops_c  # pragma: no cover - an unusual install: the ordinary import
+
+    return _lie_ops_c  # pragma: no cover
+
+
+_lie = _compiled_lie_ops()
 
 
 class IKParams(BaseModel):
@@ -71,30 +89,67 @@ class IKParams(BaseModel):
     clearance_cost: float = Field(100.0, ge=0, description="weight of the clearance term in the null space (m^-2 against rad^-2)")
 
 
+class Kinematics:
+    """The IK's configuration ``q`` (the model's qpos: rad for hinges, m for slides) with what site
+    Jacobians need: forward kinematics and the CoM frames (the calls of mink's
+    ``Configuration.update``)."""
+
+    def __init__(self, model: mujoco.MjModel, q: np.ndarray):
+        self.model, self.data = model, mujoco.MjData(model)
+        self.update(q)
+
+    @property
+    def q(self) -> np.ndarray:
+        """The current configuration (a view: copy it to keep it)."""
+        return self.data.qpos
+
+    def update(self, q: np.ndarray | None = None) -> None:
+        if q is not None:
+            self.data.qpos[:] = q
+        mujoco.mj_kinematics(self.model, self.data)
+        mujoco.mj_comPos(self.model, self.data)
+        if self.model.neq > 0:
+            mujoco.mj_makeConstraint(self.model, self.data)
+
+    def integrate_inplace(self, velocity: np.ndarray, dt: float) -> None:
+        """``q <- q ⊕ velocity dt`` (MuJoCo's ``mj_integratePos``), then the kinematics again."""
+        mujoco.mj_integratePos(self.model, self.data.qpos, velocity, dt)
+        self.update()
+
+
+def _normal_jacobian(m: mujoco.MjModel, d: mujoco.MjData, g1: int, g2: int, fromto: np.ndarray,
+                     normal: np.ndarray, jac1: np.ndarray, jac2: np.ndarray) -> np.ndarray:
+    """``∂d/∂q = n^T (J_2 - J_1)``: the pair's distance gradient (nv,) from the translational
+    Jacobians at the witness points ``fromto`` (m, world frame) along the unit normal ``n`` from the
+    first point to the second (mink's ``compute_contact_normal_jacobian``)."""
+    normal[:] = fromto[3:] - fromto[:3]
+    mujoco.mju_normalize3(normal)
+    mujoco.mj_jac(m, d, jac2, None, fromto[3:], m.geom_bodyid[g2])
+    mujoco.mj_jac(m, d, jac1, None, fromto[:3], m.geom_bodyid[g1])
+    jac2 -= jac1
+    return normal @ jac2
+
+
 class _FrameTask:
     """mink's ``FrameTask`` on a site (gain 1, no LM damping), evaluated over the QP's dofs only:
 
     ``e = log(T_bt)`` (body twist from the frame to the target), ``J = -jlog(T_tb) A_fw J_site``,
-    weighted by the position / orientation costs -- the same compiled operations as
-    ``FrameTask.compute_qp_residual``, without building its per-call objects."""
+    weighted by the position / orientation costs (m^-1, rad^-1) -- mink's compiled operations, as
+    in ``FrameTask.compute_qp_residual``, without building its per-call objects."""
 
     def __init__(self, model: mujoco.MjModel, site: str, position_cost: float, orientation_cost: float):
-        self.task = mink.FrameTask(site, "site", position_cost=position_cost, orientation_cost=orientation_cost)
         self.m, self.site = model, mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, site)
-        self.cost = self.task.cost.copy()
+        self.cost = np.array([position_cost] * 3 + [orientation_cost] * 3, float)
         self.target = np.zeros(7)
         self._jac = np.zeros((6, model.nv))
 
     def set_target(self, pos: np.ndarray, quat_wxyz: np.ndarray) -> None:
+        """The target pose: ``pos`` (m, world) and ``quat_wxyz`` (unit quaternion, world)."""
         self.target = np.concatenate([quat_wxyz, pos])
-        self.task.transform_target_to_world = mink.SE3(wxyz_xyz=self.target)
 
-    def residual(self, cfg: mink.Configuration, dofs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def residual(self, cfg: Kinematics, dofs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(weighted Jacobian over ``dofs`` (6, len(dofs)), weighted error (6,)): the QP minimises
         ``||J Δq - e||²``."""
-        if _lie is None:
-            wj, we, _ = self.task.compute_qp_residual(cfg)
-            return wj[:, dofs], we
         d = cfg.data
         xmat, frame = d.site_xmat[self.site], _lie.xmat_xpos_to_wxyz_xyz(d.site_xmat[self.site], d.site_xpos[self.site])
         jac = self._jac
@@ -103,10 +158,8 @@ class _FrameTask:
         J = -_lie.se3_jlog(_lie.se3_inverse_multiply(self.target, frame)) @ jb
         return self.cost[:, None] * J, self.cost * -_lie.se3_rminus(self.target, frame)
 
-    def error(self, cfg: mink.Configuration) -> np.ndarray:
+    def error(self, cfg: Kinematics) -> np.ndarray:
         """The task error (6,): translation (m) and rotation (rad) parts of ``log(T_bt)``."""
-        if _lie is None:
-            return self.task.compute_error(cfg)
         d = cfg.data
         return _lie.se3_rminus(self.target, _lie.xmat_xpos_to_wxyz_xyz(d.site_xmat[self.site], d.site_xpos[self.site]))
 
@@ -135,7 +188,7 @@ class TickIK:
         self.emb, self.arms, self.period_s = emb, list(arms), period_s
         self.p = params or IKParams()
         home = emb.home_qpos if home_qpos is None else np.asarray(home_qpos, float)
-        self.config = mink.Configuration(m, home.copy())
+        self.config = Kinematics(m, home.copy())
         self.tasks = {a: _FrameTask(m, emb.spec.arms[a].ee_site, self.p.position_cost, self.p.orientation_cost) for a in self.arms}
         self.home = home.copy()
         # the QP's variables: the driven arms' dofs and the embodiment's whole-body IK joints (a

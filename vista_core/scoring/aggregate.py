@@ -48,6 +48,12 @@ class RawMeasures:
     max_track_rot_err_deg: float
 
 
+#: the raw measures' names, in the order of :class:`RawMeasures` (and of the catalog's columns)
+RAW_MEASURES = ("max_step_pos_m", "max_step_rot_deg", "min_collision_dist_m", "max_track_pos_err_m", "max_track_rot_err_deg")
+#: per replay kept for re-scoring S_home / S_placed / S_retimed: what depends on the replay
+REPLAY_RAW = ("min_collision_dist_m", "max_track_pos_err_m", "max_track_rot_err_deg")
+
+
 @dataclass(frozen=True)
 class Scores:
     s_tc: float
