@@ -6,9 +6,11 @@ On ``--episodes`` short synthetic episodes (FastUMI HDF5, rm75), A B A B:
 - B: ``vista ingest SOURCE --catalog NEW --embodiment rm75`` with ``PREFECT_API_URL`` pointing at a
   ``prefect server start`` this script runs (temporary home and SQLite database, free loopback
   port): the same work through the flow, a local Ray and the catalog + report;
+- B': the same with ``--runner ray`` (a local Ray even for a few episodes; ``auto``, the default,
+  runs at most 8 episodes in the flow's own process);
 - C (once, for comparison): the same ingest without a server (Prefect's temporary one).
 
-Printed: each run's wall time, the medians, B - A (the target: <= 5 s) and B / A.
+Printed: each run's wall time, the medians, B - A (the target: <= 5 s), B / A and B' - A.
 
 Usage: python benchmarks/cli_server_overhead.py [--episodes 3] [--repeats 2]
 """
@@ -71,22 +73,24 @@ def main() -> None:
                     time.sleep(0.5)
             with_server = {**base, "PREFECT_API_URL": api}
             score = [str(BIN / "vista"), "score", str(root / "raw"), "--embodiment", "rm75", "--jobs", "1"]
-            a, b = [], []
+            ingest = [str(BIN / "vista"), "ingest", str(root / "raw"), "--embodiment", "rm75", "--catalog"]
+            a, b, r = [], [], []
             for k in range(args.repeats):
                 a.append(timed(score, base))
-                b.append(timed([str(BIN / "vista"), "ingest", str(root / "raw"), "--catalog", str(root / f"cat{k}"),
-                                "--embodiment", "rm75"], with_server))
-                print(f"round {k + 1}: score {a[-1]:.1f} s, ingest with a server {b[-1]:.1f} s", flush=True)
+                b.append(timed([*ingest, str(root / f"cat{k}")], with_server))
+                r.append(timed([*ingest, str(root / f"cat-ray{k}"), "--runner", "ray"], with_server))
+                print(f"round {k + 1}: score {a[-1]:.1f} s, ingest with a server {b[-1]:.1f} s (on Ray: {r[-1]:.1f} s)", flush=True)
             c = timed([str(BIN / "vista"), "ingest", str(root / "raw"), "--catalog", str(root / "cat-ephemeral"),
                        "--embodiment", "rm75"], base)
         finally:
             os.killpg(server.pid, 15)
             server.wait(30)
-    ma, mb = statistics.median(a), statistics.median(b)
+    ma, mb, mr = statistics.median(a), statistics.median(b), statistics.median(r)
     print(f"\n{args.episodes} episodes on rm75 (load {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs):")
     print(f"  vista score (the work alone)        median {ma:5.1f} s")
     print(f"  vista ingest, running server        median {mb:5.1f} s   +{mb - ma:.1f} s over the work "
           f"({mb / ma:.2f}x; target +5 s)")
+    print(f"  vista ingest --runner ray, server   median {mr:5.1f} s   +{mr - ma:.1f} s (a local Ray for a few episodes)")
     print(f"  vista ingest, no server (temporary)        {c:5.1f} s   +{c - ma:.1f} s")
 
 

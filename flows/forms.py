@@ -8,7 +8,7 @@ source=DIR`` works, and the form is built from these models.
 
 from __future__ import annotations
 
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -75,6 +75,9 @@ class ReaderSettings(BaseModel):
 class ComputeSettings(BaseModel):
     """Where and how the work runs."""
 
+    runner: Literal["auto", "ray", "local"] = Field("auto", title="task runner", description=(
+        "auto: in this process for a source of at most 8 episodes when no Ray address or CPU count is given "
+        "(starting Ray costs ~15 s), else Ray; ray: always Ray; local: always in this process, one task at a time"))
     batch_size: int | None = Field(None, ge=1, title="episodes per Ray task", description=(
         "default: about 4 tasks per worker CPU, at most 200 episodes each"))
     ray_address: str = Field("", title="Ray cluster address", description="empty: start a local Ray")

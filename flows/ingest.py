@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 import sys
 import uuid
+from itertools import islice
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -23,11 +24,12 @@ from pydantic import BaseModel, Field
 
 from flows.forms import (AdvancedSettings, ComputeSettings, ReaderSettings, Weights, curves_of, robot_list,
                          score_params, verdict_params)
-from flows.runners import ray_runner
+from flows.runners import local_runner, ray_runner, runner_kind
 from tasks.validation import list_episodes, validate_batch, write_report
 from vista_core.catalog.query import known_state
 from vista_core.catalog.store import Catalog
 from vista_core.formats import ReadOptions
+from vista_core.formats.refs import iter_refs
 from vista_core.precheck import PrecheckConfig
 from vista_core.progress import progress
 from vista_core.replay.engine import ReplayParams
@@ -56,6 +58,8 @@ class IngestParameters(BaseModel):
     batch_size: int | None = Field(None, ge=1, description=(
         "episodes per Ray task; default: about 4 tasks per worker CPU, at most 200 episodes each (each "
         "task costs ~0.4 s of orchestration on a 2-core machine, so fewer, larger tasks are cheaper)"))
+    runner: Literal["auto", "ray", "local"] = Field("auto", description=(
+        "auto: in this process for at most 8 episodes when no Ray address or CPU count is given, else Ray"))
     ray_address: str = Field("", description="Ray cluster address; empty = a local Ray")
     ray_num_cpus: int | None = Field(None, description="CPUs for a local Ray (default: all)")
     diagnostics: bool = Field(False, description="write per-tick Parquet diagnostics next to the catalog")
@@ -67,7 +71,7 @@ class IngestParameters(BaseModel):
                 "weights": Weights.of(self.scoring.weights), "placement": v.placement, "retime": v.retime is not None,
                 "keep_diagnostics": self.diagnostics,
                 "reader": ReaderSettings(format=self.format, fps=self.fps, state_layout=self.state_layout),
-                "compute": ComputeSettings(batch_size=self.batch_size, ray_address=self.ray_address,
+                "compute": ComputeSettings(runner=self.runner, batch_size=self.batch_size, ray_address=self.ray_address,
                                            ray_num_cpus=self.ray_num_cpus, lock_wait_s=self.lock_wait_s),
                 "advanced": AdvancedSettings(scoring=curves_of(self.scoring), precheck=self.precheck, replay=self.replay,
                                              placement_search=v.search, fixed_offset_m=v.fixed_offset_m,
@@ -87,11 +91,10 @@ def batch_size(n_episodes: int, asked: int | None, cpus: int) -> int:
 
 
 def _worker_cpus() -> int:
-    """CPUs of the Ray cluster the run's task runner is connected to (1 when unknown)."""
+    """CPUs of the Ray cluster the run's task runner is connected to (1 when unknown or not on Ray)."""
+    ray = sys.modules.get("ray")  # not imported for a run in this process
     try:
-        import ray
-
-        return int(ray.cluster_resources().get("CPU", 1)) if ray.is_initialized() else 1
+        return int(ray.cluster_resources().get("CPU", 1)) if ray is not None and ray.is_initialized() else 1
     except Exception:
         return 1
 
@@ -173,11 +176,14 @@ def ingest_and_validate(
         source=source, catalog=catalog, embodiments=embodiments, format=reader.format, fps=reader.fps,
         state_layout=reader.state_layout, lock_wait_s=compute.lock_wait_s, scoring=score_params(weights, advanced.scoring),
         precheck=advanced.precheck, replay=advanced.replay, verdict=verdict_params(placement, retime, advanced),
-        batch_size=compute.batch_size, ray_address=compute.ray_address, ray_num_cpus=compute.ray_num_cpus,
-        diagnostics=keep_diagnostics)
+        runner=compute.runner, batch_size=compute.batch_size, ray_address=compute.ray_address,
+        ray_num_cpus=compute.ray_num_cpus, diagnostics=keep_diagnostics)
     run_id = str(flow_run.get_id() or uuid.uuid4())
-    runner = ray_runner(params.ray_address, params.ray_num_cpus)
-    stats = _ingest.with_options(task_runner=runner)(params, run_id)
+    kind = runner_kind(params.runner, params.ray_address, params.ray_num_cpus,
+                       lambda n: sum(1 for _ in islice(iter_refs(params.source, params.format, ReadOptions(
+                           fps=params.fps, state_layout=params.state_layout)), n + 1)))
+    runner = ray_runner(params.ray_address, params.ray_num_cpus) if kind == "ray" else local_runner()
+    stats = {**_ingest.with_options(task_runner=runner)(params, run_id), "runner": kind}
     # the report and its summary artifact belong to the run the user started (not the inner subflow)
     stats["report"] = write_report(params.catalog, params.model_dump(mode="json"), run_id)
     get_run_logger().info("ingest: %s", stats)

@@ -1,8 +1,32 @@
-"""Task runners: a local Ray (embedded default) or a Ray cluster by address."""
+"""Task runners: a local Ray, a Ray cluster by address, or this process for small inputs."""
 
 from __future__ import annotations
 
 import os
+from typing import Callable
+
+#: "auto" runs a source of at most this many episodes in this process: starting a local Ray and its
+#: workers' imports cost about 15 s here, more than the work of a few episodes
+LOCAL_MAX_EPISODES = 8
+
+
+def runner_kind(asked: str, address: str, num_cpus: int | None, count_upto: Callable[[int], int]) -> str:
+    """"ray" or "local" for the runner setting ``asked`` (auto / ray / local). ``auto`` is local when
+    no Ray address or CPU count was given and ``count_upto(LOCAL_MAX_EPISODES)`` -- the number of
+    episodes, counted up to one more than the limit -- is within :data:`LOCAL_MAX_EPISODES`."""
+    if asked in ("ray", "local"):
+        return asked
+    if address or num_cpus:
+        return "ray"
+    return "local" if count_upto(LOCAL_MAX_EPISODES) <= LOCAL_MAX_EPISODES else "ray"
+
+
+def local_runner():
+    """Prefect's thread-pool runner with one worker: the tasks run one after another in this
+    process (their states still reported to the API)."""
+    from prefect.task_runners import ThreadPoolTaskRunner
+
+    return ThreadPoolTaskRunner(max_workers=1)
 
 
 def _ephemeral_api_url() -> str | None:

@@ -6,6 +6,8 @@ scored is skipped by content and replay hashes), and hashing large inputs would 
 
 from __future__ import annotations
 
+import socket
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -42,14 +44,16 @@ def validate_batch(refs: list[ingest.EpisodeRef], robot_folders: list[str], conf
             "replays": len(res.score_rows), "skipped": res.skipped_replays, "node": _ray_node()}
 
 
-def _ray_node() -> str | None:
-    """The Ray node id this task runs on (None outside Ray)."""
+def _ray_node() -> str:
+    """The Ray node id this task runs on; ``local:<host>`` outside Ray (a Ray worker has ray
+    imported already: it is not imported here for a run in the flow's own process)."""
+    ray = sys.modules.get("ray")
     try:
-        import ray
-
-        return ray.get_runtime_context().get_node_id() if ray.is_initialized() else None
-    except Exception:  # noqa: BLE001 - not under Ray
-        return None
+        if ray is not None and ray.is_initialized():
+            return ray.get_runtime_context().get_node_id()
+    except Exception:  # noqa: BLE001 - not under Ray after all
+        pass
+    return f"local:{socket.gethostname()}"
 
 
 @task(name="write-catalog-part", cache_policy=NO_CACHE, retries=2, retry_delay_seconds=1)

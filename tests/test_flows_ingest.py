@@ -74,3 +74,40 @@ def test_ingest_is_incremental_and_rescore_needs_no_replay(raw, tmp_path):
         assert abs(new[k] - ref[k]) <= 1e-9
     old = query(cat, f"SELECT count(*) AS n FROM scores WHERE score_version <> '{res['score_version']}'").to_pylist()[0]["n"]
     assert old == 6  # the earlier score version is kept
+
+
+def test_a_few_episodes_run_in_the_flows_own_process_with_the_same_scores(raw, tmp_path):
+    """The default runner (auto) does not start Ray for 5 episodes (a local Ray costs ~15 s here),
+    and the catalog it writes equals the one a run on Ray writes."""
+    import os
+    import shutil
+    import tempfile
+
+    def run(catalog, *extra):
+        ray_tmp = Path(tempfile.mkdtemp(prefix="vr-"))  # short: Ray's socket paths have a length limit
+        env = {**{k: v for k, v in os.environ.items() if k != "PREFECT_LOGGING_LEVEL"}, "RAY_TMPDIR": str(ray_tmp)}
+        try:
+            proc = subprocess.run([VISTA, "ingest", raw, "--catalog", catalog, "--embodiment", "rm75,acone", "--json", *extra],
+                                  capture_output=True, text=True, timeout=900, env=env)
+            assert proc.returncode == 0, proc.stderr[-3000:]
+            return json.loads(proc.stdout[proc.stdout.index("{"):]), any(ray_tmp.rglob("session_*"))
+        finally:
+            shutil.rmtree(ray_tmp, ignore_errors=True)
+
+    local, ray_started = run(tmp_path / "local")
+    assert local["runner"] == "local" and not ray_started
+    assert local["listed"] == 5 and local["replays"] == 6 and local["nodes_used"] == 1
+    on_ray, ray_started = run(tmp_path / "ray", "--runner", "ray")
+    assert on_ray["runner"] == "ray" and ray_started and on_ray["replays"] == 6
+
+    def rows(cat, table, key):
+        return {key(r): r for r in Catalog(cat).read(table).to_pylist()}
+
+    cols = ("s_tc", "s_sr", "s_ef", "S", "min_collision_dist_m", "max_track_pos_err_m", "cause")
+    a = rows(tmp_path / "local", "scores", lambda r: (r["episode_id"], r["embodiment"]))
+    b = rows(tmp_path / "ray", "scores", lambda r: (r["episode_id"], r["embodiment"]))
+    assert a.keys() == b.keys() and len(a) == 6
+    assert all({c: a[k][c] for c in cols} == {c: b[k][c] for c in cols} for k in a)
+    ea = rows(tmp_path / "local", "episodes", lambda r: r["episode_id"])
+    eb = rows(tmp_path / "ray", "episodes", lambda r: r["episode_id"])
+    assert {k: (r["content_hash"], r["reasons"]) for k, r in ea.items()} == {k: (r["content_hash"], r["reasons"]) for k, r in eb.items()}

@@ -51,3 +51,22 @@ def test_ray_workers_use_the_runs_ephemeral_prefect_api(tmp_path, monkeypatch):
 
     theirs, mine = outer()
     assert mine.startswith("http://127.0.0.1:") and theirs == mine
+
+
+def test_auto_runner_runs_small_sources_in_process():
+    from flows.runners import LOCAL_MAX_EPISODES, runner_kind
+
+    asked = []
+
+    def count(n):
+        asked.append(n)
+        return n_episodes
+
+    for n_episodes, want in ((1, "local"), (LOCAL_MAX_EPISODES, "local"), (LOCAL_MAX_EPISODES + 1, "ray")):
+        assert runner_kind("auto", "", None, count) == want
+    assert asked == [LOCAL_MAX_EPISODES] * 3  # the source is counted only up to the limit
+    n_episodes = 1
+    assert runner_kind("auto", "127.0.0.1:6379", None, count) == "ray"  # an address or a CPU count asks for Ray
+    assert runner_kind("auto", "", 2, count) == "ray"
+    assert runner_kind("ray", "", None, count) == "ray" and runner_kind("local", "10.0.0.5:6379", 4, count) == "local"
+    assert len(asked) == 3  # nothing counted when the answer does not depend on it
