@@ -154,6 +154,7 @@ def main() -> None:
     print(f"trajectory: {args.seconds:.0f} s dual-arm, 60 Hz samples -> 50 Hz control, 500 Hz physics; 1 core; "
           f"each variant run {args.repeats}x interleaved (vista, naive, vista, ...), fastest shown; load {os.getloadavg()[0]:.2f}\n")
     print(f"{'robot':<7} {'variant':<9} {'ticks/s':>8} {'IK %':>6} {'phys %':>7} {'coll %':>7} {'book %':>7}  scores")
+    ceilings = []
     for name in names:
         emb = robots.load(name)
         best_v = best_n = None
@@ -168,6 +169,9 @@ def main() -> None:
         nrate = best_n["ticks"] / best_n["total"]
         print(_row(name, "vista", rate, best_v.timing_s, f"s_sr {best_v.s_sr:.1f} s_ef {best_v.s_ef:.1f}"))
         print(_row(name, "naive", nrate, best_n, f"(ratio vista/naive {rate / nrate:.2f}x)"))
+        ceilings.append((name, best_v.n_ticks / best_v.timing_s["physics"]))
+    print("ceiling from the physics alone (10 substeps a tick, no IK, no distances): "
+          + ", ".join(f"{n} {c:,.0f} ticks/s" for n, c in ceilings))
     print("\nfidelity: scores with the distance-query skipping against every pair every tick")
     worst = fidelity(names)
     print(f"largest score difference: {worst:.1e} points (allowed: 1)")

@@ -10,15 +10,17 @@ request ledger covers half-finished annotation).
 
 from __future__ import annotations
 
+from itertools import islice
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from prefect import flow, get_run_logger
 from pydantic import BaseModel, Field
 
-from flows.runners import ray_runner
+from flows.runners import local_runner, ray_runner, runner_kind
 from tasks.validation import list_episodes
 from tasks.vqa import annotate, finalize, prepare_frames, prepare_supplement
+from vista_core.formats.refs import iter_refs
 from vista_core.progress import progress
 from vista_core.vqa.build import VQAConfig, frames_key, load_supplement
 
@@ -33,6 +35,8 @@ class VQAParameters(BaseModel):
     supplement: str | None = Field(None, description="JSONL of perspective images with QA to convert to fisheye")
     vqa: VQAConfig = Field(default_factory=VQAConfig)
     batch_size: int = Field(25, ge=1, description="episodes per Ray task")
+    runner: Literal["auto", "ray", "local"] = Field("auto", description=(
+        "auto: in this process for at most 8 episodes when no Ray address or CPU count is given, else Ray"))
     ray_address: str = Field("", description="Ray cluster address; empty = a local Ray")
     ray_num_cpus: int | None = None
 
@@ -84,11 +88,16 @@ def build_umi_vqa(
     format: Annotated[str | None, Field(description="force a reader (default: auto-detect)")] = None,
     work: Annotated[str | None, Field(description="work folder for resumable stages (default OUT/_work)")] = None,
     batch_size: Annotated[int, Field(ge=1, description="episodes per Ray task")] = 25,
+    runner: Annotated[Literal["auto", "ray", "local"], Field(description=(
+        "auto: in this process for at most 8 episodes when no Ray address or CPU count is given (a Ray start "
+        "costs ~15 s), else Ray"))] = "auto",
     ray_address: Annotated[str, Field(description="Ray cluster address; empty = a local Ray")] = "",
     ray_num_cpus: Annotated[int | None, Field(ge=1, description="CPUs for a local Ray (default: all)")] = None,
 ) -> dict[str, Any]:
     """Build UMI-VQA shards from raw episodes (decode/de-dup/fisheye as Ray tasks)."""
     params = VQAParameters(source=source, out=out, work=work, format=format, supplement=supplement, vqa=vqa,
-                           batch_size=batch_size, ray_address=ray_address, ray_num_cpus=ray_num_cpus)
-    runner = ray_runner(params.ray_address, params.ray_num_cpus)
-    return _build.with_options(task_runner=runner)(params)
+                           batch_size=batch_size, runner=runner, ray_address=ray_address, ray_num_cpus=ray_num_cpus)
+    kind = runner_kind(params.runner, params.ray_address, params.ray_num_cpus,
+                       lambda n: sum(1 for _ in islice(iter_refs(params.source, params.format), n + 1)))
+    task_runner = ray_runner(params.ray_address, params.ray_num_cpus) if kind == "ray" else local_runner()
+    return _build.with_options(task_runner=task_runner)(params)

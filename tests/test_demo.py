@@ -55,3 +55,31 @@ def test_demo_runs_the_ingest_flow_and_matches_the_previous_path(tmp_path):
         assert got["min_collision_dist_m"] == pytest.approx(want["min_collision_dist_m"], abs=POS_TOL_M), key  # measured 5e-13
         assert got["max_track_pos_err_m"] == pytest.approx(want["max_track_pos_err_m"], abs=POS_TOL_M), key
         assert got["max_track_rot_err_deg"] == pytest.approx(want["max_track_rot_err_deg"], abs=ROT_TOL_DEG), key
+
+    # The old path's structure on today's replay code: every robot reads each episode again and
+    # computes continuity itself (the ingest now reads once, computes continuity once and batches
+    # episodes into tasks). The same settings give the same catalog, to 1e-9.
+    import time
+
+    import robots
+    from vista_core.formats import read_source
+    from vista_core.precheck import precheck
+    from vista_core.replay.engine import ReplayParams
+    from vista_core.replay.verdict import verdict
+
+    start, compared = time.perf_counter(), 0
+    for name in ("rm75", "acone", "r1pro"):
+        emb = robots.load(name)
+        for item in read_source(tmp_path / "episodes"):
+            if not precheck(item).passed:
+                assert not episodes[item.episode_id]["precheck_passed"]
+                continue
+            got = scores[f"{item.episode_id}|{name}"]
+            res = verdict(item, emb, ReplayParams(keep_diagnostics=True)).score
+            for col, want in (("S", res.S), ("s_tc", res.s_tc), ("s_sr", res.s_sr), ("s_ef", res.s_ef),
+                              ("min_collision_dist_m", res.raw.min_collision_dist_m),
+                              ("max_track_pos_err_m", res.raw.max_track_pos_err_m)):
+                assert abs(got[col] - want) <= 1e-9, (item.episode_id, name, col, got[col], want)
+            compared += 1
+    assert compared == 60
+    print(f"old-path structure: {compared} replays equal to 1e-9 in {time.perf_counter() - start:.0f} s")

@@ -8,6 +8,7 @@ import json
 import subprocess
 import sys
 from collections import Counter
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -170,3 +171,39 @@ def test_perspective_supplement_drops_pixel_coordinates(tmp_path):
     row = read_shards(tmp_path / "out").to_pylist()[0]
     assert (row["width"], row["height"]) == (224, 224) and row["converted"]
     assert Counter(m["dropped_units"].values()) == Counter({"qa_pair": 2, "image": 1})
+
+
+@pytest.mark.slow
+def test_a_few_episodes_build_in_the_flows_own_process_like_on_ray(tmp_path):
+    """`--runner auto` (the default) builds 3 episodes without starting Ray; the shards equal a Ray run's."""
+    import os
+    import shutil
+    import tempfile
+
+    from vista_core.synth.generate import synth_episode, write_episodes
+
+    src = tmp_path / "src"
+    for k in range(3):
+        write_episodes([synth_episode(40 + k, SynthConfig(image_size=96, n_waypoints=2))], "fastumi_hdf5", src, f"episode_{k}", fps=30.0)
+
+    def build(out, *extra):
+        ray_tmp = Path(tempfile.mkdtemp(prefix="vr-"))
+        try:
+            r = subprocess.run([sys.executable, "-m", "vista_cli.main", "vqa", "build", str(src), "--out", str(out), "--frames", "3",
+                                "--json", *extra], capture_output=True, text=True, timeout=600, env={**os.environ, "RAY_TMPDIR": str(ray_tmp)})
+            assert r.returncode == 0, r.stderr[-3000:]
+            return json.loads(r.stdout), any(ray_tmp.rglob("session_*"))
+        finally:
+            shutil.rmtree(ray_tmp, ignore_errors=True)
+
+    local, ray_started = build(tmp_path / "local")
+    assert not ray_started and local["n_episodes"] == 3 and local["n_qa"] > 0
+    on_ray, ray_started = build(tmp_path / "ray", "--runner", "ray")
+    assert ray_started
+
+    def qa(out):
+        return sorted((r["image_id"], r["subset"], r["question"], r["answer"]) for r in read_shards(out).to_pylist())
+
+    assert qa(tmp_path / "local") == qa(tmp_path / "ray")
+    assert {k: local[k] for k in ("n_frames_sampled", "n_frames_after_dedup", "n_qa", "subsets")} == \
+        {k: on_ray[k] for k in ("n_frames_sampled", "n_frames_after_dedup", "n_qa", "subsets")}

@@ -784,7 +784,8 @@ def cmd_vqa_build(args: argparse.Namespace) -> int:
         raise UsageError(f"no such supplement file: {args.supplement}")
     m = run_vqa(VQAParameters(source=str(Path(args.source).resolve()), out=str(Path(args.out).resolve()), format=args.format,
                                     supplement=str(Path(args.supplement).resolve()) if args.supplement else None,
-                                    vqa=cfg, batch_size=args.batch_size, ray_address=args.ray_address, ray_num_cpus=args.ray_num_cpus))
+                                    vqa=cfg, batch_size=args.batch_size, runner=args.runner, ray_address=args.ray_address,
+                                    ray_num_cpus=args.ray_num_cpus))
     if args.json:
         print(dumps({k: v for k, v in m.items() if k != "config"}))
         return 0
@@ -1224,6 +1225,9 @@ def build_parser() -> argparse.ArgumentParser:
     vb.add_argument("--supplement", help="JSONL of perspective images with QA (converted; pixel-coordinate answers dropped)")
     vb.add_argument("--format")
     vb.add_argument("--batch-size", type=number(int, minimum=1), default=25)
+    vb.add_argument("--runner", choices=("auto", "ray", "local"), default="auto",
+                    help="auto (default): this process for at most 8 episodes when no --ray-address / --ray-num-cpus is "
+                         "given, else Ray; ray or local: always that")
     vb.add_argument("--ray-address", default="")
     vb.add_argument("--ray-num-cpus", type=number(int, minimum=1))
     vb.add_argument("--json", action="store_true")
