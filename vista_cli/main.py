@@ -1110,7 +1110,7 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--weights")
     pr.set_defaults(func=cmd_plot_replay)
 
-    ig = sub.add_parser("ingest", help="run the ingest_and_validate flow (Prefect + Ray) into a catalog")
+    ig = sub.add_parser("ingest", help="run the ingest_and_validate flow (Prefect; Ray beyond 8 episodes) into a catalog")
     ig.add_argument("source")
     ig.add_argument("--catalog", required=True)
     ig.add_argument("--embodiment", default="rm75,acone,r1pro")
@@ -1210,7 +1210,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     vq = sub.add_parser("vqa", help="UMI-VQA: build the fisheye VQA dataset, convert images")
     vsub = vq.add_subparsers(dest="vqa_cmd", required=True)
-    vb = vsub.add_parser("build", help="run the build_umi_vqa flow (Prefect + Ray): frames -> de-dup -> annotate -> clean -> shards")
+    vb = vsub.add_parser("build", help="run the build_umi_vqa flow (Prefect; Ray beyond 8 episodes): frames -> de-dup -> annotate -> clean -> shards")
     vb.add_argument("source")
     vb.add_argument("--out", required=True)
     vb.add_argument("--annotator", choices=("groundtruth", "openai"), default="groundtruth")
