@@ -14,7 +14,6 @@ from __future__ import annotations
 import math
 import sys
 import uuid
-from itertools import islice
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -24,12 +23,11 @@ from pydantic import BaseModel, Field
 
 from flows.forms import (AdvancedSettings, ComputeSettings, ReaderSettings, Weights, curves_of, robot_list,
                          score_params, verdict_params)
-from flows.runners import local_runner, ray_runner, runner_kind
+from flows.runners import task_runner
 from tasks.validation import list_episodes, validate_batch, write_report
 from vista_core.catalog.query import known_state
 from vista_core.catalog.store import Catalog
 from vista_core.formats import ReadOptions
-from vista_core.formats.refs import iter_refs
 from vista_core.precheck import PrecheckConfig
 from vista_core.progress import progress
 from vista_core.replay.engine import ReplayParams
@@ -179,10 +177,8 @@ def ingest_and_validate(
         runner=compute.runner, batch_size=compute.batch_size, ray_address=compute.ray_address,
         ray_num_cpus=compute.ray_num_cpus, diagnostics=keep_diagnostics)
     run_id = str(flow_run.get_id() or uuid.uuid4())
-    kind = runner_kind(params.runner, params.ray_address, params.ray_num_cpus,
-                       lambda n: sum(1 for _ in islice(iter_refs(params.source, params.format, ReadOptions(
-                           fps=params.fps, state_layout=params.state_layout)), n + 1)))
-    runner = ray_runner(params.ray_address, params.ray_num_cpus) if kind == "ray" else local_runner()
+    kind, runner = task_runner(params.runner, params.ray_address, params.ray_num_cpus, params.source, params.format,
+                               ReadOptions(fps=params.fps, state_layout=params.state_layout))
     stats = {**_ingest.with_options(task_runner=runner)(params, run_id), "runner": kind}
     # the report and its summary artifact belong to the run the user started (not the inner subflow)
     stats["report"] = write_report(params.catalog, params.model_dump(mode="json"), run_id)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import os
-from typing import Callable
+from typing import Any, Callable
 
 #: "auto" runs a source of at most this many episodes in this process: starting a local Ray and its
 #: workers' imports cost about 15 s here, more than the work of a few episodes
@@ -19,6 +19,18 @@ def runner_kind(asked: str, address: str, num_cpus: int | None, count_upto: Call
     if address or num_cpus:
         return "ray"
     return "local" if count_upto(LOCAL_MAX_EPISODES) <= LOCAL_MAX_EPISODES else "ray"
+
+
+def task_runner(asked: str, address: str, num_cpus: int | None, source: str, format: str | None = None,
+                options=None) -> tuple[str, Any]:
+    """(kind, Prefect task runner) for a flow over ``source``: :func:`runner_kind` with the source's
+    episodes counted lazily (listing stops one past :data:`LOCAL_MAX_EPISODES`)."""
+    from itertools import islice
+
+    from vista_core.formats.refs import iter_refs
+
+    kind = runner_kind(asked, address, num_cpus, lambda n: sum(1 for _ in islice(iter_refs(source, format, options), n + 1)))
+    return kind, (ray_runner(address, num_cpus) if kind == "ray" else local_runner())
 
 
 def local_runner():

@@ -10,17 +10,15 @@ request ledger covers half-finished annotation).
 
 from __future__ import annotations
 
-from itertools import islice
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from prefect import flow, get_run_logger
 from pydantic import BaseModel, Field
 
-from flows.runners import local_runner, ray_runner, runner_kind
+from flows.runners import task_runner
 from tasks.validation import list_episodes
 from tasks.vqa import annotate, finalize, prepare_frames, prepare_supplement
-from vista_core.formats.refs import iter_refs
 from vista_core.progress import progress
 from vista_core.vqa.build import VQAConfig, frames_key, load_supplement
 
@@ -97,7 +95,5 @@ def build_umi_vqa(
     """Build UMI-VQA shards from raw episodes (decode/de-dup/fisheye as Ray tasks)."""
     params = VQAParameters(source=source, out=out, work=work, format=format, supplement=supplement, vqa=vqa,
                            batch_size=batch_size, runner=runner, ray_address=ray_address, ray_num_cpus=ray_num_cpus)
-    kind = runner_kind(params.runner, params.ray_address, params.ray_num_cpus,
-                       lambda n: sum(1 for _ in islice(iter_refs(params.source, params.format), n + 1)))
-    task_runner = ray_runner(params.ray_address, params.ray_num_cpus) if kind == "ray" else local_runner()
-    return _build.with_options(task_runner=task_runner)(params)
+    _, prefect_runner = task_runner(params.runner, params.ray_address, params.ray_num_cpus, params.source, params.format)
+    return _build.with_options(task_runner=prefect_runner)(params)

@@ -989,6 +989,8 @@ COMMON_HELP = {
     "--home": "which home the replay starts from: default, or 'paper' (the authors' published one)",
     "--no-collision-avoidance": "replay without the IK's self-collision constraint (to see what it prevents)",
     "--diagnostics": "keep per-tick replay diagnostics (Parquet) for plots and the report",
+    "--runner": ("auto (default): this process for at most 8 episodes when no --ray-address / --ray-num-cpus is given "
+                 "(a Ray start costs ~15 s), else Ray; ray or local: always that"),
     "--ray-num-cpus": "CPUs of the local Ray (default: all)",
     "--ray-address": "a Ray cluster's address (default: start a local Ray)",
     "--batch-size": "items per Ray task (default: automatic)",
@@ -1120,9 +1122,7 @@ def build_parser() -> argparse.ArgumentParser:
     ig.add_argument("--weights")
     ig.add_argument("--batch-size", type=number(int, minimum=1), default=None,
                     help="episodes per Ray task (default: about 4 tasks per worker CPU, at most 200 each)")
-    ig.add_argument("--runner", choices=("auto", "ray", "local"), default="auto",
-                    help="auto (default): this process for at most 8 episodes when no --ray-address / --ray-num-cpus is "
-                         "given (a Ray start costs ~15 s), else Ray; ray or local: always that")
+    ig.add_argument("--runner", choices=("auto", "ray", "local"), default="auto")
     ig.add_argument("--ray-address", default="", help="Ray cluster address (default: a local Ray)")
     ig.add_argument("--ray-num-cpus", type=number(int, minimum=1))
     ig.add_argument("--diagnostics", action="store_true")
@@ -1225,9 +1225,7 @@ def build_parser() -> argparse.ArgumentParser:
     vb.add_argument("--supplement", help="JSONL of perspective images with QA (converted; pixel-coordinate answers dropped)")
     vb.add_argument("--format")
     vb.add_argument("--batch-size", type=number(int, minimum=1), default=25)
-    vb.add_argument("--runner", choices=("auto", "ray", "local"), default="auto",
-                    help="auto (default): this process for at most 8 episodes when no --ray-address / --ray-num-cpus is "
-                         "given, else Ray; ray or local: always that")
+    vb.add_argument("--runner", choices=("auto", "ray", "local"), default="auto")
     vb.add_argument("--ray-address", default="")
     vb.add_argument("--ray-num-cpus", type=number(int, minimum=1))
     vb.add_argument("--json", action="store_true")
