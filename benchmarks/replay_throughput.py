@@ -113,6 +113,7 @@ def fidelity(robot_names: list[str]) -> float:
 def fixed_cost(name: str = "rm75") -> tuple[float, float]:
     """(wall seconds of one ``vista score`` run on a short demonstration, of which the replay)."""
     import json
+    import os
     import shutil
     import subprocess
     import sys
@@ -126,12 +127,25 @@ def fixed_cost(name: str = "rm75") -> tuple[float, float]:
         ep = synth_episode(3, SynthConfig(image_size=16, n_waypoints=1))
         write_episodes([ep], "umi_zarr", tmp / "raw", "one", fps=30.0)
         vista = str(Path(sys.executable).parent / "vista")
+        # as an installed copy runs: byte-compiled modules (written to a scratch folder here, whatever
+        # PYTHONDONTWRITEBYTECODE says), the first run compiling them
+        env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+        env["PYTHONPYCACHEPREFIX"] = str(tmp / "pycache")
         walls = []
-        for _ in range(3):
+        for _ in range(4):
             t = time.perf_counter()
-            out = subprocess.run([vista, "score", str(tmp / "raw"), "--embodiment", name, "--json"], capture_output=True, text=True, check=True)
+            out = subprocess.run([vista, "score", str(tmp / "raw"), "--embodiment", name, "--json"], capture_output=True, text=True,
+                                 check=True, env=env)
             walls.append(time.perf_counter() - t)
         json.loads(out.stdout)
+        walls = walls[1:]
+        imports = []
+        for _ in range(3):
+            t = time.perf_counter()
+            subprocess.run([sys.executable, "-c", "import vista_cli.main, vista_core.ingest, vista_core.formats.umi_zarr, zarr, robots"],
+                           check=True, env=env)
+            imports.append(time.perf_counter() - t)
+        print(f"  interpreter start and the scoring path's imports alone: {min(imports):.2f} s")
         from vista_core.formats.refs import list_refs, load_refs
 
         (_, item), = list(load_refs(list_refs(tmp / "raw")))
@@ -152,14 +166,19 @@ def main() -> None:
     ep = trajectory(args.seconds)
     names = args.robots.split(",")
     print(f"trajectory: {args.seconds:.0f} s dual-arm, 60 Hz samples -> 50 Hz control, 500 Hz physics; 1 core; "
-          f"each variant run {args.repeats}x interleaved (vista, naive, vista, ...), fastest shown; load {os.getloadavg()[0]:.2f}\n")
+          f"each variant run {args.repeats}x interleaved (vista, naive, vista, ...), fastest shown; load {os.getloadavg()[0]:.2f}\n"
+          "(ticks/s: wall clock, as a run sees it; ticks per CPU second: this thread's own CPU time, what other "
+          "tenants of a shared machine change least)\n")
     print(f"{'robot':<7} {'variant':<9} {'ticks/s':>8} {'IK %':>6} {'phys %':>7} {'coll %':>7} {'book %':>7}  scores")
     ceilings = []
     for name in names:
         emb = robots.load(name)
         best_v = best_n = None
+        cpu_v = float("inf")
         for _ in range(args.repeats):
+            c = time.thread_time()
             ours = score_episode(ep, emb)
+            cpu_v = min(cpu_v, time.thread_time() - c)
             if best_v is None or ours.timing_s["total"] < best_v.timing_s["total"]:
                 best_v = ours
             nv = naive(ep, emb)
@@ -167,7 +186,8 @@ def main() -> None:
                 best_n = nv
         rate = best_v.n_ticks / best_v.timing_s["total"]
         nrate = best_n["ticks"] / best_n["total"]
-        print(_row(name, "vista", rate, best_v.timing_s, f"s_sr {best_v.s_sr:.1f} s_ef {best_v.s_ef:.1f}"))
+        print(_row(name, "vista", rate, best_v.timing_s, f"s_sr {best_v.s_sr:.1f} s_ef {best_v.s_ef:.1f}; "
+                   f"{best_v.n_ticks / cpu_v:,.0f} ticks per CPU second"))
         print(_row(name, "naive", nrate, best_n, f"(ratio vista/naive {rate / nrate:.2f}x)"))
         ceilings.append((name, best_v.n_ticks / best_v.timing_s["physics"]))
     print("ceiling from the physics alone (10 substeps a tick, no IK, no distances): "
