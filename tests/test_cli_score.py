@@ -37,6 +37,8 @@ def test_score_json_and_diagnostics(source, tmp_path):
     bad = [r for r in rows if r["episode_id"] == "gap_0.hdf5"]
     assert [r["precheck_passed"] for r in bad] == [False, False] and all(r["S"] is None for r in bad)
     assert bad[0]["reasons"] == ["pose_gap"]
+    assert bad[0]["details"][0].startswith("pose_gap: ") and len(bad[0]["details"][0]) > len("pose_gap: ")  # what and where
+    assert all(r["details"] == [] for r in rows if r["precheck_passed"])
     good = [r for r in rows if r["precheck_passed"]]
     assert {r["embodiment"] for r in good} == {"rm75", "r1pro"}
     for r in good:
@@ -63,6 +65,16 @@ def test_score_on_a_user_robot_folder(source, tmp_path):
     assert proc.returncode == 0, proc.stderr
     (row,) = json.loads(proc.stdout)
     assert row["embodiment"] == "ur5e_like" and row["precheck_passed"] and row["S"] is not None
+
+
+def test_an_episode_not_scored_says_what_and_where(source):
+    proc = run("score", source / "gap_0.hdf5", "--embodiment", "acone")
+    assert proc.returncode == 0, proc.stderr
+    (row,) = json.loads(run("score", source / "gap_0.hdf5", "--embodiment", "acone", "--json").stdout)
+    assert len(row["details"]) == 2 and all(d.startswith("pose_gap: ") for d in row["details"])  # each arm's pose
+    (line,) = proc.stdout.splitlines()
+    assert line.split("not scored: ", 1)[1] == (
+        f"{row['details'][0]} (+1 more: `vista precheck` lists them)"), proc.stdout
 
 
 def test_score_usage_errors(source):

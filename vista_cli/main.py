@@ -398,7 +398,9 @@ def cmd_score(args: argparse.Namespace) -> int:
     else:
         for r in rows:
             if r["S"] is None:
-                print(f"{clean(r['episode_id']):<40} {r['embodiment']:<7} not scored: {','.join(r['reasons']) or clean(r.get('error'))}")
+                why = clean(r["details"][0]) if r.get("details") else ",".join(r["reasons"]) or clean(r.get("error"))
+                more = f" (+{len(r['details']) - 1} more: `vista precheck` lists them)" if len(r.get("details") or ()) > 1 else ""
+                print(f"{clean(r['episode_id']):<40} {r['embodiment']:<7} not scored: {why}{more}")
                 continue
             extra = ""
             if r["placement_mode"] == "search":

@@ -191,7 +191,8 @@ def score_item(item: Episode | LoadFailure, embs: list, replay: ReplayParams, sc
                verdict_params: VerdictParams | None = None, *, diagnostics_dir: str | None = None, run_id: str = "cli",
                config: PrecheckConfig | None = None) -> list[dict[str, Any]]:
     """Pre-check one episode, then score rows on every embodiment (continuity computed once), each
-    with the pre-check outcome, the sample rate and S_cross (null unless every robot scored)."""
+    with the pre-check outcome (``reasons``: codes; ``details``: what and where, one line each), the
+    sample rate and S_cross (null unless every robot scored)."""
     from vista_core.scoring.aggregate import cross_embodiment
 
     pre = precheck(item, config)
@@ -204,7 +205,7 @@ def score_item(item: Episode | LoadFailure, embs: list, replay: ReplayParams, sc
         else:
             row = score_row(item, emb, replay, score_params, replay_hash=replay_hash(emb.root, replay, verdict_params),
                             run_id=run_id, diagnostics_dir=diagnostics_dir, verdict_params=verdict_params, continuity=cont)
-        row.update(precheck_passed=pre.passed, reasons=pre.reasons, sample_hz=cont.sample_hz if cont else None)
+        row.update(precheck_passed=pre.passed, reasons=pre.reasons, details=pre.details, sample_hz=cont.sample_hz if cont else None)
         rows.append(row)
     scored = {r["embodiment"]: r["S"] for r in rows if r.get("S") is not None}
     s_cross = cross_embodiment(scored) if len(scored) == len(embs) else None
