@@ -46,6 +46,7 @@ def test_ingest_is_incremental_and_rescore_needs_no_replay(raw, tmp_path):
     cat_dir = tmp_path / "catalog"
     first = ingest(raw, cat_dir)
     assert first["listed"] == 5 and first["precheck_failed"] == 2 and first["replays"] == 6
+    assert first["precheck_failed_by_reason"]["unreadable_file"] == 1 and "pose_gap" in first["precheck_failed_by_reason"]
     cat = Catalog(cat_dir)
     eps = {r["episode_id"]: r for r in cat.read("episodes").to_pylist()}
     assert len(eps) == 5

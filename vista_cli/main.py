@@ -614,8 +614,10 @@ def cmd_ingest(args: argparse.Namespace) -> int:
         stats = run_ingest(params)
     except CatalogLocked as exc:
         raise UsageError(f"{exc}; try again later or pass --wait-lock SECONDS") from None
+    why = ", ".join(f"{code} {n}" for code, n in stats.get("precheck_failed_by_reason", {}).items())
     print(dumps(stats) if args.json else
-          f"catalog {stats['catalog']}: {stats['listed']} episodes listed, {stats['precheck_failed']} failed the pre-check, "
+          f"catalog {stats['catalog']}: {stats['listed']} episodes listed, {stats['precheck_failed']} failed the pre-check"
+          f"{f' ({why}; `vista precheck` says where)' if why else ''}, "
           f"{stats['replays']} replays run, {stats['skipped_already_scored']} already scored")
     return 0
 

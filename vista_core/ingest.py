@@ -110,6 +110,7 @@ class BatchResult:
     listed: int = 0
     passed: int = 0
     skipped_replays: int = 0
+    failed_reasons: dict[str, int] = field(default_factory=dict)  # pre-check reason code -> episodes failing with it
 
 
 def validate_batch(refs: list[EpisodeRef], robot_folders: list[str], config: PrecheckConfig, replay: ReplayParams,
@@ -131,6 +132,8 @@ def validate_batch(refs: list[EpisodeRef], robot_folders: list[str], config: Pre
         if k is None or (k.content_hash, k.precheck_passed, k.reasons) != (pre.content_hash, pre.passed, tuple(pre.reasons)):
             out.episode_rows.append(episode_row(item, pre, cont, score_params, opts, run_id))
         if cont is None:
+            for code in pre.reasons:
+                out.failed_reasons[code] = out.failed_reasons.get(code, 0) + 1
             continue
         out.passed += 1
         done = k.scored if k is not None and k.content_hash == pre.content_hash else frozenset()
