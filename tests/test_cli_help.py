@@ -35,3 +35,16 @@ def test_a_mistyped_command_or_choice_gets_one_line_with_a_suggestion():
                        (["export", "c", "--out", "o", "--policy", "pretrian"], "did you mean 'pretrain'?")):
         p = subprocess.run([VISTA, *argv], capture_output=True, text=True, timeout=60)
         assert p.returncode == 2 and want in p.stderr and len(p.stderr.strip().splitlines()) == 1, (argv, p.stderr)
+
+
+def test_an_unknown_option_is_reported_by_its_command_with_a_hint_for_another_commands_spelling():
+    # ingest takes --catalog; export and catalog summary take the catalog as their first argument
+    for argv, prog, what, hint in (
+            (["export", "--catalog", "c", "--out", "o"], "vista export", "unrecognized arguments: --catalog", "`vista export CATALOG ...`"),
+            (["catalog", "summary", "--catalog=c"], "vista catalog summary", "the following arguments are required: catalog",
+             "`vista catalog summary CATALOG ...`"),
+            (["score", "x", "--embodiment", "rm75", "--bogus", "1"], "vista score", "unrecognized arguments: --bogus 1", None)):
+        p = subprocess.run([VISTA, *argv], capture_output=True, text=True, timeout=60)
+        (line,) = p.stderr.strip().splitlines()
+        assert p.returncode == 2 and line.startswith(f"{prog}: error: {what}"), (argv, line)
+        assert line.endswith(f"(see `{prog} --help`)") and (hint is None or hint in line), (argv, line)

@@ -973,7 +973,21 @@ class _Parser(argparse.ArgumentParser):
             close = difflib.get_close_matches(m.group(1), choices, n=1, cutoff=0.6)
             hint = f"; did you mean '{close[0]}'?" if close else f" (one of: {', '.join(choices)})"
             message = f"{message[:m.start()]}invalid choice '{m.group(1)}'{hint}"
+        m = re.match(r"the following arguments are required: (.*)", message)
+        if m:  # an argument given as an option (``--catalog C`` where the catalog is the first argument)
+            given = {a[2:].split("=", 1)[0].replace("-", "_") for a in self.argv if a.startswith("--")}
+            for name in (n.strip() for n in m.group(1).split(",")):
+                if name in given and not name.startswith("-"):
+                    message += f"; {_as_argument(self, name)}"
+                    break
         self.exit(2, f"{self.prog}: error: {message} (see `{self.prog} --help`)\n")
+
+    #: the command line being parsed (for hints)
+    argv: Sequence[str] = ()
+
+
+def _as_argument(parser: argparse.ArgumentParser, name: str) -> str:
+    return f"{name.upper()} is an argument of `{parser.prog}`, not an option: `{parser.prog} {name.upper()} ...`"
 
 
 WEIGHTS_HELP = ("w1,w2,w3, the exponents of S = 100 (s_tc/100)^w1 (s_sr/100)^w2 (s_ef/100)^w3: w1 continuity, "
@@ -1021,10 +1035,12 @@ COMMON_HELP = {
 
 
 def _fill_help(parser: argparse.ArgumentParser) -> None:
-    """Every option gets its help text (the common ones from :data:`COMMON_HELP`)."""
+    """Every option gets its help text (the common ones from :data:`COMMON_HELP`); every command
+    knows its own parser (``_parser``: an unknown option is reported by the command it was given to)."""
     for a in parser._actions:
         if isinstance(a, argparse._SubParsersAction):
             for sp in a.choices.values():
+                sp.set_defaults(_parser=sp)
                 _fill_help(sp)
         elif a.option_strings and not a.help:
             a.help = COMMON_HELP.get(a.option_strings[-1])
@@ -1318,9 +1334,27 @@ def quiet_services() -> None:
     os.environ.setdefault("VISTA_RAY_LOGGING_LEVEL", "WARNING")
 
 
+def _unknown_arguments(parser: argparse.ArgumentParser, extra: list[str]) -> str:
+    """The message for arguments ``parser`` (a command's own) does not take, with a hint where a
+    careless user might have reached for another command's spelling (``--catalog`` where the
+    catalog is the command's first argument)."""
+    msg = f"unrecognized arguments: {' '.join(extra)}"
+    positionals = {a.dest for a in parser._actions if not a.option_strings}
+    for opt in extra:
+        name = opt[2:].split("=", 1)[0].replace("-", "_") if opt.startswith("--") else None
+        if name in positionals:
+            msg += f"; {_as_argument(parser, name)}"
+            break
+    return msg
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    _Parser.argv = list(sys.argv[1:] if argv is None else argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:
+        own = getattr(args, "_parser", parser)
+        own.error(_unknown_arguments(own, extra))
     if args.func is not cmd_robots_render and "MUJOCO_GL" not in os.environ:
         # no OpenGL context needed: skip loading MuJoCo's windowing backend (a user's MUJOCO_GL wins)
         os.environ.update(MUJOCO_GL="disable", VISTA_MUJOCO_GL_DEFAULTED="1")
