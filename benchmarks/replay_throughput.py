@@ -110,8 +110,9 @@ def fidelity(robot_names: list[str]) -> float:
     return worst
 
 
-def fixed_cost(name: str = "rm75") -> tuple[float, float]:
-    """(wall seconds of one ``vista score`` run on a short demonstration, of which the replay)."""
+def fixed_cost(name: str = "rm75") -> tuple[float, float, float]:
+    """(wall seconds of one ``vista score`` run on a short demonstration: cold, on a warm scorer
+    (``vista warm start``); the replay's own seconds)."""
     import json
     import os
     import shutil
@@ -146,11 +147,22 @@ def fixed_cost(name: str = "rm75") -> tuple[float, float]:
                            check=True, env=env)
             imports.append(time.perf_counter() - t)
         print(f"  interpreter start and the scoring path's imports alone: {min(imports):.2f} s")
+        warm_env = {**env, "VISTA_WARM_DIR": str(tmp / "warm")}
+        subprocess.run([vista, "warm", "start"], check=True, env=warm_env, capture_output=True)
+        try:
+            warm = []
+            for _ in range(3):
+                t = time.perf_counter()
+                subprocess.run([vista, "score", str(tmp / "raw"), "--embodiment", name, "--json"], capture_output=True,
+                               check=True, env=warm_env)
+                warm.append(time.perf_counter() - t)
+        finally:
+            subprocess.run([vista, "warm", "stop"], env=warm_env, capture_output=True)
         from vista_core.formats.refs import list_refs, load_refs
 
         (_, item), = list(load_refs(list_refs(tmp / "raw")))
         replay = min(score_episode(item, robots.load(name)).timing_s["total"] for _ in range(3))
-        return min(walls), replay
+        return min(walls), min(warm), replay
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
@@ -195,9 +207,10 @@ def main() -> None:
     print("\nfidelity: scores with the distance-query skipping against every pair every tick")
     worst = fidelity(names)
     print(f"largest score difference: {worst:.1e} points (allowed: 1)")
-    wall, replay = fixed_cost()
+    wall, warm, replay = fixed_cost()
     print(f"\nfixed cost of one `vista score` run (a short synthetic demonstration, rm75): {wall:.2f} s wall, {replay:.2f} s of it "
           f"the replay -> {wall - replay:.2f} s fixed (interpreter, imports, listing, reading, output)")
+    print(f"on a warm scorer (`vista warm start`): {warm:.2f} s wall -> {warm - replay:.2f} s fixed")
     print("\ntargets (issue 14): >= 2,500 ticks/s per core on rm75, >= 2,000 on acone and r1pro, each >= 1.5x its naive "
           "baseline, with IK to convergence, limits, avoidance, physics and every pair; fixed cost <= 0.4 s")
 

@@ -18,6 +18,7 @@ os.environ.setdefault("PREFECT_HOME", str(_CACHE / "prefect"))
 os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
 os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "120")  # a loaded 2-core machine
 os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
+os.environ["VISTA_WARM_DIR"] = str(_CACHE / "warm")  # a warm scorer the developer runs never serves the tests
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"

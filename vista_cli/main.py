@@ -7,6 +7,7 @@ Exit codes: 0 when the command ran (episodes may still fail their pre-check), 2 
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import os
 import shutil
@@ -622,6 +623,41 @@ def cmd_ingest(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_warm_start(args: argparse.Namespace) -> int:
+    from vista_cli import warm
+
+    info = warm.start(args.idle_minutes)
+    if args.json:
+        print(dumps(info))
+    else:
+        state = "already running" if info["already_running"] else "ready"
+        print(f"warm scorer {state}: pid {info['pid']}; `vista score` and `vista precheck` now run in it "
+              f"(VISTA_WARM=0 bypasses it, `vista warm stop` ends it; it ends itself after {info['idle_s'] / 60:g} idle minutes)")
+    return 0
+
+
+def cmd_warm_status(args: argparse.Namespace) -> int:
+    from vista_cli import warm
+
+    infos = warm.status()
+    if args.json:
+        print(dumps(infos))
+    elif not infos:
+        print("no warm scorer runs (`vista warm start` starts one)")
+    for i in infos if not args.json else ():
+        print(f"pid {i['pid']}: {i['served']} requests served, {i['running']} running, "
+              + ("runs this code" if i["current"] else "runs other code (an older checkout): not used; `vista warm stop`"))
+    return 0
+
+
+def cmd_warm_stop(args: argparse.Namespace) -> int:
+    from vista_cli import warm
+
+    n = warm.stop_all()
+    print(f"stopped {n} warm scorer{'s' if n != 1 else ''}")
+    return 0
+
+
 def cmd_rescore(args: argparse.Namespace) -> int:
     _open_catalog(args.catalog)
     from flows.rescore import RescoreParameters, run_rescore
@@ -1046,7 +1082,9 @@ def _fill_help(parser: argparse.ArgumentParser) -> None:
             a.help = COMMON_HELP.get(a.option_strings[-1])
 
 
+@functools.cache
 def build_parser() -> argparse.ArgumentParser:
+    """The command line (built once per process: a warm scorer builds it before it forks)."""
     p = _Parser(prog="vista", description="VISTA pipeline: validate UMI demonstrations and build VLA training data.")
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -1206,6 +1244,18 @@ def build_parser() -> argparse.ArgumentParser:
     cq.add_argument("--json", action="store_true")
     cq.set_defaults(func=cmd_catalog_query)
 
+    wm = sub.add_parser("warm", help="a resident scorer: `vista score` and `vista precheck` start without the ~1.4 s of imports")
+    wsub = wm.add_subparsers(dest="warm_command", required=True)
+    ws = wsub.add_parser("start", help="start it in the background (or find it running)")
+    ws.add_argument("--idle-minutes", type=number(positive=True), default=30.0, help="it ends after this long without a request")
+    ws.add_argument("--json", action="store_true")
+    ws.set_defaults(func=cmd_warm_start)
+    wst = wsub.add_parser("status", help="the warm scorers of this user: pid, requests served, whether they run this code")
+    wst.add_argument("--json", action="store_true")
+    wst.set_defaults(func=cmd_warm_status)
+    wsp = wsub.add_parser("stop", help="stop every warm scorer of this user")
+    wsp.set_defaults(func=cmd_warm_stop)
+
     rb = sub.add_parser("robots", help="the target robots (embodiments)")
     rsub = rb.add_subparsers(dest="robots_command", required=True)
     rl = rsub.add_parser("list", help="the robots on the search path")
@@ -1349,8 +1399,14 @@ def _unknown_arguments(parser: argparse.ArgumentParser, extra: list[str]) -> str
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    from vista_cli import warm
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    served = warm.try_serve(argv)  # a running warm scorer for this code takes `score` and `precheck`
+    if served is not None:
+        return served
     parser = build_parser()
-    _Parser.argv = list(sys.argv[1:] if argv is None else argv)
+    _Parser.argv = argv
     args, extra = parser.parse_known_args(argv)
     if extra:
         own = getattr(args, "_parser", parser)
@@ -1369,7 +1425,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if getattr(args, "starts_services", False):
             _check_prefect_api()
         return int(args.func(args) or 0)
-    except UsageError as exc:
+    except (UsageError, warm.WarmError) as exc:  # a warm scorer's folder or start: as a usage error, one line
         print(f"vista: error: {exc}", file=sys.stderr)
         return 2
     except BrokenPipeError:
