@@ -331,6 +331,8 @@ def serve(idle_s: float = 1800.0) -> None:
                 if _peer_uid(conn) != os.getuid():
                     continue
                 req, fds = _recv_msg(conn, with_fds=True)
+                if not isinstance(req, dict):
+                    continue
                 if req.get("status") or req.get("stop"):
                     reap()
                     _send_msg(conn, {"pid": os.getpid(), "key": key, "served": served, "running": len(children),
@@ -358,7 +360,7 @@ def serve(idle_s: float = 1800.0) -> None:
                     finally:
                         os._exit(code)
                 children.add(pid)
-            except (OSError, ConnectionError, ValueError):
+            except Exception:  # noqa: BLE001 - a malformed request (same user only) never ends the server
                 pass
             finally:
                 for fd in fds:
