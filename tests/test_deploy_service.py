@@ -228,7 +228,11 @@ def test_a_hung_satellite_is_caught_by_its_health_timeout(service):
         assert event is not None, st["reassignments"]
         detect_s = event["detected_unix"] - t_stop
         print(f"hung satellite detected after {detect_s:.2f} s; its robots served again {max(event['recovery_s'].values()):.3f} s later")
-        assert 0.7 < detect_s < 2.5  # health_timeout_s = 1.0 after the last health (sent every 0.25 s)
+        # health_timeout_s = 1.0 after the last health (sent every 0.25 s): the host's own measure of the
+        # silence is at least that (a satellite already starved by another tenant before the stop can go
+        # silent earlier than the stop), and the stop is caught promptly
+        silence_s = float(event["reason"].split("no health for ", 1)[1].split(" s", 1)[0])
+        assert 1.0 <= silence_s < 2.5 and detect_s < 2.5, (silence_s, detect_s)
     finally:
         os.kill(pid, signal.SIGCONT)
     deadline = time.time() + 15  # back again: it takes robots over once more (balanced 2 + 1)
