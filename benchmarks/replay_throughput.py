@@ -132,30 +132,27 @@ def fixed_cost(name: str = "rm75") -> tuple[float, float, float]:
         # PYTHONDONTWRITEBYTECODE says), the first run compiling them
         env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
         env["PYTHONPYCACHEPREFIX"] = str(tmp / "pycache")
-        walls = []
-        for _ in range(4):
-            t = time.perf_counter()
-            out = subprocess.run([vista, "score", str(tmp / "raw"), "--embodiment", name, "--json"], capture_output=True, text=True,
-                                 check=True, env=env)
-            walls.append(time.perf_counter() - t)
-        json.loads(out.stdout)
-        walls = walls[1:]
-        imports = []
-        for _ in range(3):
-            t = time.perf_counter()
-            subprocess.run([sys.executable, "-c", "import vista_cli.main, vista_core.ingest, vista_core.formats.umi_zarr, zarr, robots"],
-                           check=True, env=env)
-            imports.append(time.perf_counter() - t)
+        score = [vista, "score", str(tmp / "raw"), "--embodiment", name, "--json"]
+
+        def timed(argv: list[str], run_env: dict[str, str], n: int) -> list[float]:
+            """Wall seconds of ``n`` runs of ``argv`` (each must succeed; a score run must print JSON)."""
+            out = []
+            for _ in range(n):
+                t = time.perf_counter()
+                done = subprocess.run(argv, capture_output=True, text=True, check=True, env=run_env)
+                out.append(time.perf_counter() - t)
+                if argv[1:2] == ["score"]:
+                    json.loads(done.stdout)
+            return out
+
+        walls = timed(score, env, 4)[1:]  # the first compiles the modules
+        imports = timed([sys.executable, "-c", "import vista_cli.main, vista_core.ingest, vista_core.formats.umi_zarr, zarr, robots"],
+                        env, 3)
         print(f"  interpreter start and the scoring path's imports alone: {min(imports):.2f} s")
         warm_env = {**env, "VISTA_WARM_DIR": str(tmp / "warm")}
         subprocess.run([vista, "warm", "start"], check=True, env=warm_env, capture_output=True)
         try:
-            warm = []
-            for _ in range(3):
-                t = time.perf_counter()
-                subprocess.run([vista, "score", str(tmp / "raw"), "--embodiment", name, "--json"], capture_output=True,
-                               check=True, env=warm_env)
-                warm.append(time.perf_counter() - t)
+            warm = timed(score, warm_env, 3)
         finally:
             subprocess.run([vista, "warm", "stop"], env=warm_env, capture_output=True)
         from vista_core.formats.refs import list_refs, load_refs

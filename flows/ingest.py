@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 import sys
 import uuid
+from collections import Counter
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -136,13 +137,12 @@ def _ingest_locked(params: IngestParameters, run_id: str, catalog: Catalog, opts
     futures = progress(futures, total=len(futures), desc="ingest", unit="batch")  # at a terminal
     totals: dict[str, int] = {"listed": 0, "passed": 0, "episode_rows": 0, "replays": 0, "skipped": 0}
     nodes: set[str] = set()
-    reasons: dict[str, int] = {}  # a few codes at most: the driver's memory does not grow with the corpus
+    reasons: Counter[str] = Counter()  # a few codes at most: the driver's memory does not grow with the corpus
     for f in futures:  # each batch wrote its own catalog parts when it finished; the driver keeps counts
         c = f.result()
         for k in totals:
             totals[k] += c[k]
-        for code, n in c.get("failed_reasons", {}).items():
-            reasons[code] = reasons.get(code, 0) + n
+        reasons.update(c.get("failed_reasons", {}))
         if c.get("node"):
             nodes.add(c["node"])
     stats = {"run_id": run_id, "catalog": catalog.uri, "listed": totals["listed"],

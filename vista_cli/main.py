@@ -642,9 +642,10 @@ def cmd_warm_status(args: argparse.Namespace) -> int:
     infos = warm.status()
     if args.json:
         print(dumps(infos))
-    elif not infos:
+        return 0
+    if not infos:
         print("no warm scorer runs (`vista warm start` starts one)")
-    for i in infos if not args.json else ():
+    for i in infos:
         print(f"pid {i['pid']}: {i['served']} requests served, {i['running']} running, "
               + ("runs this code" if i["current"] else "runs other code (an older checkout): not used; `vista warm stop`"))
     return 0
@@ -1011,7 +1012,7 @@ class _Parser(argparse.ArgumentParser):
             message = f"{message[:m.start()]}invalid choice '{m.group(1)}'{hint}"
         m = re.match(r"the following arguments are required: (.*)", message)
         if m:  # an argument given as an option (``--catalog C`` where the catalog is the first argument)
-            given = {a[2:].split("=", 1)[0].replace("-", "_") for a in self.argv if a.startswith("--")}
+            given = {_option_dest(a) for a in self.argv}
             for name in (n.strip() for n in m.group(1).split(",")):
                 if name in given and not name.startswith("-"):
                     message += f"; {_as_argument(self, name)}"
@@ -1020,6 +1021,11 @@ class _Parser(argparse.ArgumentParser):
 
     #: the command line being parsed (for hints)
     argv: Sequence[str] = ()
+
+
+def _option_dest(arg: str) -> str | None:
+    """The name an argument would have as an option (``--catalog=C`` -> ``catalog``), else None."""
+    return arg[2:].split("=", 1)[0].replace("-", "_") if arg.startswith("--") else None
 
 
 def _as_argument(parser: argparse.ArgumentParser, name: str) -> str:
@@ -1391,7 +1397,7 @@ def _unknown_arguments(parser: argparse.ArgumentParser, extra: list[str]) -> str
     msg = f"unrecognized arguments: {' '.join(extra)}"
     positionals = {a.dest for a in parser._actions if not a.option_strings}
     for opt in extra:
-        name = opt[2:].split("=", 1)[0].replace("-", "_") if opt.startswith("--") else None
+        name = _option_dest(opt)
         if name in positionals:
             msg += f"; {_as_argument(parser, name)}"
             break

@@ -205,7 +205,6 @@ def preload() -> None:
     import vista_cli.main
     import vista_core.formats.refs  # noqa: F401
     from vista_core import ingest
-    from vista_core.formats import FORMATS
     from vista_core.precheck import PrecheckConfig
     from vista_core.replay.engine import ReplayParams
     from vista_core.replay.verdict import VerdictParams
@@ -221,7 +220,6 @@ def preload() -> None:
     for name in robots.available():  # compiled once here; a robot whose files change is reloaded
         ingest.robot(robots.resolve(name))
     vista_cli.main.build_parser()  # cached: each child parses with it
-    del FORMATS
     import gc
 
     gc.collect()
