@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -48,3 +49,18 @@ def test_an_unknown_option_is_reported_by_its_command_with_a_hint_for_another_co
         (line,) = p.stderr.strip().splitlines()
         assert p.returncode == 2 and line.startswith(f"{prog}: error: {what}"), (argv, line)
         assert line.endswith(f"(see `{prog} --help`)") and (hint is None or hint in line), (argv, line)
+
+
+def test_a_misspelt_option_gets_the_option_it_most_likely_means():
+    # a required option misspelt is reported as the misspelling, not as the missing option
+    for argv, prog, want in (
+            (["score", "x", "--embodment", "rm75"], "vista score", "unrecognized option '--embodment'; did you mean '--embodiment'?"),
+            (["ingest", "x", "--catlog", "c"], "vista ingest", "unrecognized option '--catlog'; did you mean '--catalog'?"),
+            (["score", "x", "--embodiment", "rm75", "--jsn"], "vista score", "unrecognized arguments: --jsn; did you mean '--json'"),
+            (["score", "x", "--embodiment", "rm75", "--jsn=1"], "vista score", "did you mean '--json' (for '--jsn')?")):
+        p = subprocess.run([VISTA, *argv], capture_output=True, text=True, timeout=60, env={**os.environ, "VISTA_WARM": "0"})
+        (line,) = p.stderr.strip().splitlines()
+        assert p.returncode == 2 and line.startswith(f"{prog}: error: ") and want in line, (argv, line)
+    # nothing close: no guess
+    p = subprocess.run([VISTA, "score", "x", "--embodiment", "rm75", "--zzz"], capture_output=True, text=True, timeout=60)
+    assert "did you mean" not in p.stderr and "unrecognized arguments: --zzz" in p.stderr

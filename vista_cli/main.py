@@ -1017,6 +1017,11 @@ class _Parser(argparse.ArgumentParser):
                 if name in given and not name.startswith("-"):
                     message += f"; {_as_argument(self, name)}"
                     break
+                spellings = name.split("/")  # argparse names an option by all its strings: -e/--embodiment
+                typo = [(a, c) for a in self.argv if (c := _closest_option(self, a)) in spellings]
+                if typo:  # ``--embodment rm75``: the required option was given, misspelt
+                    message = f"unrecognized option '{typo[0][0].split('=', 1)[0]}'; did you mean '{typo[0][1]}'?"
+                    break
         self.exit(2, f"{self.prog}: error: {message} (see `{self.prog} --help`)\n")
 
     #: the command line being parsed (for hints)
@@ -1026,6 +1031,21 @@ class _Parser(argparse.ArgumentParser):
 def _option_dest(arg: str) -> str | None:
     """The name an argument would have as an option (``--catalog=C`` -> ``catalog``), else None."""
     return arg[2:].split("=", 1)[0].replace("-", "_") if arg.startswith("--") else None
+
+
+def _closest_option(parser: argparse.ArgumentParser, arg: str) -> str | None:
+    """The option of ``parser`` that ``arg`` (an option it does not take: ``--embodment``) most
+    likely misspells, else None."""
+    import difflib
+
+    if not arg.startswith("--"):
+        return None
+    opt = arg.split("=", 1)[0]
+    known = [o for a in parser._actions for o in a.option_strings if o.startswith("--")]
+    if opt in known:
+        return None
+    close = difflib.get_close_matches(opt, known, n=1, cutoff=0.75)
+    return close[0] if close else None
 
 
 def _as_argument(parser: argparse.ArgumentParser, name: str) -> str:
@@ -1400,6 +1420,10 @@ def _unknown_arguments(parser: argparse.ArgumentParser, extra: list[str]) -> str
         name = _option_dest(opt)
         if name in positionals:
             msg += f"; {_as_argument(parser, name)}"
+            break
+        close = _closest_option(parser, opt)
+        if close:
+            msg += f"; did you mean '{close}' (for '{opt.split('=', 1)[0]}')?"
             break
     return msg
 
