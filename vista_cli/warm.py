@@ -305,6 +305,7 @@ def serve(idle_s: float = 1800.0) -> None:
 
     signal.signal(signal.SIGTERM, on_term)
     signal.signal(signal.SIGINT, on_term)
+
     def reap() -> None:
         for pid in list(children):
             try:
@@ -375,20 +376,22 @@ def serve(idle_s: float = 1800.0) -> None:
 # ------------------------------------------------------------------------------------------ control
 
 
-def status() -> list[dict[str, Any]]:
-    """Every warm scorer of this user that answers (the current code's first), with ``current``."""
+def status(key: str | None = None) -> list[dict[str, Any]]:
+    """Every warm scorer of this user that answers (the current code's first), with ``current``
+    (``key``: this code's :func:`code_key`, when the caller has it already)."""
     folder = runtime_dir()
     if folder is None:
         return []
-    key = code_key()
+    key = key or code_key()
+    mine = socket_path(folder, key).name
     out = []
-    for sock in sorted(folder.glob("scorer-*.sock"), key=lambda p: p.name != socket_path(folder, key).name):
+    for sock in sorted(folder.glob("scorer-*.sock"), key=lambda p: p.name != mine):
         info = _ask(sock, {"status": True})
         if info is None:
             sock.unlink(missing_ok=True)  # nobody behind it
             continue
         # used only when both its key and its socket's name are this code's (the client looks up the name)
-        out.append({**info, "current": info.get("key") == key and sock.name == socket_path(folder, key).name})
+        out.append({**info, "current": info.get("key") == key and sock.name == mine})
     return out
 
 
@@ -410,12 +413,12 @@ def start(idle_minutes: float, wait_s: float = 120.0) -> dict[str, Any]:
     """Start this code's warm scorer in the background (or find it running); its status."""
     import subprocess
 
-    for info in status():
+    key = code_key()
+    for info in status(key):
         if info["current"]:
             return {**info, "already_running": True}
     folder = runtime_dir(create=True)
     assert folder is not None
-    key = code_key()
     log = folder / f"scorer-{key}.log"
     env = {**os.environ, "VISTA_WARM": "0"}
     with open(log, "wb") as out:
