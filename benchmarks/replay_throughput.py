@@ -110,6 +110,25 @@ def fidelity(robot_names: list[str]) -> float:
     return worst
 
 
+def physics_c_ceiling(emb, control_hz: float = 50.0, physics_hz: float = 500.0, steps: int = 3000) -> float:
+    """Control ticks per second the replay's physics alone allows, from MuJoCo's own timer of
+    ``mj_step`` (C time, no Python): the bound on any implementation of the same replay."""
+    from vista_core.replay.sim import JointServoSim
+
+    sim = JointServoSim(emb, control_hz, physics_hz)
+    m, d = sim.model, sim.data
+    d.ctrl[:] = emb.home_qpos[sim.act_qpos]
+    for _ in range(200):
+        mujoco.mj_step(m, d)
+    mujoco.mj_resetData(m, d)  # timers from here
+    d.qpos[:] = emb.home_qpos
+    d.ctrl[:] = emb.home_qpos[sim.act_qpos]
+    for _ in range(steps):
+        mujoco.mj_step(m, d)
+    t = d.timer[mujoco.mjtTimer.mjTIMER_STEP]
+    return 1.0 / (sim.substeps * t.duration / t.number)
+
+
 def fixed_cost(name: str = "rm75") -> tuple[float, float, float]:
     """(wall seconds of one ``vista score`` run on a short demonstration: cold, on a warm scorer
     (``vista warm start``); the replay's own seconds)."""
@@ -198,9 +217,16 @@ def main() -> None:
         print(_row(name, "vista", rate, best_v.timing_s, f"s_sr {best_v.s_sr:.1f} s_ef {best_v.s_ef:.1f}; "
                    f"{best_v.n_ticks / cpu_v:,.0f} ticks per CPU second"))
         print(_row(name, "naive", nrate, best_n, f"(ratio vista/naive {rate / nrate:.2f}x)"))
-        ceilings.append((name, best_v.n_ticks / best_v.timing_s["physics"]))
+        ceilings.append((name, best_v.n_ticks / best_v.timing_s["physics"], physics_c_ceiling(emb)))
     print("ceiling from the physics alone (10 substeps a tick, no IK, no distances): "
-          + ", ".join(f"{n} {c:,.0f} ticks/s" for n, c in ceilings))
+          + ", ".join(f"{n} {c:,.0f} ticks/s" for n, c, _ in ceilings))
+    targets = {"rm75": 2500.0}
+    for name, _, c_rate in ceilings:
+        target = targets.get(name, 2000.0)
+        left_us = 1e6 / target - 1e6 / c_rate
+        verdict = ("below the target: no IK or distance speed-up reaches it on this machine at 10 substeps" if c_rate < target
+                   else f"at the target of {target:,.0f} this leaves {left_us:.0f} us a tick for the IK, the distances and the rest")
+        print(f"  {name}: MuJoCo's own mj_step time (its timer, no Python) allows at most {c_rate:,.0f} ticks/s; {verdict}")
     print("\nfidelity: scores with the distance-query skipping against every pair every tick")
     worst = fidelity(names)
     print(f"largest score difference: {worst:.1e} points (allowed: 1)")
