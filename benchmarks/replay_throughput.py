@@ -4,6 +4,9 @@ against a deliberately naive baseline run on the same trajectory in the same pro
 Trajectory: 60 s, dual arm, smooth Lissajous motions of +-8 cm / +-20 deg around the start pose,
 sampled at 60 Hz (replayed at 50 Hz control, 500 Hz physics).
 
+"vista" is the replay as it runs (the compiled tick loop, vista_core/replay/native, where a C
+compiler built it); "python" is the same replay in the Python loop it follows (VISTA_NATIVE=0).
+
 Baseline ("naive"): one mink IK step per tick (no convergence loop, no velocity budget, no
 collision avoidance), every physics substep followed by a full ``mj_forward``, and a distance query
 for every self-collision pair every tick (no bounding-sphere prefilter).
@@ -17,6 +20,8 @@ and r1pro, each >= 1.5x its naive baseline; fixed cost <= 0.4 s.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
 import time
 
 import mink
@@ -86,10 +91,24 @@ def _row(name: str, variant: str, rate: float, tm: dict[str, float], tail: str) 
             f"{100 * tm['collision'] / tm['total']:>7.1f} {100 * tm['bookkeeping'] / tm['total']:>7.1f}  {tail}")
 
 
+@contextlib.contextmanager
+def python_loop():
+    """Within: replays run the Python tick loop (``VISTA_NATIVE=0``); the setting is restored after."""
+    before = os.environ.get("VISTA_NATIVE")
+    os.environ["VISTA_NATIVE"] = "0"
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop("VISTA_NATIVE")
+        else:
+            os.environ["VISTA_NATIVE"] = before
+
+
 def fidelity(robot_names: list[str]) -> float:
-    """Largest score difference (points) between the replay as run and with every shortcut off
-    (every self-collision pair queried every time), on the benchmark trajectory and two synthetic
-    demonstrations, per robot."""
+    """Largest score difference (points) between the replay as run and (a) the Python loop the
+    compiled one follows, (b) every shortcut off (every self-collision pair queried every time), on
+    the benchmark trajectory and two synthetic demonstrations, per robot."""
     from vista_core.replay.collisions import PairDistances
     from vista_core.synth.generate import SynthConfig, synth_episode
 
@@ -104,9 +123,13 @@ def fidelity(robot_names: list[str]) -> float:
                 ref = score_episode(ep, emb)
             finally:
                 PairDistances.exhaustive = False
-            diff = max(abs(fast.s_sr - ref.s_sr), abs(fast.s_ef - ref.s_ef), abs(fast.S - ref.S))
-            worst = max(worst, diff)
-            print(f"  {name:<6} {ep.episode_id:<10} S {fast.S:6.2f} (all pairs every tick: {ref.S:6.2f})  |dscore| {diff:.1e}")
+            with python_loop():
+                py = score_episode(ep, emb)
+            d_pairs = max(abs(fast.s_sr - ref.s_sr), abs(fast.s_ef - ref.s_ef), abs(fast.S - ref.S))
+            d_py = max(abs(fast.s_sr - py.s_sr), abs(fast.s_ef - py.s_ef), abs(fast.S - py.S))
+            worst = max(worst, d_pairs, d_py)
+            print(f"  {name:<6} {ep.episode_id:<10} S {fast.S:6.2f} (Python loop {py.S:6.2f}, |dscore| {d_py:.1e}; "
+                  f"all pairs every tick {ref.S:6.2f}, |dscore| {d_pairs:.1e})")
     return worst
 
 
@@ -133,7 +156,6 @@ def fixed_cost(name: str = "rm75") -> tuple[float, float, float]:
     """(wall seconds of one ``vista score`` run on a short demonstration: cold, on a warm scorer
     (``vista warm start``); the replay's own seconds)."""
     import json
-    import os
     import shutil
     import subprocess
     import sys
@@ -189,19 +211,24 @@ def main() -> None:
     ap.add_argument("--robots", default="rm75,acone,r1pro")
     ap.add_argument("--repeats", type=int, default=2, help="runs of each variant, interleaved (the fastest counts)")
     args = ap.parse_args()
-    import os
-
     ep = trajectory(args.seconds)
     names = args.robots.split(",")
     print(f"trajectory: {args.seconds:.0f} s dual-arm, 60 Hz samples -> 50 Hz control, 500 Hz physics; 1 core; "
           f"each variant run {args.repeats}x interleaved (vista, naive, vista, ...), fastest shown; load {os.getloadavg()[0]:.2f}\n"
           "(ticks/s: wall clock, as a run sees it; ticks per CPU second: this thread's own CPU time, what other "
           "tenants of a shared machine change least)\n")
+    from vista_core.replay import native
+
+    compiled = native.library() is not None
+    print("vista: " + ("the compiled tick loop (vista_core/replay/native)" if compiled else
+                       "THE PYTHON LOOP (no C compiler: the compiled loop could not be built)")
+          + "; python: the same replay with VISTA_NATIVE=0 (the reference it follows)\n")
     print(f"{'robot':<7} {'variant':<9} {'ticks/s':>8} {'IK %':>6} {'phys %':>7} {'coll %':>7} {'book %':>7}  scores")
-    ceilings = []
+    ceilings, verdicts = [], []
+    targets = {"rm75": 2500.0}
     for name in names:
         emb = robots.load(name)
-        best_v = best_n = None
+        best_v = best_p = best_n = None
         cpu_v = float("inf")
         for _ in range(args.repeats):
             c = time.thread_time()
@@ -209,25 +236,31 @@ def main() -> None:
             cpu_v = min(cpu_v, time.thread_time() - c)
             if best_v is None or ours.timing_s["total"] < best_v.timing_s["total"]:
                 best_v = ours
+            with python_loop():
+                py = score_episode(ep, emb)
+            if best_p is None or py.timing_s["total"] < best_p.timing_s["total"]:
+                best_p = py
             nv = naive(ep, emb)
             if best_n is None or nv["total"] < best_n["total"]:
                 best_n = nv
         rate = best_v.n_ticks / best_v.timing_s["total"]
+        prate = best_p.n_ticks / best_p.timing_s["total"]
         nrate = best_n["ticks"] / best_n["total"]
         print(_row(name, "vista", rate, best_v.timing_s, f"s_sr {best_v.s_sr:.1f} s_ef {best_v.s_ef:.1f}; "
                    f"{best_v.n_ticks / cpu_v:,.0f} ticks per CPU second"))
+        print(_row(name, "python", prate, best_p.timing_s, f"s_sr {best_p.s_sr:.1f} s_ef {best_p.s_ef:.1f} "
+                   f"(vista/python {rate / prate:.2f}x)"))
         print(_row(name, "naive", nrate, best_n, f"(ratio vista/naive {rate / nrate:.2f}x)"))
         ceilings.append((name, best_v.n_ticks / best_v.timing_s["physics"], physics_c_ceiling(emb)))
+        target = targets.get(name, 2000.0)
+        verdicts.append(f"{name} {rate:,.0f} ticks/s against {target:,.0f}: {'met' if rate >= target else 'NOT met'}; "
+                        f"{rate / nrate:.2f}x naive against 1.5x: {'met' if rate / nrate >= 1.5 else 'NOT met'}")
     print("ceiling from the physics alone (10 substeps a tick, no IK, no distances): "
           + ", ".join(f"{n} {c:,.0f} ticks/s" for n, c, _ in ceilings))
-    targets = {"rm75": 2500.0}
     for name, _, c_rate in ceilings:
-        target = targets.get(name, 2000.0)
-        left_us = 1e6 / target - 1e6 / c_rate
-        verdict = ("below the target: no IK or distance speed-up reaches it on this machine at 10 substeps" if c_rate < target
-                   else f"at the target of {target:,.0f} this leaves {left_us:.0f} us a tick for the IK, the distances and the rest")
-        print(f"  {name}: MuJoCo's own mj_step time (its timer, no Python) allows at most {c_rate:,.0f} ticks/s; {verdict}")
-    print("\nfidelity: scores with the distance-query skipping against every pair every tick")
+        print(f"  {name}: MuJoCo's own mj_step time (its timer) allows at most {c_rate:,.0f} ticks/s")
+    print("targets: " + "; ".join(verdicts))
+    print("\nfidelity: the compiled loop against the Python loop, and the distance-query skipping against every pair every tick")
     worst = fidelity(names)
     print(f"largest score difference: {worst:.1e} points (allowed: 1)")
     wall, warm, replay = fixed_cost()

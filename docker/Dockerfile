@@ -3,7 +3,7 @@
 FROM python:3.11-slim-bookworm
 
 RUN apt-get update \
- && apt-get install -y --no-install-recommends ffmpeg libosmesa6 libegl1 git \
+ && apt-get install -y --no-install-recommends ffmpeg libosmesa6 libegl1 git gcc libc6-dev \
  && rm -rf /var/lib/apt/lists/*
 
 WORKDIR /opt/vista
@@ -15,9 +15,11 @@ COPY robots/ robots/
 COPY tasks/ tasks/
 COPY flows/ flows/
 COPY deployments/ deployments/
-RUN pip install --no-cache-dir -c requirements/lock.txt -e .
+RUN pip install --no-cache-dir -c requirements/lock.txt -e . \
+ && VISTA_NATIVE_DIR=/opt/vista-native python -m vista_core.replay.native
 
 ENV MUJOCO_GL=osmesa \
+    VISTA_NATIVE_DIR=/opt/vista-native \
     PREFECT_SERVER_ANALYTICS_ENABLED=false
 ENTRYPOINT []
 CMD ["vista", "--help"]

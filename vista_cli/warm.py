@@ -73,15 +73,15 @@ def runtime_dir(create: bool = False) -> Path | None:
 
 
 def code_key() -> str:
-    """A key of the code a scorer runs: the interpreter and every ``.py`` file (path, size,
-    mtime) of the packages it imports from this checkout."""
+    """A key of the code a scorer runs: the interpreter and every ``.py`` and ``.c`` file (path,
+    size, mtime) of the packages it imports from this checkout."""
     h = hashlib.sha256(sys.executable.encode())
     here = Path(__file__).resolve().parents[1]
     for root in _CODE_ROOTS:
         for dirpath, dirnames, filenames in os.walk(here / root):
             dirnames[:] = sorted(n for n in dirnames if n != "__pycache__")
             for name in sorted(filenames):
-                if name.endswith(".py"):
+                if name.endswith((".py", ".c")):
                     st = os.stat(os.path.join(dirpath, name))
                     h.update(f"{dirpath}/{name}:{st.st_size}:{st.st_mtime_ns};".encode())
     return h.hexdigest()[:20]
@@ -215,6 +215,9 @@ def preload() -> None:
         except ImportError:  # pragma: no cover - an optional reader's library
             pass
     ReplayParams(), PrecheckConfig(), VerdictParams()
+    from vista_core.replay import native
+
+    native.library()  # the compiled tick loop: built if need be, loaded once for every child
     import robots
 
     for name in robots.available():  # compiled once here; a robot whose files change is reloaded

@@ -201,9 +201,26 @@ def score_episode(ep: Episode, emb: Embodiment, params: ReplayParams | None = No
         if g is not None and gr is not None:
             fingers.append((emb.arms[a].gripper_qpos_adr, gr.scale * np.clip(np.asarray(g, float), 0.0, gr.max_width_m) + gr.offset))
     sites = [emb.arms[a].ee_site_id for a in arms]
-    site_pos = np.zeros((T, len(arms), 3))
-    site_mat = np.zeros((T, len(arms), 9))
-    for k in range(T):
+    if ik.native is not None:  # the same loop in C (vista_core/replay/native)
+        from vista_core.replay import native
+
+        f_adr = [np.atleast_1d(adr) for adr, _ in fingers]
+        f_val = [np.broadcast_to(np.asarray(w, float).reshape(T, -1), (T, len(a))) for a, (_, w) in zip(f_adr, fingers)]
+        out = native.run_ticks(ik.native, sim, monitor.dist, np.concatenate([np.stack(tgt_pos, 1), np.stack(tgt_quat, 1)], axis=2),
+                               np.concatenate(f_adr).astype(int) if f_adr else np.zeros(0, int),
+                               np.concatenate(f_val, axis=1) if f_val else np.zeros((T, 0)), p.ik.max_iters, q_cmds,
+                               q_hist is not None)
+        site_pos, site_mat = out["site_pos"], out["site_mat"]
+        min_dist, pair_idx, ik_ok = out["min_dist"], out["pair_idx"].astype(int), out["ik_ok"]
+        if q_hist is not None:
+            q_hist[:] = out["qpos"]
+        t_ik, t_phys, t_col = out["timing"]["ik"], out["timing"]["physics"], out["timing"]["collision"]
+        T_loop = 0
+    else:
+        site_pos = np.zeros((T, len(arms), 3))
+        site_mat = np.zeros((T, len(arms), 9))
+        T_loop = T
+    for k in range(T_loop):
         targets = {a: (tgt_pos[i][k], tgt_quat[i][k]) for i, a in enumerate(arms)}
         s = time.perf_counter()
         res = ik.solve(targets, q_cmds[k])

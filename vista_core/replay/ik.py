@@ -173,6 +173,16 @@ class IKResult:
     rot_err_rad: dict[str, float]
 
 
+def _native_twin(ik: "TickIK"):
+    """The compiled twin of ``ik`` (None: the Python iterations run)."""
+    from vista_core.replay import native
+
+    lib = native.library() if native.enabled() else None
+    if lib is None or len(ik.tasks) > 4:
+        return None
+    return native.NativeIK(lib, ik)
+
+
 class TickIK:
     """IK state for one replay: call :meth:`solve` once per control tick.
 
@@ -220,6 +230,7 @@ class TickIK:
         self._free = np.full(len(self.pairs), -1e20)  # no lower bound on a collision row
         self._ineq = np.zeros(n + len(self.pairs), dtype=np.int32)  # daqp: every row an inequality
         self._senses: dict[tuple[int, int], np.ndarray] = {}
+        self.native = _native_twin(self)
 
     def _sense(self, n_eq: int, rows: int) -> np.ndarray:
         """daqp row kinds of the null-space QP: bounds, ``n_eq`` equalities (5), inequalities."""
@@ -246,7 +257,7 @@ class TickIK:
 
     def collision_active(self) -> bool:
         """Whether the last solve ended with a collision constraint (nearly) binding."""
-        return self._active
+        return self.native.collision_active() if self.native is not None else self._active
 
     def _near_pairs(self, data) -> tuple[np.ndarray, np.ndarray]:
         """Distances (m) and distance gradients ``∂d/∂q`` (rows, over the QP's dofs) of every moving
@@ -335,7 +346,12 @@ class TickIK:
 
     def solve(self, targets: dict[str, tuple[np.ndarray, np.ndarray]], q_start: np.ndarray,
               max_iters: int | None = None) -> IKResult:
-        """Joint targets reaching ``targets`` (arm -> (position m, quaternion wxyz)) from ``q_start``."""
+        """Joint targets reaching ``targets`` (arm -> (position m, quaternion wxyz)) from ``q_start``
+        (in C when the compiled loop is available: :mod:`vista_core.replay.native`)."""
+        if self.native is not None:
+            for a, (pos, quat) in targets.items():  # the Python tasks stay current too
+                self.tasks[a].set_target(pos, quat)
+            return IKResult(*self.native.solve(targets, q_start, max_iters or self.p.max_iters))
         cfg = self.config
         cfg.update(q_start)
         for a, (pos, quat) in targets.items():
