@@ -77,13 +77,13 @@ def test_report_and_markdown(tmp_path):
                           sc("h1", "acone", 40.0, sv="v2", t=T0 + timedelta(seconds=9))], "r2")
     out = write_report(cat, tmp_path / "report.html", run={"source": "/raw"})
     text = out.read_text()
-    assert "Pre-check" in text and "non_finite" in text and "data:image/png;base64," in text and "/raw" in text
+    assert "Pre-check" in text and "non_finite" in text and "data:image/svg+xml;base64," in text and "/raw" in text
     assert "Worst episodes" in text and "score version <code>v2</code>" in text  # the latest version is reported
     # self-contained: every image is embedded; the summary comes first, the run parameters last and folded
     import re
 
     srcs = re.findall(r'<img[^>]*src="([^"]*)"', text)
-    assert srcs and all(x.startswith("data:image/png;base64,") for x in srcs)
+    assert srcs and all(x.startswith(("data:image/png;base64,", "data:image/svg+xml;base64,")) for x in srcs)
     assert 'alt="histograms of s_tc, s_sr, s_ef and S per robot"' in text and 'alt="histogram of S_cross"' in text
     assert text.index("<h2>Summary</h2>") < text.index("Score distributions") < text.index("<details><summary>Run parameters")
     # per robot at v2: rm75 S 20 (h1), acone S 40 (h1) over 3 episodes; S_cross 30
@@ -91,6 +91,25 @@ def test_report_and_markdown(tmp_path):
     assert "<td>bad</td>" in text  # a failed episode by name, with its reason
     md = summary_markdown(cat, out)
     assert "| rm75 | 1 | 20.0 | 20.0 |" in md and "| S_cross | 1 | 30.0 | 30.0 |" in md and str(out) in md
+
+
+def test_report_histograms_count_each_score_into_its_ten_point_bin():
+    import base64
+    import re
+    import xml.etree.ElementTree as ET
+
+    from vista_core.report.html import _svg_histograms
+
+    tag = _svg_histograms([{"title": "t", "values": [0.0, 5.0, 9.99, 10.0, 55.5, 99.9, 100.0, 100.0], "color": "#123456",
+                            "lines": [("pre-training 40", 40.0), ("fine-tuning 80", 80.0)]}], 1, "h")
+    svg = base64.b64decode(re.search(r'src="data:image/svg\+xml;base64,([^"]+)"', tag).group(1)).decode()
+    ET.fromstring(svg)  # well-formed
+    bins = re.findall(r"<title>(\d+)-(\d+): (\d+)</title>", svg)
+    # 0, 5, 9.99 -> 0-10; 10 -> 10-20; 55.5 -> 50-60; 99.9 and both 100s -> 90-100 (the last bin is closed)
+    assert [(int(a), int(c)) for a, _, c in bins] == [(0, 3), (10, 1), (50, 1), (90, 3)]
+    assert svg.count('stroke-dasharray="4 3"') == 2 and "fine-tuning 80" in svg
+    empty = base64.b64decode(re.search(r"base64,([^\"]+)", _svg_histograms([{"title": "none", "values": [], "color": "#000"}], 1, "e")).group(1))
+    assert b"<title>" not in empty  # no bars, still a drawn (empty) panel
 
 
 def test_known_state_describes_each_episode_by_its_newest_row(tmp_path):

@@ -1,4 +1,5 @@
-"""A self-contained HTML report of a catalog: one file, every figure embedded as a PNG data URI.
+"""A self-contained HTML report of a catalog: one file, every figure embedded as a data URI (the
+histograms drawn as SVG directly, the replay plots as PNGs).
 
 Sections, in reading order:
 
@@ -32,22 +33,6 @@ SCORE_TITLES = {"s_tc": "s_tc: continuity", "s_sr": "s_sr: self-collision", "s_e
                 "S": "S: overall"}
 
 
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _png(fig) -> str:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=80)  # laid out by tight_layout already: one draw, not two
-    _plt().close(fig)
-    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode()
-
-
 def _img(src: str, alt: str, style: str = "max-width:100%") -> str:
     return f'<img alt="{html.escape(alt)}" style="{style}" src="{src}">'
 
@@ -59,38 +44,70 @@ def _score_rows(con, sv: str) -> dict[str, dict[str, list[float]]]:
     return {r[0]: dict(zip(SCORES, r[1:])) for r in rows}
 
 
+_COLORS = {"s_tc": "#9467bd", "s_sr": "#d62728", "s_ef": "#ff7f0e", "S": "#1f77b4", "S_cross": "#2ca02c"}
+
+
+def _svg_histograms(panels: list[dict[str, Any]], cols: int, alt: str, pw: int = 300) -> str:
+    """One SVG image (a data URI in an ``<img>``) of histograms over 0-100 in ten bins, ``cols``
+    panels a row; each panel: ``title``, ``values``, ``color``, optional ``lines`` ((label, x), ...)
+    and ``xlabel`` / ``ylabel``; ``pw`` a panel's width (px). Drawn directly (no plotting library:
+    the report costs milliseconds, not seconds)."""
+    ph, ml, mr, mt, mb = 200, 42, 10, 22, 34  # panel height and margins (px)
+    rows = max(1, -(-len(panels) // cols))
+    w, h = pw * min(cols, max(1, len(panels))), ph * rows
+    out = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" '
+           'font-family="DejaVu Sans, Arial, sans-serif" font-size="10">', f'<rect width="{w}" height="{h}" fill="white"/>']
+    for k, panel in enumerate(panels):
+        x0, y0 = (k % cols) * pw, (k // cols) * ph
+        counts = [0] * 10
+        for v in panel["values"]:
+            counts[min(9, max(0, int(float(v) // 10)))] += 1
+        top = max(1, max(counts))
+        step = max(1, -(-top // 4))  # about four y ticks, whole episodes
+        top = step * -(-top // step)
+        iw, ih = pw - ml - mr, ph - mt - mb
+        sx, sy = (lambda x: x0 + ml + iw * x / 100.0), (lambda c: y0 + mt + ih * (1 - c / top))
+        out.append(f'<text x="{x0 + ml + iw / 2:.1f}" y="{y0 + 14}" text-anchor="middle" font-size="11">{html.escape(panel["title"])}</text>')
+        for t in range(0, top + 1, step):  # y grid and ticks
+            out.append(f'<line x1="{sx(0):.1f}" x2="{sx(100):.1f}" y1="{sy(t):.1f}" y2="{sy(t):.1f}" stroke="#e5e5e5"/>'
+                       f'<text x="{sx(0) - 4:.1f}" y="{sy(t) + 3:.1f}" text-anchor="end">{t}</text>')
+        for b, c in enumerate(counts):
+            if c:
+                out.append(f'<rect x="{sx(10 * b) + 0.5:.1f}" y="{sy(c):.1f}" width="{iw / 10 - 1:.1f}" height="{sy(0) - sy(c):.1f}" '
+                           f'fill="{panel["color"]}"><title>{10 * b}-{10 * b + 10}: {c}</title></rect>')
+        for t in range(0, 101, 20):  # x axis
+            out.append(f'<text x="{sx(t):.1f}" y="{sy(0) + 12:.1f}" text-anchor="middle">{t}</text>')
+        out.append(f'<line x1="{sx(0):.1f}" x2="{sx(100):.1f}" y1="{sy(0):.1f}" y2="{sy(0):.1f}" stroke="#333"/>'
+                   f'<line x1="{sx(0):.1f}" x2="{sx(0):.1f}" y1="{sy(0):.1f}" y2="{sy(top):.1f}" stroke="#333"/>')
+        for label, x in panel.get("lines", ()):
+            out.append(f'<line x1="{sx(x):.1f}" x2="{sx(x):.1f}" y1="{sy(0):.1f}" y2="{sy(top):.1f}" stroke="black" stroke-dasharray="4 3"/>'
+                       f'<text x="{sx(x) + 3:.1f}" y="{sy(top) + 10:.1f}" font-size="9">{html.escape(label)}</text>'
+                       if x <= 70 else
+                       f'<line x1="{sx(x):.1f}" x2="{sx(x):.1f}" y1="{sy(0):.1f}" y2="{sy(top):.1f}" stroke="black" stroke-dasharray="4 3"/>'
+                       f'<text x="{sx(x) - 3:.1f}" y="{sy(top) + 10:.1f}" font-size="9" text-anchor="end">{html.escape(label)}</text>')
+        if panel.get("xlabel"):
+            out.append(f'<text x="{x0 + ml + iw / 2:.1f}" y="{y0 + ph - 6}" text-anchor="middle">{html.escape(panel["xlabel"])}</text>')
+        if panel.get("ylabel"):
+            cy = y0 + mt + ih / 2
+            out.append(f'<text x="{x0 + 11}" y="{cy:.1f}" text-anchor="middle" transform="rotate(-90 {x0 + 11} {cy:.1f})">'
+                       f'{html.escape(panel["ylabel"])}</text>')
+    out.append("</svg>")
+    uri = "data:image/svg+xml;base64," + base64.b64encode("".join(out).encode()).decode()
+    return _img(uri, alt)
+
+
 def _histogram_grid(per: dict[str, dict[str, list[float]]]) -> str:
     """Rows: robots; columns: s_tc, s_sr, s_ef, S (0-100, ten bins)."""
-    plt = _plt()
-    fig, axes = plt.subplots(len(per), len(SCORES), figsize=(3.2 * len(SCORES), 2.4 * len(per)), squeeze=False)
-    colors = {"s_tc": "tab:purple", "s_sr": "tab:red", "s_ef": "tab:orange", "S": "tab:blue"}
-    for i, (emb, vals) in enumerate(per.items()):
-        for j, c in enumerate(SCORES):
-            ax = axes[i][j]
-            ax.hist(vals[c], bins=10, range=(0, 100), color=colors[c], edgecolor="white")
-            ax.set_title(f"{emb}: {SCORE_TITLES[c]} (n={len(vals[c])})", fontsize=9)
-            ax.set_xlim(0, 100)
-            if i == len(per) - 1:
-                ax.set_xlabel("score (0-100)")
-            if j == 0:
-                ax.set_ylabel("episodes")
-    fig.tight_layout()
-    return _img(_png(fig), "histograms of s_tc, s_sr, s_ef and S per robot")
+    panels = [{"title": f"{emb}: {SCORE_TITLES[c]} (n={len(vals[c])})", "values": vals[c], "color": _COLORS[c],
+               "xlabel": "score (0-100)" if i == len(per) - 1 else "", "ylabel": "episodes" if j == 0 else ""}
+              for i, (emb, vals) in enumerate(per.items()) for j, c in enumerate(SCORES)]
+    return _svg_histograms(panels, len(SCORES), "histograms of s_tc, s_sr, s_ef and S per robot")
 
 
 def _cross_histogram(cross: list[float]) -> str:
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(5, 2.4))
-    ax.hist(cross, bins=10, range=(0, 100), color="tab:green", edgecolor="white")
-    for name, t in THRESHOLDS:
-        ax.axvline(t, color="k", ls="--", lw=1)
-        ax.text(t, ax.get_ylim()[1] * 0.95, f" {name} {t:.0f}", fontsize=8, va="top")
-    ax.set_xlim(0, 100)
-    ax.set_title(f"S_cross: the mean S over robots (n={len(cross)})", fontsize=9)
-    ax.set_xlabel("S_cross")
-    ax.set_ylabel("episodes")
-    fig.tight_layout()
-    return _img(_png(fig), "histogram of S_cross")
+    panel = {"title": f"S_cross: the mean S over robots (n={len(cross)})", "values": cross, "color": _COLORS["S_cross"],
+             "lines": [(f"{name} {t:.0f}", t) for name, t in THRESHOLDS], "xlabel": "S_cross", "ylabel": "episodes"}
+    return _svg_histograms([panel], 1, "histogram of S_cross", pw=460)
 
 
 def _pct(k: int, n: int) -> str:
