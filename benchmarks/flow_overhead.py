@@ -9,7 +9,10 @@ On the same generated corpus (short synthetic dual-arm episodes, FastUMI HDF5 fi
 2. the flow on a one-episode source (Prefect's API server, a local Ray, the report: the fixed
    start-up cost of any run);
 3. the flow on the whole corpus with a local Ray of ``--cpus`` worker CPUs;
-4. optionally (``--big N``) the flow on N episodes (the corpus repeated with small offsets, so
+4. the flow on the whole corpus again, against a Prefect API server and a Ray head node that are
+   already running (``prefect server start``, ``ray start --head``: the scaled-out setup of
+   docker/compose.yaml, where they outlive every run), their start-up not counted;
+5. optionally (``--big N``) the flow on N episodes (the corpus repeated with small offsets, so
    every episode is distinct), without the serial baseline.
 
 Each flow runs in a child process, which reports its wall time, its summary and its peak RSS (the
@@ -23,6 +26,7 @@ Usage: python benchmarks/flow_overhead.py [--episodes 2000] [--seconds 1.0] [--c
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import resource
@@ -105,21 +109,75 @@ def child(spec: dict) -> None:
 
     t = time.perf_counter()
     stats = run_ingest(IngestParameters(source=spec["source"], catalog=spec["catalog"], embodiments=spec["robots"],
-                                                 batch_size=spec["batch"], ray_num_cpus=spec["cpus"]))
+                                                 batch_size=spec["batch"], ray_num_cpus=spec["cpus"],
+                                                 ray_address=spec.get("ray_address", "")))
     wall = time.perf_counter() - t
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB -> MiB (Linux)
     print("RESULT " + json.dumps({"wall": wall, "stats": stats, "rss_mib": rss}))
 
 
-def run_flow(tmp: Path, source: Path, name: str, robots_: list[str], batch: int, cpus: int) -> dict:
+def run_flow(tmp: Path, source: Path, name: str, robots_: list[str], batch: int, cpus: int,
+             service: dict | None = None) -> dict:
     spec = {"source": str(source), "catalog": str(tmp / f"catalog-{name}"), "robots": robots_, "batch": batch, "cpus": cpus}
     # one Prefect home for every run, as a user has: its database is created by the first run only
     env = {**os.environ, "PREFECT_HOME": str(tmp / "prefect"), "RAY_TMPDIR": str(tmp / "ray")}
+    if service is not None:  # a running API server and Ray cluster
+        env["PREFECT_API_URL"] = service["api_url"]
+        spec.update(ray_address=service["ray_address"], cpus=None)
     out = subprocess.run([sys.executable, __file__, "--child", json.dumps(spec)], capture_output=True, text=True, env=env, cwd=ROOT)
     line = next((ln for ln in out.stdout.splitlines() if ln.startswith("RESULT ")), None)
     if line is None:
         raise SystemExit(f"flow {name} failed:\n{out.stderr[-3000:]}")
     return json.loads(line[len("RESULT "):])
+
+
+@contextlib.contextmanager
+def services(tmp: Path, cpus: int):
+    """A Prefect API server and a Ray head node of ``cpus`` CPUs, started here and ended on exit
+    (every process they start carries this token: ended exactly, not with ``ray stop``)."""
+    import socket
+    import urllib.request
+    import uuid
+
+    from vista_cli import reaper
+
+    def free_port() -> int:
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            return s.getsockname()[1]
+
+    token = uuid.uuid4().hex
+    bin_ = Path(sys.executable).parent
+    env = {**os.environ, reaper.TOKEN_ENV: token, "PREFECT_HOME": str(tmp / "prefect-server"),
+           "PREFECT_SERVER_ANALYTICS_ENABLED": "false", "RAY_USAGE_STATS_ENABLED": "0", "PYTHONPATH": str(ROOT)}
+    env.pop("RAY_ADDRESS", None)
+    api_port, ray_port = free_port(), free_port()
+    ray_tmp = Path(tempfile.mkdtemp(prefix="vfb", dir="/tmp"))  # short: Ray's socket paths
+    t = time.perf_counter()
+    try:
+        subprocess.Popen([str(bin_ / "prefect"), "server", "start", "--host", "127.0.0.1", "--port", str(api_port)], env=env,
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=ROOT)
+        url = f"http://127.0.0.1:{api_port}/api"
+        deadline = time.monotonic() + 300
+        while True:
+            try:
+                urllib.request.urlopen(url + "/health", timeout=2).read()
+                break
+            except OSError:
+                if time.monotonic() > deadline:
+                    raise SystemExit("the Prefect server did not come up in 300 s")
+                time.sleep(0.5)
+        head = subprocess.run([str(bin_ / "ray"), "start", "--head", f"--port={ray_port}", "--node-ip-address=127.0.0.1",
+                               f"--num-cpus={cpus}", "--num-gpus=0", f"--temp-dir={ray_tmp}", "--include-dashboard=false",
+                               "--disable-usage-stats"], env=env, capture_output=True, text=True, cwd=ROOT)
+        if head.returncode != 0:
+            raise SystemExit(f"ray start --head failed: {head.stderr[-2000:]}")
+        print(f"services: a Prefect API server and a Ray head node ({cpus} CPUs) up in {time.perf_counter() - t:.0f} s "
+              "(not counted below: a deployment keeps them running)")
+        yield {"api_url": url, "ray_address": f"127.0.0.1:{ray_port}"}
+    finally:
+        reaper.sweep(token, {os.getpid()}, grace_s=10.0)
+        shutil.rmtree(ray_tmp, ignore_errors=True)
 
 
 def main() -> None:
@@ -166,6 +224,17 @@ def main() -> None:
               f"= {100 * share:.1f} % of the wall time (start-up included; {100 * (full['wall'] - ideal - start['wall']) / full['wall']:.1f} % without it); "
               f"driver peak RSS {full['rss_mib']:.0f} MiB")
         rate = args.episodes / full["wall"]
+        print()
+        with services(tmp, args.cpus) as svc:
+            one = run_flow(tmp, tmp / "one", "svc-one", robots_, args.batch_size, args.cpus, svc)
+            served = run_flow(tmp, raw, "svc-full", robots_, args.batch_size, args.cpus, svc)
+        assert served["stats"]["replays"] == replays, served["stats"]
+        s_share = (served["wall"] - ideal) / served["wall"]
+        print(f"flow against the running server and cluster: one episode {one['wall']:.1f} s; {args.episodes} episodes "
+              f"{served['wall']:.1f} s ({served['stats']['tasks']} tasks, nodes used {served['stats'].get('nodes_used')}); "
+              f"ideal {ideal:.1f} s -> orchestration {served['wall'] - ideal:.1f} s = {100 * s_share:.1f} % of the wall time "
+              f"(target: under 10 %); driver peak RSS {served['rss_mib']:.0f} MiB")
+        rate = args.episodes / served["wall"]  # at scale the server and cluster run: the projection's rate
         if args.big:
             big_raw = tmp / "big"
             t = time.perf_counter()
@@ -177,7 +246,8 @@ def main() -> None:
                   f"({big['stats']['tasks']} tasks); driver peak RSS {big['rss_mib']:.0f} MiB = "
                   f"{big['rss_mib'] / full['rss_mib']:.2f}x the {args.episodes}-episode run's (allowed: 1.2x)")
             rate = args.big / big["wall"]
-        # projection: the measured per-core rate, scaled to 64 cores (the same orchestration share)
+        # projection: the measured per-core rate (against running services; the --big run's where
+        # given), scaled to 64 cores (the same orchestration share)
         hours = 100_000 / (rate * 64 / args.cpus) / 3600
         print(f"\nprojection: 100,000 trajectories of {args.seconds:.1f} s x {len(robots_)} robots on 64 cores of this "
               f"machine: {hours:.2f} h ({rate / args.cpus:.2f} episodes/s per core measured)")

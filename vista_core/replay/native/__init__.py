@@ -184,8 +184,10 @@ class NativeIK:
     def __init__(self, lib: ctypes.CDLL, ik: "TickIK"):
         from vista_core.replay.collisions import PairDistances
 
-        self.lib, self.ik = lib, ik
+        self.lib = lib  # (no reference back to ``ik``: it holds this twin, and a cycle would wait for the collector)
+        self._data = ik.config.data  # the C side writes this data's qpos: it must live as long as this twin
         m, p = ik.emb.model, ik.p
+        self._model = m
         self.pairs = NativePairs(lib, ik._dist) if ik._dist is not None else None
         tasks = list(ik.tasks.values())
         self._keep = keep = {
