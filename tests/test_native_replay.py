@@ -135,10 +135,23 @@ def test_without_a_compiler_the_python_loop_runs_and_says_why(tmp_path):
     assert not list((tmp_path / "native").glob("*.so")) if (tmp_path / "native").exists() else True
 
 
+def test_a_cache_folder_that_cannot_be_made_is_a_one_line_note_for_the_set_up(tmp_path):
+    # setup-env runs this under `set -e`: no compiled loop is a note, not a failed set-up
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    env = {**os.environ, "VISTA_NATIVE_DIR": str(blocker / "native")}
+    p = subprocess.run([sys.executable, "-m", "vista_core.replay.native"], capture_output=True, text=True, env=env, timeout=120,
+                       cwd=Path(__file__).resolve().parents[1])
+    assert p.returncode == 0 and "Traceback" not in p.stderr, p.stderr
+    (line,) = p.stderr.strip().splitlines()
+    assert line.startswith("compiled replay loop not built (") and line.endswith("the Python loop will run"), line
+
+
 def test_the_library_is_built_once_per_source_and_mujoco_version(tmp_path, monkeypatch):
     monkeypatch.setenv("VISTA_NATIVE_DIR", str(tmp_path))
     path = native.build()
     assert path.parent == tmp_path and path.name.startswith("tickloop-") and path.stat().st_size > 0
     mtime = path.stat().st_mtime_ns
     assert native.build() == path and path.stat().st_mtime_ns == mtime  # there: not rebuilt
+    assert path.stat().st_mode & 0o755 == 0o755  # other users (a container's) load it too
     assert [p.name for p in tmp_path.iterdir()] == [path.name]  # no temporary left behind

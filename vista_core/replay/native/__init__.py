@@ -38,6 +38,7 @@ log = logging.getLogger(__name__)
 
 SOURCE = Path(__file__).with_name("tickloop.c")
 ABI = 3  # tickloop.c's vista_abi(): the struct layouts below
+DAQP_SERIES = "0.11"  # tickloop.c declares daqp 0.11's DAQPProblem / DAQPResult; another release: the Python loop
 FLAGS = ("-O2", "-fPIC", "-shared", "-std=gnu11", "-ffp-contract=off", "-fno-fast-math")
 
 _P = ctypes.c_void_p
@@ -73,10 +74,18 @@ def _mujoco_paths() -> tuple[Path, Path]:
     return folder / "include", folder / f"libmujoco.so.{mujoco.__version__}"
 
 
+def _daqp_version() -> str:
+    from importlib.metadata import version
+
+    return version("daqp")
+
+
 def library_path() -> Path:
-    """Where this source, MuJoCo version and flag set's library lives (built or not)."""
+    """Where this source, MuJoCo / daqp version, platform and flag set's library lives (built or not)."""
+    import platform
+
     h = hashlib.sha256(SOURCE.read_bytes())
-    h.update(f"{mujoco.__version__}|{' '.join(FLAGS)}|{ABI}".encode())
+    h.update(f"{mujoco.__version__}|{_daqp_version()}|{platform.machine()}|{platform.libc_ver()}|{' '.join(FLAGS)}|{ABI}".encode())
     return build_dir() / f"tickloop-{h.hexdigest()[:16]}.so"
 
 
@@ -98,9 +107,13 @@ def build(force: bool = False) -> Path:
     try:
         cmd = [cc, *FLAGS, "-I", str(include), str(SOURCE), "-o", tmp, str(libmujoco),
                f"-Wl,-rpath,{libmujoco.parent}", "-lm"]
-        p = subprocess.run(cmd, capture_output=True, text=True)
+        try:
+            p = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        except (OSError, subprocess.TimeoutExpired) as e:
+            raise RuntimeError(f"running the C compiler {cc} failed: {e}") from None
         if p.returncode != 0:
             raise RuntimeError(f"compiling {SOURCE.name} failed: {p.stderr.strip()[:2000]}")
+        os.chmod(tmp, 0o755)  # mkstemp made it 0600: other users (a container's) must load it too
         os.replace(tmp, out)
     finally:
         Path(tmp).unlink(missing_ok=True)
@@ -121,7 +134,14 @@ def library() -> ctypes.CDLL | None:
     if not enabled():
         return None
     try:
-        lib = ctypes.CDLL(str(build()))
+        if not _daqp_version().startswith(DAQP_SERIES + "."):
+            raise RuntimeError(f"daqp {_daqp_version()} installed; the compiled loop is written for daqp {DAQP_SERIES}")
+        path = build()
+        try:
+            lib = ctypes.CDLL(str(path))
+        except OSError as e:  # there but not loadable (another user's, a damaged file): build it afresh once
+            log.warning("the compiled replay loop %s does not load (%s); rebuilding it", path, e)
+            lib = ctypes.CDLL(str(build(force=True)))
         if lib.vista_abi() != ABI:
             raise RuntimeError(f"library ABI {lib.vista_abi()} != {ABI}")
         import daqp
@@ -143,7 +163,7 @@ def library() -> ctypes.CDLL | None:
         lib.vista_run_ticks.argtypes = [_P, ctypes.POINTER(_ServoSim), _P, ctypes.c_int, _D, ctypes.c_int, _I, _D, ctypes.c_int,
                                         _D, _D, _D, _D, _I, ctypes.c_char_p, _D, _D]
         _lib = lib
-    except (OSError, RuntimeError, AttributeError) as e:  # no compiler, no headers, an unwritable cache, a foreign platform
+    except (OSError, RuntimeError, AttributeError, ImportError) as e:  # no compiler, no headers, an unwritable cache
         log.info("compiled replay loop unavailable (%s); using the Python loop", e)
     return _lib
 

@@ -6,5 +6,5 @@ from vista_core.replay import native
 
 try:
     print(f"compiled replay loop: {native.build()}")
-except RuntimeError as e:  # no compiler: the Python loop runs; not an error for the set-up
+except (OSError, RuntimeError) as e:  # no compiler: the Python loop runs; not an error for the set-up
     print(f"compiled replay loop not built ({e}); the Python loop will run", file=sys.stderr)
