@@ -18,7 +18,7 @@ REFERENCE = Path(__file__).parent / "data" / "demo_catalog_d1e8cdb.json"
 # digits; measured: S within 2.8e-5 points, tracking errors within 9e-8 m and 2e-6 deg. Everything
 # the speed-ups skip is exact (pair skipping: 0.0 difference in benchmarks/replay_throughput.py).
 # The compiled tick loop (vista_core/replay/native) sums in yet another order: on 59 of the 60
-# replays it matches the reference within 1.3e-9 points and 5e-13 m; on the one whose right arm is
+# replays it matches the reference within 4.8e-5 points and 1.8e-7 m; on the one whose right arm is
 # out of reach on r1pro (the IK creeping at its limits, 8 iterations every tick, the QPs' active
 # sets decided by the last digits) measured S within 8.9e-4 points and the tracking error within
 # 1.7e-6 m and 8.1e-3 deg of the reference (the Python loop today: 3.4e-5, 6.4e-8 m, 2.5e-6 deg).
