@@ -40,16 +40,22 @@ def test_demo_runs_the_ingest_flow_and_matches_the_previous_path(tmp_path):
     ref = json.loads(REFERENCE.read_text())
     episodes = {r["episode_id"]: r for r in cat.read("episodes").to_pylist()}
     assert set(episodes) == set(ref["episodes"])
+    # The same generated episodes: equal content hashes, except where this machine's float64 sin/cos
+    # round differently from the reference machine's. NumPy takes AVX-512 (SVML) paths for them on
+    # CPUs that have it and libm elsewhere, last-bit apart; the FastUMI HDF5 files store float64, so
+    # their hashes move with the CPU (seen on an AMD EPYC without AVX-512), while every other format
+    # still matches. Their scores are held to the same tolerances below either way.
+    moved = {eid for eid, want in ref["episodes"].items() if episodes[eid]["content_hash"] != want["content_hash"]}
+    assert all(eid.startswith("fastumi_hdf5") for eid in moved), sorted(moved)
     for eid, want in ref["episodes"].items():
         got = episodes[eid]
-        assert got["content_hash"] == want["content_hash"], eid  # the same generated episodes
         assert (got["precheck_passed"], got["reasons"]) == (want["precheck_passed"], want["reasons"]), eid
         assert [d.replace(str(tmp_path), "<out>") for d in got["details"] or []] == want["details"], eid
     scores = {f'{r["episode_id"]}|{r["embodiment"]}': r for r in cat.read("scores").to_pylist()}
     assert set(scores) == set(ref["scores"])
     for key, want in ref["scores"].items():
         got = scores[key]
-        assert got["content_hash"] == want["content_hash"], key
+        assert got["content_hash"] == want["content_hash"] or key.split("|")[0] in moved, key
         # the diagnosis' kind; its figures come from a quasi-static re-solve that ends in another local
         # optimum from a start that differs in the last digits (an out-of-reach 168 vs 208 mm seen)
         assert (got["cause"] or "").split(":")[0] == (want["cause"] or "").split(":")[0], key
