@@ -8,8 +8,9 @@ changes is the cost of a tick: no interpreter between the MuJoCo and daqp calls.
 
 The library is compiled with the system's C compiler against the MuJoCo wheel's own headers and
 ``libmujoco`` into ``$VISTA_NATIVE_DIR`` (default ``~/.cache/vista/native``), named by a hash of the
-source, the MuJoCo version and the flags, so an upgrade rebuilds it and concurrent workers never see
-a half-written file. Without a compiler (or with ``VISTA_NATIVE=0``) the Python loop runs instead.
+source, the MuJoCo and daqp versions, the platform and the flags, so an upgrade rebuilds it and
+concurrent workers never see a half-written file. Without a compiler, with a daqp other than 0.11
+(whose structs ``tickloop.c`` declares), or with ``VISTA_NATIVE=0``, the Python loop runs instead.
 ``python -m vista_core.replay.native`` builds it ahead of time (``scripts/setup-env`` does).
 """
 
