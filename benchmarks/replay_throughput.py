@@ -118,11 +118,8 @@ def fidelity(robot_names: list[str]) -> float:
         emb = robots.load(name)
         for ep in eps:
             fast = score_episode(ep, emb)
-            PairDistances.exhaustive = True
-            try:
+            with PairDistances.every_pair():
                 ref = score_episode(ep, emb)
-            finally:
-                PairDistances.exhaustive = False
             with python_loop():
                 py = score_episode(ep, emb)
             d_pairs = max(abs(fast.s_sr - ref.s_sr), abs(fast.s_ef - ref.s_ef), abs(fast.S - ref.S))

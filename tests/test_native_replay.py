@@ -113,11 +113,8 @@ def test_every_pair_every_tick_gives_the_same_scores_in_the_compiled_loop(monkey
     emb = robots.load("rm75")
     ep = synth_episode(1, SynthConfig(image_size=16))
     skipping = score_episode(ep, emb)
-    PairDistances.exhaustive = True
-    try:
+    with PairDistances.every_pair():
         every = score_episode(ep, emb)
-    finally:
-        PairDistances.exhaustive = False
     _same(skipping, every)
 
 

@@ -18,6 +18,8 @@ pair, for a fraction of the queries (a replay moves a few millimetres per tick; 
 
 from __future__ import annotations
 
+import contextlib
+
 import mujoco
 import numpy as np
 
@@ -32,6 +34,17 @@ class PairDistances:
     reference the benchmark checks the skipping against)."""
 
     exhaustive = False
+
+    @classmethod
+    @contextlib.contextmanager
+    def every_pair(cls):
+        """Within: every pair is queried every call, by every instance (the reference the skipping
+        is checked against)."""
+        before, cls.exhaustive = cls.exhaustive, True
+        try:
+            yield
+        finally:
+            cls.exhaustive = before
 
     def __init__(self, model: mujoco.MjModel, pairs: np.ndarray, reach: float, slack: float = 0.2):
         self.m = model
