@@ -215,32 +215,30 @@ def score_episode(ep: Episode, emb: Embodiment, params: ReplayParams | None = No
         if q_hist is not None:
             q_hist[:] = out["qpos"]
         t_ik, t_phys, t_col = out["timing"]["ik"], out["timing"]["physics"], out["timing"]["collision"]
-        T_loop = 0
     else:
         site_pos = np.zeros((T, len(arms), 3))
         site_mat = np.zeros((T, len(arms), 9))
-        T_loop = T
-    for k in range(T_loop):
-        targets = {a: (tgt_pos[i][k], tgt_quat[i][k]) for i, a in enumerate(arms)}
-        s = time.perf_counter()
-        res = ik.solve(targets, q_cmds[k])
-        t_ik += time.perf_counter() - s
-        q_new = res.q
-        for adr, width in fingers:
-            q_new[adr] = width[k]
-        s = time.perf_counter()
-        sim.step_tick(q_new)
-        t_phys += time.perf_counter() - s
-        d = sim.data
-        site_pos[k] = d.site_xpos[sites]
-        site_mat[k] = d.site_xmat[sites]
-        s = time.perf_counter()
-        min_dist[k], pair_idx[k] = monitor(sim.model, d)
-        t_col += time.perf_counter() - s
-        ik_ok[k] = res.converged
-        if q_hist is not None:
-            q_hist[k] = d.qpos
-        q_cmds[k + 1] = q_new
+        for k in range(T):
+            targets = {a: (tgt_pos[i][k], tgt_quat[i][k]) for i, a in enumerate(arms)}
+            s = time.perf_counter()
+            res = ik.solve(targets, q_cmds[k])
+            t_ik += time.perf_counter() - s
+            q_new = res.q
+            for adr, width in fingers:
+                q_new[adr] = width[k]
+            s = time.perf_counter()
+            sim.step_tick(q_new)
+            t_phys += time.perf_counter() - s
+            d = sim.data
+            site_pos[k] = d.site_xpos[sites]
+            site_mat[k] = d.site_xmat[sites]
+            s = time.perf_counter()
+            min_dist[k], pair_idx[k] = monitor(sim.model, d)
+            t_col += time.perf_counter() - s
+            ik_ok[k] = res.converged
+            if q_hist is not None:
+                q_hist[k] = d.qpos
+            q_cmds[k + 1] = q_new
     for i, a in enumerate(arms):
         delta = site_pos[:, i] - tgt_pos[i]
         pos_err[:, i] = np.sqrt(np.einsum("ij,ij->i", delta, delta))

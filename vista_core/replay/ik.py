@@ -177,7 +177,7 @@ def _native_twin(ik: "TickIK"):
     """The compiled twin of ``ik`` (None: the Python iterations run)."""
     from vista_core.replay import native
 
-    lib = native.library() if native.enabled() else None
+    lib = native.library()
     if lib is None or len(ik.tasks) > 4:
         return None
     return native.NativeIK(lib, ik)
@@ -349,8 +349,6 @@ class TickIK:
         """Joint targets reaching ``targets`` (arm -> (position m, quaternion wxyz)) from ``q_start``
         (in C when the compiled loop is available: :mod:`vista_core.replay.native`)."""
         if self.native is not None:
-            for a, (pos, quat) in targets.items():  # the Python tasks stay current too
-                self.tasks[a].set_target(pos, quat)
             return IKResult(*self.native.solve(targets, q_start, max_iters or self.p.max_iters))
         cfg = self.config
         cfg.update(q_start)

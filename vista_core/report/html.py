@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import base64
 import html
-import io
 import json
 import tempfile
 from pathlib import Path
@@ -79,12 +78,10 @@ def _svg_histograms(panels: list[dict[str, Any]], cols: int, alt: str, pw: int =
             out.append(f'<text x="{sx(t):.1f}" y="{sy(0) + 12:.1f}" text-anchor="middle">{t}</text>')
         out.append(f'<line x1="{sx(0):.1f}" x2="{sx(100):.1f}" y1="{sy(0):.1f}" y2="{sy(0):.1f}" stroke="#333"/>'
                    f'<line x1="{sx(0):.1f}" x2="{sx(0):.1f}" y1="{sy(0):.1f}" y2="{sy(top):.1f}" stroke="#333"/>')
-        for label, x in panel.get("lines", ()):
+        for label, x in panel.get("lines", ()):  # the label right of the line, or left of it near the edge
+            tx, anchor = (sx(x) + 3, "start") if x <= 70 else (sx(x) - 3, "end")
             out.append(f'<line x1="{sx(x):.1f}" x2="{sx(x):.1f}" y1="{sy(0):.1f}" y2="{sy(top):.1f}" stroke="black" stroke-dasharray="4 3"/>'
-                       f'<text x="{sx(x) + 3:.1f}" y="{sy(top) + 10:.1f}" font-size="9">{html.escape(label)}</text>'
-                       if x <= 70 else
-                       f'<line x1="{sx(x):.1f}" x2="{sx(x):.1f}" y1="{sy(0):.1f}" y2="{sy(top):.1f}" stroke="black" stroke-dasharray="4 3"/>'
-                       f'<text x="{sx(x) - 3:.1f}" y="{sy(top) + 10:.1f}" font-size="9" text-anchor="end">{html.escape(label)}</text>')
+                       f'<text x="{tx:.1f}" y="{sy(top) + 10:.1f}" font-size="9" text-anchor="{anchor}">{html.escape(label)}</text>')
         if panel.get("xlabel"):
             out.append(f'<text x="{x0 + ml + iw / 2:.1f}" y="{y0 + ph - 6}" text-anchor="middle">{html.escape(panel["xlabel"])}</text>')
         if panel.get("ylabel"):

@@ -30,8 +30,9 @@ from typing import TYPE_CHECKING, Any
 import mujoco
 import numpy as np
 
+from vista_core.replay.collisions import PairDistances
+
 if TYPE_CHECKING:  # pragma: no cover
-    from vista_core.replay.collisions import PairDistances
     from vista_core.replay.ik import TickIK
     from vista_core.replay.sim import JointServoSim
 
@@ -129,11 +130,11 @@ def library() -> ctypes.CDLL | None:
     """The loaded library, building it on first use; None where it cannot be had (then the Python
     loop runs: the reason is logged once at INFO)."""
     global _lib, _tried
+    if not enabled():  # (asked again each time: the setting may change within a process)
+        return None
     if _lib is not None or _tried:
         return _lib
     _tried = True
-    if not enabled():
-        return None
     try:
         if not _daqp_version().startswith(DAQP_SERIES + "."):
             raise RuntimeError(f"daqp {_daqp_version()} installed; the compiled loop is written for daqp {DAQP_SERIES}")
@@ -181,7 +182,7 @@ class NativePairs:
     """A C twin of a :class:`~vista_core.replay.collisions.PairDistances` (same pairs, reach and
     cap; fresh state)."""
 
-    def __init__(self, lib: ctypes.CDLL, pd: "PairDistances"):
+    def __init__(self, lib: ctypes.CDLL, pd: PairDistances):
         self.lib = lib
         pairs = np.ascontiguousarray(pd.pairs, dtype=np.intc)
         geoms = np.ascontiguousarray(pd.geoms, dtype=np.intc)
@@ -203,8 +204,6 @@ class NativeIK:
     configuration), variables, bounds, weights and tasks."""
 
     def __init__(self, lib: ctypes.CDLL, ik: "TickIK"):
-        from vista_core.replay.collisions import PairDistances
-
         self.lib = lib  # (no reference back to ``ik``: it holds this twin, and a cycle would wait for the collector)
         self._data = ik.config.data  # the C side writes this data's qpos: it must live as long as this twin
         m, p = ik.emb.model, ik.p
@@ -229,11 +228,10 @@ class NativeIK:
         self._targets = np.zeros((len(tasks), 7))
         self._errs = np.zeros((len(tasks), 2))
         self._conv = ctypes.c_int(0)
-        self._pd_class = PairDistances
 
     def _sync(self) -> None:
         if self.pairs is not None:
-            self.pairs.set_exhaustive(self._pd_class.exhaustive)
+            self.pairs.set_exhaustive(PairDistances.exhaustive)
 
     def solve(self, targets: dict[str, tuple[np.ndarray, np.ndarray]], q_start: np.ndarray,
               max_iters: int) -> tuple[np.ndarray, int, bool, dict[str, float], dict[str, float]]:
@@ -257,7 +255,7 @@ class NativeIK:
         return bool(self.lib.vista_ik_active(self.ptr))
 
 
-def run_ticks(ik: NativeIK, sim: "JointServoSim", monitor_pairs: "PairDistances", targets: np.ndarray,
+def run_ticks(ik: NativeIK, sim: "JointServoSim", monitor_pairs: PairDistances, targets: np.ndarray,
               finger_adr: np.ndarray, finger_val: np.ndarray, max_iters: int, q_cmds: np.ndarray,
               keep_history: bool) -> dict[str, Any]:
     """``score_episode``'s tick loop in C. ``targets`` (T, arms, 7: pos m, quat wxyz, world) in the
@@ -270,7 +268,7 @@ def run_ticks(ik: NativeIK, sim: "JointServoSim", monitor_pairs: "PairDistances"
     m = sim.model
     nq = m.nq
     mon = NativePairs(lib, monitor_pairs)
-    mon.set_exhaustive(type(monitor_pairs).exhaustive)
+    mon.set_exhaustive(PairDistances.exhaustive)
     ik._sync()
     act = np.ascontiguousarray(sim.act_qpos, dtype=np.intc)
     ff = np.ascontiguousarray(sim.ff, dtype=float)
