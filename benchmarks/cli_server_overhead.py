@@ -19,21 +19,13 @@ from __future__ import annotations
 
 import argparse
 import os
-import socket
 import statistics
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-BIN = Path(sys.executable).parent
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from local_services import BIN, prefect_server
 
 
 def timed(cmd: list[str], env: dict[str, str]) -> float:
@@ -49,28 +41,15 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=3)
     ap.add_argument("--repeats", type=int, default=2)
     args = ap.parse_args()
-    import httpx
-
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         base = {**os.environ, "PREFECT_SERVER_ANALYTICS_ENABLED": "false", "DO_NOT_TRACK": "1", "PREFECT_HOME": str(root / "home")}
         base.pop("PREFECT_API_URL", None)
         subprocess.run([str(BIN / "vista"), "synth", str(root / "raw"), "--episodes", str(args.episodes), "--size", "16",
                         "--waypoints", "1"], env=base, check=True, capture_output=True)
-        port = free_port()
-        api = f"http://127.0.0.1:{port}/api"
-        server = subprocess.Popen([str(BIN / "prefect"), "server", "start", "--host", "127.0.0.1", "--port", str(port)],
-                                  env={**base, "PREFECT_API_DATABASE_CONNECTION_URL": f"sqlite+aiosqlite:///{root / 'p.db'}",
-                                       "PREFECT_UI_ENABLED": "false"},
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-        try:
-            end = time.time() + 180
-            while time.time() < end:
-                try:
-                    if httpx.get(f"{api}/health", timeout=2).status_code == 200:
-                        break
-                except httpx.HTTPError:
-                    time.sleep(0.5)
+        server_env = {**base, "PREFECT_API_DATABASE_CONNECTION_URL": f"sqlite+aiosqlite:///{root / 'p.db'}",
+                      "PREFECT_UI_ENABLED": "false"}
+        with prefect_server(server_env, timeout_s=180) as api:
             with_server = {**base, "PREFECT_API_URL": api}
             score = [str(BIN / "vista"), "score", str(root / "raw"), "--embodiment", "rm75", "--jobs", "1"]
             ingest = [str(BIN / "vista"), "ingest", str(root / "raw"), "--embodiment", "rm75", "--catalog"]
@@ -82,9 +61,6 @@ def main() -> None:
                 print(f"round {k + 1}: score {a[-1]:.1f} s, ingest with a server {b[-1]:.1f} s (on Ray: {r[-1]:.1f} s)", flush=True)
             c = timed([str(BIN / "vista"), "ingest", str(root / "raw"), "--catalog", str(root / "cat-ephemeral"),
                        "--embodiment", "rm75"], base)
-        finally:
-            os.killpg(server.pid, 15)
-            server.wait(30)
     ma, mb, mr = statistics.median(a), statistics.median(b), statistics.median(r)
     print(f"\n{args.episodes} episodes on rm75 (load {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs):")
     print(f"  vista score (the work alone)        median {ma:5.1f} s")

@@ -24,19 +24,13 @@ Usage: python benchmarks/deploy_latency.py [--robots 1,3,8] [--hz 30] [--seconds
 from __future__ import annotations
 
 import argparse
-import socket
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 import yaml
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from local_services import free_port
 
 
 USERS = {"host": "bench-h", "robot": "bench-r", "satellite": "bench-s"}

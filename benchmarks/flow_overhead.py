@@ -12,8 +12,9 @@ On the same generated corpus (short synthetic dual-arm episodes, FastUMI HDF5 fi
 4. the flow on the whole corpus again, against a Prefect API server and a Ray head node that are
    already running (``prefect server start``, ``ray start --head``: the scaled-out setup of
    docker/compose.yaml, where they outlive every run), their start-up not counted;
-5. optionally (``--big N``) the flow on N episodes (the corpus repeated with small offsets, so
-   every episode is distinct), without the serial baseline.
+5. optionally (``--big N``) the flow on N more episodes against the same running services (the
+   distinct bases repeated with small offsets, so every episode is its own), without a serial
+   baseline: its cost per episode, and its driver's peak RSS against run 4's.
 
 Each flow runs in a child process, which reports its wall time, its summary and its peak RSS (the
 driver's; Ray's workers and Prefect's server are other processes). Printed: the work per episode,
@@ -135,46 +136,28 @@ def run_flow(tmp: Path, source: Path, name: str, robots_: list[str], batch: int,
 def services(tmp: Path, cpus: int):
     """A Prefect API server and a Ray head node of ``cpus`` CPUs, started here and ended on exit
     (every process they start carries this token: ended exactly, not with ``ray stop``)."""
-    import socket
-    import urllib.request
     import uuid
 
+    from local_services import BIN, free_port, prefect_server
     from vista_cli import reaper
 
-    def free_port() -> int:
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            return s.getsockname()[1]
-
     token = uuid.uuid4().hex
-    bin_ = Path(sys.executable).parent
     env = {**os.environ, reaper.TOKEN_ENV: token, "PREFECT_HOME": str(tmp / "prefect-server"),
            "PREFECT_SERVER_ANALYTICS_ENABLED": "false", "RAY_USAGE_STATS_ENABLED": "0", "PYTHONPATH": str(ROOT)}
     env.pop("RAY_ADDRESS", None)
-    api_port, ray_port = free_port(), free_port()
+    ray_port = free_port()
     ray_tmp = Path(tempfile.mkdtemp(prefix="vfb", dir="/tmp"))  # short: Ray's socket paths
     t = time.perf_counter()
     try:
-        subprocess.Popen([str(bin_ / "prefect"), "server", "start", "--host", "127.0.0.1", "--port", str(api_port)], env=env,
-                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=ROOT)
-        url = f"http://127.0.0.1:{api_port}/api"
-        deadline = time.monotonic() + 300
-        while True:
-            try:
-                urllib.request.urlopen(url + "/health", timeout=2).read()
-                break
-            except OSError:
-                if time.monotonic() > deadline:
-                    raise SystemExit("the Prefect server did not come up in 300 s")
-                time.sleep(0.5)
-        head = subprocess.run([str(bin_ / "ray"), "start", "--head", f"--port={ray_port}", "--node-ip-address=127.0.0.1",
-                               f"--num-cpus={cpus}", "--num-gpus=0", f"--temp-dir={ray_tmp}", "--include-dashboard=false",
-                               "--disable-usage-stats"], env=env, capture_output=True, text=True, cwd=ROOT)
-        if head.returncode != 0:
-            raise SystemExit(f"ray start --head failed: {head.stderr[-2000:]}")
-        print(f"services: a Prefect API server and a Ray head node ({cpus} CPUs) up in {time.perf_counter() - t:.0f} s "
-              "(not counted below: a deployment keeps them running)")
-        yield {"api_url": url, "ray_address": f"127.0.0.1:{ray_port}"}
+        with prefect_server(env, cwd=ROOT) as url:
+            head = subprocess.run([str(BIN / "ray"), "start", "--head", f"--port={ray_port}", "--node-ip-address=127.0.0.1",
+                                   f"--num-cpus={cpus}", "--num-gpus=0", f"--temp-dir={ray_tmp}", "--include-dashboard=false",
+                                   "--disable-usage-stats"], env=env, capture_output=True, text=True, cwd=ROOT)
+            if head.returncode != 0:
+                raise SystemExit(f"ray start --head failed: {head.stderr[-2000:]}")
+            print(f"services: a Prefect API server and a Ray head node ({cpus} CPUs) up in {time.perf_counter() - t:.0f} s "
+                  "(not counted below: a deployment keeps them running)")
+            yield {"api_url": url, "ray_address": f"127.0.0.1:{ray_port}"}
     finally:
         reaper.sweep(token, {os.getpid()}, grace_s=10.0)
         shutil.rmtree(ray_tmp, ignore_errors=True)
@@ -225,27 +208,31 @@ def main() -> None:
               f"driver peak RSS {full['rss_mib']:.0f} MiB")
         rate = args.episodes / full["wall"]
         print()
+        big_raw = tmp / "big"
+        if args.big:
+            t = time.perf_counter()
+            generate(big_raw, args.big, args.seconds)
+            print(f"generated {args.big} more episodes for the --big run in {time.perf_counter() - t:.0f} s")
         with services(tmp, args.cpus) as svc:
             one = run_flow(tmp, tmp / "one", "svc-one", robots_, args.batch_size, args.cpus, svc)
             served = run_flow(tmp, raw, "svc-full", robots_, args.batch_size, args.cpus, svc)
-        assert served["stats"]["replays"] == replays, served["stats"]
-        s_share = (served["wall"] - ideal) / served["wall"]
-        print(f"flow against the running server and cluster: one episode {one['wall']:.1f} s; {args.episodes} episodes "
-              f"{served['wall']:.1f} s ({served['stats']['tasks']} tasks, nodes used {served['stats'].get('nodes_used')}); "
-              f"ideal {ideal:.1f} s -> orchestration {served['wall'] - ideal:.1f} s = {100 * s_share:.1f} % of the wall time "
-              f"(target: under 10 %); driver peak RSS {served['rss_mib']:.0f} MiB")
-        rate = args.episodes / served["wall"]  # at scale the server and cluster run: the projection's rate
-        if args.big:
-            big_raw = tmp / "big"
-            t = time.perf_counter()
-            generate(big_raw, args.big, args.seconds)
-            print(f"\ngenerated {args.big} episodes in {time.perf_counter() - t:.0f} s")
-            big = run_flow(tmp, big_raw, "big", robots_, args.batch_size, args.cpus)
-            assert big["stats"]["replays"] == args.big * len(robots_), big["stats"]
-            print(f"flow, {args.big} episodes: {big['wall']:.1f} s = {1000 * big['wall'] / args.big:.0f} ms per episode "
-                  f"({big['stats']['tasks']} tasks); driver peak RSS {big['rss_mib']:.0f} MiB = "
-                  f"{big['rss_mib'] / full['rss_mib']:.2f}x the {args.episodes}-episode run's (allowed: 1.2x)")
-            rate = args.big / big["wall"]
+            assert served["stats"]["replays"] == replays, served["stats"]
+            s_share = (served["wall"] - ideal) / served["wall"]
+            print(f"flow against the running server and cluster: one episode {one['wall']:.1f} s; {args.episodes} episodes "
+                  f"{served['wall']:.1f} s ({served['stats']['tasks']} tasks, nodes used {served['stats'].get('nodes_used')}); "
+                  f"ideal {ideal:.1f} s -> orchestration {served['wall'] - ideal:.1f} s = {100 * s_share:.1f} % of the wall time "
+                  f"(target: under 10 %); driver peak RSS {served['rss_mib']:.0f} MiB", flush=True)
+            rate = args.episodes / served["wall"]  # at scale the server and cluster run: the projection's rate
+            if args.big:
+                big = run_flow(tmp, big_raw, "svc-big", robots_, args.batch_size, args.cpus, svc)
+                assert big["stats"]["replays"] == args.big * len(robots_), big["stats"]
+                big_ideal = per_ep * args.big / args.cpus
+                print(f"flow, {args.big} episodes, against the same server and cluster: {big['wall']:.1f} s = "
+                      f"{1000 * big['wall'] / args.big:.1f} ms per episode ({big['stats']['tasks']} tasks); ideal {big_ideal:.1f} s "
+                      f"-> orchestration {100 * (big['wall'] - big_ideal) / big['wall']:.1f} %; driver peak RSS "
+                      f"{big['rss_mib']:.0f} MiB = {big['rss_mib'] / served['rss_mib']:.2f}x the {args.episodes}-episode run's "
+                      "(allowed: 1.2x)")
+                rate = args.big / big["wall"]
         # projection: the measured per-core rate (against running services; the --big run's where
         # given), scaled to 64 cores (the same orchestration share)
         hours = 100_000 / (rate * 64 / args.cpus) / 3600
