@@ -2,10 +2,11 @@
 
 On the same generated corpus (short synthetic dual-arm episodes, FastUMI HDF5 files, 16 px video):
 
-1. the work alone: ``vista_core.ingest.validate_batch`` over the first ``--baseline-episodes``
-   (every distinct base is among them) on ``--cpus`` forked processes -- what the flow's tasks run
-   (read once, pre-check, continuity, a replay per robot) on the same CPUs without Prefect or Ray
-   -- scaled to the corpus (this machine's two cores give ~1.7x one core, not 2x);
+1. the work alone: ``vista_core.ingest.validate_batch`` over the corpus (or its first
+   ``--baseline-episodes``; every distinct base is among them) on ``--cpus`` forked processes --
+   what the flow's tasks run (read once, pre-check, continuity, a replay per robot) on the same
+   CPUs without Prefect or Ray (this machine's two cores give ~1.7x one core, not 2x); measured
+   again after the flows, which are held to the mean of the two (a shared machine drifts);
 2. the flow on a one-episode source (Prefect's API server, a local Ray, the report: the fixed
    start-up cost of any run);
 3. the flow on the whole corpus with a local Ray of ``--cpus`` worker CPUs;
@@ -170,8 +171,8 @@ def main() -> None:
     ap.add_argument("--batch-size", type=int, default=None, help="episodes per task (default: the flow's automatic size)")
     ap.add_argument("--cpus", type=int, default=2)
     ap.add_argument("--robots", default="rm75,acone,r1pro")
-    ap.add_argument("--baseline-episodes", type=int, default=400,
-                    help="episodes the serial baseline runs (the first N; every distinct base is in them)")
+    ap.add_argument("--baseline-episodes", type=int, default=0,
+                    help="episodes the baseline runs (the first N; default: all of --episodes)")
     ap.add_argument("--big", type=int, default=0, help="also run the flow on this many episodes (no serial baseline)")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -186,7 +187,7 @@ def main() -> None:
         generate(tmp / "one", 1, args.seconds)
         print(f"generated {args.episodes} episodes of {args.seconds:.1f} s in {time.perf_counter() - t:.0f} s; "
               f"robots {','.join(robots_)}; load {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
-        n_base = min(args.episodes, args.baseline_episodes)
+        n_base = min(args.episodes, args.baseline_episodes or args.episodes)
         sample, sample_replays = work_alone(raw, robots_, 20, n_base, args.cpus)
         if sample_replays == 0:
             raise SystemExit(f"no generated episode passed the pre-check (--seconds {args.seconds} too short?)")
@@ -217,22 +218,35 @@ def main() -> None:
             one = run_flow(tmp, tmp / "one", "svc-one", robots_, args.batch_size, args.cpus, svc)
             served = run_flow(tmp, raw, "svc-full", robots_, args.batch_size, args.cpus, svc)
             assert served["stats"]["replays"] == replays, served["stats"]
-            s_share = (served["wall"] - ideal) / served["wall"]
-            print(f"flow against the running server and cluster: one episode {one['wall']:.1f} s; {args.episodes} episodes "
-                  f"{served['wall']:.1f} s ({served['stats']['tasks']} tasks, nodes used {served['stats'].get('nodes_used')}); "
-                  f"ideal {ideal:.1f} s -> orchestration {served['wall'] - ideal:.1f} s = {100 * s_share:.1f} % of the wall time "
-                  f"(target: under 10 %); driver peak RSS {served['rss_mib']:.0f} MiB", flush=True)
-            rate = args.episodes / served["wall"]  # at scale the server and cluster run: the projection's rate
-            if args.big:
-                big = run_flow(tmp, big_raw, "svc-big", robots_, args.batch_size, args.cpus, svc)
-                assert big["stats"]["replays"] == args.big * len(robots_), big["stats"]
-                big_ideal = per_ep * args.big / args.cpus
-                print(f"flow, {args.big} episodes, against the same server and cluster: {big['wall']:.1f} s = "
-                      f"{1000 * big['wall'] / args.big:.1f} ms per episode ({big['stats']['tasks']} tasks); ideal {big_ideal:.1f} s "
-                      f"-> orchestration {100 * (big['wall'] - big_ideal) / big['wall']:.1f} %; driver peak RSS "
-                      f"{big['rss_mib']:.0f} MiB = {big['rss_mib'] / served['rss_mib']:.2f}x the {args.episodes}-episode run's "
-                      "(allowed: 1.2x)")
-                rate = args.big / big["wall"]
+            big = run_flow(tmp, big_raw, "svc-big", robots_, args.batch_size, args.cpus, svc) if args.big else None
+        # the same baseline again, after the flows: a shared machine's speed drifts over minutes, so
+        # the flows are held to the mean of the baseline before and after them, and both are shown
+        again, _ = work_alone(raw, robots_, 20, n_base, args.cpus)
+        per_ep2 = again * args.cpus / n_base
+        mean_ep = (per_ep + per_ep2) / 2
+        ideal = mean_ep * args.episodes / args.cpus
+        print(f"work alone again, after the flows: {again:.1f} s -> {1000 * per_ep2:.0f} CPU-ms per episode "
+              f"({100 * (per_ep2 / per_ep - 1):+.1f} % against the first); the flows below are held to the mean, "
+              f"{1000 * mean_ep:.0f} CPU-ms per episode")
+
+        def share(wall: float, n: int) -> str:
+            """Orchestration share of a run of ``n`` episodes: against the mean baseline (and each)."""
+            of = [(wall - e * n / args.cpus) / wall for e in (mean_ep, per_ep, per_ep2)]
+            return (f"ideal {mean_ep * n / args.cpus:.1f} s -> orchestration {wall - mean_ep * n / args.cpus:.1f} s = "
+                    f"{100 * of[0]:.1f} % of the wall time ({100 * of[1]:.1f} % / {100 * of[2]:.1f} % against the "
+                    f"baseline before / after)")
+
+        print(f"flow against the running server and cluster: one episode {one['wall']:.1f} s; {args.episodes} episodes "
+              f"{served['wall']:.1f} s ({served['stats']['tasks']} tasks, nodes used {served['stats'].get('nodes_used')}); "
+              f"{share(served['wall'], args.episodes)} (target: under 10 %); driver peak RSS {served['rss_mib']:.0f} MiB")
+        rate = args.episodes / served["wall"]  # at scale the server and cluster run: the projection's rate
+        if big is not None:
+            assert big["stats"]["replays"] == args.big * len(robots_), big["stats"]
+            print(f"flow, {args.big} episodes, against the same server and cluster: {big['wall']:.1f} s = "
+                  f"{1000 * big['wall'] / args.big:.1f} ms per episode ({big['stats']['tasks']} tasks); "
+                  f"{share(big['wall'], args.big)}; driver peak RSS {big['rss_mib']:.0f} MiB = "
+                  f"{big['rss_mib'] / served['rss_mib']:.2f}x the {args.episodes}-episode run's (allowed: 1.2x)")
+            rate = args.big / big["wall"]
         # projection: the measured per-core rate (against running services; the --big run's where
         # given), scaled to 64 cores (the same orchestration share)
         hours = 100_000 / (rate * 64 / args.cpus) / 3600
