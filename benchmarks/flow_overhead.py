@@ -36,6 +36,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -73,8 +74,8 @@ def generate(out: Path, n: int, seconds: float, distinct: int = 40) -> None:
         fastumi_hdf5.write(Episode(f"episode_{i}", "bench", "fastumi_hdf5", moved, cams), out / f"episode_{i:06d}.hdf5", fps=30.0)
 
 
-def _work_share(spec: tuple[str, list[str], int, int, int, int]) -> tuple[float, int]:
-    """One process's share of the baseline: every ``jobs``-th batch from ``k``."""
+def _work_share(spec: tuple[str, list[str], int, int, int, int]) -> tuple[float, int, float]:
+    """One process's share of the baseline, every ``jobs``-th batch from ``k``: (wall s, replays, CPU s)."""
     import robots
     from vista_core import ingest
     from vista_core.precheck import PrecheckConfig
@@ -84,24 +85,25 @@ def _work_share(spec: tuple[str, list[str], int, int, int, int]) -> tuple[float,
     raw, robots_, batch, limit, k, jobs = spec
     refs = sorted(ingest.list_refs(raw), key=lambda r: r.episode_id)[:limit]
     folders = [str(robots.resolve(r)) for r in robots_]
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     replays = 0
     for i in list(range(0, len(refs), batch))[k::jobs]:
         res = ingest.validate_batch(refs[i:i + batch], folders, PrecheckConfig(), ReplayParams(), ScoreParams(), "bench")
         replays += len(res.score_rows)
-    return time.perf_counter() - t, replays
+    return time.perf_counter() - t, replays, time.process_time() - c
 
 
-def work_alone(raw: Path, robots_: list[str], batch: int, limit: int, jobs: int) -> tuple[float, int]:
+def work_alone(raw: Path, robots_: list[str], batch: int, limit: int, jobs: int) -> tuple[float, int, float]:
     """Wall time of the first ``limit`` episodes' work on ``jobs`` forked processes (the same CPUs
-    as the flow, no orchestrator: what the machine itself gives when both cores work), and replays."""
+    as the flow, no orchestrator: what the machine itself gives when both cores work), the replays,
+    and the CPU seconds of that work (its processes' own, listing and imports excluded)."""
     from multiprocessing import get_context
 
     specs = [(str(raw), robots_, batch, limit, k, jobs) for k in range(jobs)]
     t = time.perf_counter()
     with get_context("fork").Pool(jobs) as pool:
         parts = pool.map(_work_share, specs)
-    return time.perf_counter() - t, sum(p[1] for p in parts)
+    return time.perf_counter() - t, sum(p[1] for p in parts), sum(p[2] for p in parts)
 
 
 def child(spec: dict) -> None:
@@ -126,11 +128,64 @@ def run_flow(tmp: Path, source: Path, name: str, robots_: list[str], batch: int,
     if service is not None:  # a running API server and Ray cluster
         env["PREFECT_API_URL"] = service["api_url"]
         spec.update(ray_address=service["ray_address"], cpus=None)
-    out = subprocess.run([sys.executable, __file__, "--child", json.dumps(spec)], capture_output=True, text=True, env=env, cwd=ROOT)
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    with tree_cpu(service["token"]) if service is not None else contextlib.nullcontext({}) as tree:
+        out = subprocess.run([sys.executable, __file__, "--child", json.dumps(spec)], capture_output=True, text=True,
+                             env=env, cwd=ROOT)
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     line = next((ln for ln in out.stdout.splitlines() if ln.startswith("RESULT ")), None)
     if line is None:
         raise SystemExit(f"flow {name} failed:\n{out.stderr[-3000:]}")
-    return json.loads(line[len("RESULT "):])
+    result = json.loads(line[len("RESULT "):])
+    result["driver_cpu"] = r1.ru_utime + r1.ru_stime - r0.ru_utime - r0.ru_stime  # its whole process: start-up too
+    if service is not None:  # the server, the Ray node and its workers
+        result["services_cpu"] = tree["cpu"]
+    return result
+
+
+def own_cpu(token: str) -> dict[str, float]:
+    """CPU seconds (user + system) of each process whose environment carries ``token`` (the
+    services' processes and the Ray workers they start), by pid."""
+    tick = os.sysconf("SC_CLK_TCK")
+    needle = token.encode()
+    out = {}
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            with open(f"/proc/{pid}/environ", "rb") as f:
+                if needle not in f.read():
+                    continue
+            with open(f"/proc/{pid}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+        except OSError:  # gone, or not ours
+            continue
+        out[pid] = (int(fields[11]) + int(fields[12])) / tick
+    return out
+
+
+@contextlib.contextmanager
+def tree_cpu(token: str, every_s: float = 0.2):
+    """Yields a dict whose ``"cpu"`` is, on exit, the CPU seconds the ``token`` processes spent
+    inside the block. Sampled every ``every_s``: Ray's workers exit at the end of each job and
+    nobody accounts for them (the raylet does not reap them into its children's times), so each
+    process's last sample counts (a worker's last ``every_s`` at most is missed)."""
+    first = own_cpu(token)
+    last = dict(first)
+    done = threading.Event()
+
+    def sample() -> None:
+        while not done.wait(every_s):
+            last.update(own_cpu(token))
+
+    th = threading.Thread(target=sample, daemon=True)
+    th.start()
+    out: dict[str, float] = {}
+    try:
+        yield out
+    finally:
+        done.set()
+        th.join()
+        last.update(own_cpu(token))
+        out["cpu"] = sum(v - first.get(pid, 0.0) for pid, v in last.items())
 
 
 @contextlib.contextmanager
@@ -158,7 +213,7 @@ def services(tmp: Path, cpus: int):
                 raise SystemExit(f"ray start --head failed: {head.stderr[-2000:]}")
             print(f"services: a Prefect API server and a Ray head node ({cpus} CPUs) up in {time.perf_counter() - t:.0f} s "
                   "(not counted below: a deployment keeps them running)")
-            yield {"api_url": url, "ray_address": f"127.0.0.1:{ray_port}"}
+            yield {"api_url": url, "ray_address": f"127.0.0.1:{ray_port}", "token": token}
     finally:
         reaper.sweep(token, {os.getpid()}, grace_s=10.0)
         shutil.rmtree(ray_tmp, ignore_errors=True)
@@ -188,7 +243,7 @@ def main() -> None:
         print(f"generated {args.episodes} episodes of {args.seconds:.1f} s in {time.perf_counter() - t:.0f} s; "
               f"robots {','.join(robots_)}; load {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
         n_base = min(args.episodes, args.baseline_episodes or args.episodes)
-        sample, sample_replays = work_alone(raw, robots_, 20, n_base, args.cpus)
+        sample, sample_replays, sample_cpu = work_alone(raw, robots_, 20, n_base, args.cpus)
         if sample_replays == 0:
             raise SystemExit(f"no generated episode passed the pre-check (--seconds {args.seconds} too short?)")
         per_ep = sample * args.cpus / n_base  # CPU-seconds per episode with every core busy
@@ -221,13 +276,22 @@ def main() -> None:
             big = run_flow(tmp, big_raw, "svc-big", robots_, args.batch_size, args.cpus, svc) if args.big else None
         # the same baseline again, after the flows: a shared machine's speed drifts over minutes, so
         # the flows are held to the mean of the baseline before and after them, and both are shown
-        again, _ = work_alone(raw, robots_, 20, n_base, args.cpus)
+        again, _, again_cpu = work_alone(raw, robots_, 20, n_base, args.cpus)
+        cpu_ep = (sample_cpu + again_cpu) / 2 / n_base
         per_ep2 = again * args.cpus / n_base
         mean_ep = (per_ep + per_ep2) / 2
         ideal = mean_ep * args.episodes / args.cpus
         print(f"work alone again, after the flows: {again:.1f} s -> {1000 * per_ep2:.0f} CPU-ms per episode "
               f"({100 * (per_ep2 / per_ep - 1):+.1f} % against the first); the flows below are held to the mean, "
-              f"{1000 * mean_ep:.0f} CPU-ms per episode")
+              f"{1000 * mean_ep:.0f} CPU-ms per episode. In CPU time (the processes' own seconds, which other tenants "
+              f"move less): {1000 * sample_cpu / n_base:.0f} and {1000 * again_cpu / n_base:.0f} CPU-ms per episode")
+
+        def cpu_share(run: dict, n: int) -> str:
+            """Orchestration in CPU time: everything the run's processes spent beyond the work's own."""
+            spent = run["driver_cpu"] + run["services_cpu"]
+            return (f"CPU: {spent:.1f} s in all (driver {run['driver_cpu']:.1f} s, server + Ray + workers "
+                    f"{run['services_cpu']:.1f} s) against the work's {cpu_ep * n:.1f} s -> orchestration "
+                    f"{100 * (spent - cpu_ep * n) / spent:.1f} % of the CPU time")
 
         def share(wall: float, n: int) -> str:
             """Orchestration share of a run of ``n`` episodes: against the mean baseline (and each)."""
@@ -238,13 +302,14 @@ def main() -> None:
 
         print(f"flow against the running server and cluster: one episode {one['wall']:.1f} s; {args.episodes} episodes "
               f"{served['wall']:.1f} s ({served['stats']['tasks']} tasks, nodes used {served['stats'].get('nodes_used')}); "
-              f"{share(served['wall'], args.episodes)} (target: under 10 %); driver peak RSS {served['rss_mib']:.0f} MiB")
+              f"{share(served['wall'], args.episodes)} (target: under 10 %); {cpu_share(served, args.episodes)}; "
+              f"driver peak RSS {served['rss_mib']:.0f} MiB")
         rate = args.episodes / served["wall"]  # at scale the server and cluster run: the projection's rate
         if big is not None:
             assert big["stats"]["replays"] == args.big * len(robots_), big["stats"]
             print(f"flow, {args.big} episodes, against the same server and cluster: {big['wall']:.1f} s = "
                   f"{1000 * big['wall'] / args.big:.1f} ms per episode ({big['stats']['tasks']} tasks); "
-                  f"{share(big['wall'], args.big)}; driver peak RSS {big['rss_mib']:.0f} MiB = "
+                  f"{share(big['wall'], args.big)}; {cpu_share(big, args.big)}; driver peak RSS {big['rss_mib']:.0f} MiB = "
                   f"{big['rss_mib'] / served['rss_mib']:.2f}x the {args.episodes}-episode run's (allowed: 1.2x)")
             rate = args.big / big["wall"]
         # projection: the measured per-core rate (against running services; the --big run's where

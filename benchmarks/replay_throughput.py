@@ -186,7 +186,11 @@ def fixed_cost(name: str = "rm75") -> tuple[float, float, float]:
         walls = timed(score, env, 4)[1:]  # the first compiles the modules
         imports = timed([sys.executable, "-c", "import vista_cli.main, vista_core.ingest, vista_core.formats.umi_zarr, zarr, robots"],
                         env, 3)
-        print(f"  interpreter start and the scoring path's imports alone: {min(imports):.2f} s")
+        libraries = timed([sys.executable, "-c", "import numpy, mujoco, zarr, pydantic, yaml"], env, 3)
+        bare = timed([sys.executable, "-c", "pass"], env, 3)
+        print(f"  interpreter start and the scoring path's imports alone: {min(imports):.2f} s; of that the interpreter "
+              f"{min(bare):.2f} s and the third-party libraries it needs (numpy, mujoco, zarr, pydantic, PyYAML) "
+              f"{min(libraries) - min(bare):.2f} s: the floor of a fresh process")
         warm_env = {**env, "VISTA_WARM_DIR": str(tmp / "warm")}
         subprocess.run([vista, "warm", "start"], check=True, env=warm_env, capture_output=True)
         try:
