@@ -23,6 +23,9 @@ import yaml
 from pydantic import BaseModel, Field, field_validator, model_validator
 
 SPEC_FILE = "embodiment.yaml"
+#: libyaml's safe loader where PyYAML has it: the same documents, a reference robot's spec in ~1 ms
+#: instead of 6-8 ms (and ~30 ms for the first in a process, the pure-Python scanner's set-up)
+_SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
 
 class GripperSpec(BaseModel):
@@ -438,7 +441,7 @@ def load_spec(folder: Path) -> EmbodimentSpec:
     if not path.is_file():
         raise EmbodimentError(f"no {SPEC_FILE} in {folder}")
     try:
-        raw = yaml.safe_load(path.read_text())
+        raw = yaml.load(path.read_text(), Loader=_SAFE_LOADER)
         return EmbodimentSpec.model_validate(raw)
     except Exception as exc:
         raise EmbodimentError(f"{path}: {exc}") from exc
