@@ -36,7 +36,10 @@ def test_cli_demo_reports_every_robot_and_stops_cleanly(tmp_path, free_port):
     for r in out["robots"].values():
         assert {"commands_sent", "commands_rejected", "commands_late", "control_hz", "model_version"} <= set(r)
         assert r["control_hz"] > 0.9 * 20 and r["commands_rejected"] == 0 and r["model_version"] == "scripted"
-    assert set(out["exit_codes"].values()) == {0}  # every process shut down cleanly
+    # every process shut down cleanly (one that did not: its exit code and the end of its log)
+    unclean = {name: code for name, code in out["exit_codes"].items() if code != 0}
+    assert not unclean, "; ".join(f"{name} exited {code}: ...{(Path(out['logs']) / f'{name}.log').read_text()[-1500:]}"
+                                  for name, code in unclean.items())
     # the demo's secrets were made at its start, one per node, readable by their owner only
     keys = sorted((Path(out["logs"]) / "keys").glob("*.key"))
     assert [k.stem for k in keys] == ["host", "robot-acone-1", "robot-r1pro-1", "robot-rm75-1", "satellite-sat-a", "satellite-sat-b"]
