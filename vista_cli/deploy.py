@@ -17,7 +17,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 REPO = Path(__file__).resolve().parents[1]
 DEMO_CONFIG = REPO / "examples" / "deploy" / "demo.yaml"
@@ -28,6 +28,22 @@ def _stop_on_signals() -> threading.Event:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     return stop
+
+
+def exit_service(code: int) -> NoReturn:
+    """End a service process (host, satellite, robot) once it has closed its Zenoh session: flush
+    the log and the output, then exit without the interpreter's finalization. Zenoh's own threads
+    may still enter Python for a moment after the session closes; one that does while Python
+    finalizes is ended with a forced unwind that the Rust side catches, and glibc aborts the
+    process ("FATAL: exception not rethrown", exit -6: seen on a loaded machine in one of a few
+    dozen demo runs)."""
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # closed, or a broken pipe: nothing more to say
+            pass
+    os._exit(code)
 
 
 def _logging(verbose: bool) -> None:

@@ -949,11 +949,11 @@ def _deploy(args: argparse.Namespace) -> int:
               "(the host needs all of them)")
         return 0
     if args.deploy_cmd == "up":
-        return deploy.run_host(args.config, verbose=not args.quiet)
+        deploy.exit_service(deploy.run_host(args.config, verbose=not args.quiet))
     if args.deploy_cmd == "satellite":
-        return deploy.run_satellite(args.config, args.id, verbose=not args.quiet)
+        deploy.exit_service(deploy.run_satellite(args.config, args.id, verbose=not args.quiet))
     if args.deploy_cmd == "robot-sim":
-        return deploy.run_robot_sim(args.config, args.id, verbose=not args.quiet)
+        deploy.exit_service(deploy.run_robot_sim(args.config, args.id, verbose=not args.quiet))
     if args.deploy_cmd == "status":
         try:
             if args.watch:
