@@ -35,8 +35,8 @@ def exit_service(code: int) -> NoReturn:
     the log and the output, then exit without the interpreter's finalization. Zenoh's own threads
     may still enter Python for a moment after the session closes; one that does while Python
     finalizes is ended with a forced unwind that the Rust side catches, and glibc aborts the
-    process ("FATAL: exception not rethrown", exit -6: seen on a loaded machine in one of a few
-    dozen demo runs)."""
+    process ("FATAL: exception not rethrown", exit -6: a satellite, twice, both on a loaded machine:
+    once in a CI run, once in five demo runs under load)."""
     logging.shutdown()
     for stream in (sys.stdout, sys.stderr):
         try:
