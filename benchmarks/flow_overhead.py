@@ -143,20 +143,18 @@ def run_flow(tmp: Path, source: Path, name: str, robots_: list[str], batch: int,
     return result
 
 
-def own_cpu(token: str) -> dict[str, float]:
+def own_cpu(token: str) -> dict[int, float]:
     """CPU seconds (user + system) of each process whose environment carries ``token`` (the
     services' processes and the Ray workers they start), by pid."""
+    from vista_cli import reaper
+
     tick = os.sysconf("SC_CLK_TCK")
-    needle = token.encode()
     out = {}
-    for pid in filter(str.isdigit, os.listdir("/proc")):
+    for pid in reaper.marked(token, set()):
         try:
-            with open(f"/proc/{pid}/environ", "rb") as f:
-                if needle not in f.read():
-                    continue
             with open(f"/proc/{pid}/stat") as f:
                 fields = f.read().rsplit(")", 1)[1].split()
-        except OSError:  # gone, or not ours
+        except OSError:  # gone since
             continue
         out[pid] = (int(fields[11]) + int(fields[12])) / tick
     return out
@@ -262,7 +260,6 @@ def main() -> None:
               f"({full['stats']['tasks']} tasks); ideal {ideal:.1f} s -> orchestration {full['wall'] - ideal:.1f} s "
               f"= {100 * share:.1f} % of the wall time (start-up included; {100 * (full['wall'] - ideal - start['wall']) / full['wall']:.1f} % without it); "
               f"driver peak RSS {full['rss_mib']:.0f} MiB")
-        rate = args.episodes / full["wall"]
         print()
         big_raw = tmp / "big"
         if args.big:
