@@ -22,7 +22,6 @@ Standard library only: a client that finds no server has paid a few milliseconds
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import signal
@@ -75,16 +74,9 @@ def runtime_dir(create: bool = False) -> Path | None:
 def code_key() -> str:
     """A key of the code a scorer runs: the interpreter and every ``.py`` and ``.c`` file (path,
     size, mtime) of the packages it imports from this checkout."""
-    h = hashlib.sha256(sys.executable.encode())
-    here = Path(__file__).resolve().parents[1]
-    for root in _CODE_ROOTS:
-        for dirpath, dirnames, filenames in os.walk(here / root):
-            dirnames[:] = sorted(n for n in dirnames if n != "__pycache__")
-            for name in sorted(filenames):
-                if name.endswith((".py", ".c")):
-                    st = os.stat(os.path.join(dirpath, name))
-                    h.update(f"{dirpath}/{name}:{st.st_size}:{st.st_mtime_ns};".encode())
-    return h.hexdigest()[:20]
+    from vista_core.code_key import code_key as key
+
+    return key(_CODE_ROOTS)
 
 
 def socket_path(folder: Path, key: str) -> Path:
