@@ -100,6 +100,9 @@ def known_state(catalog: Catalog) -> dict[str, Any]:
     already scored for that content."""
     from vista_core.ingest import Known
 
+    if not catalog._listing("episodes"):  # a new catalog knows nothing (and needs no DuckDB: ~0.7 s)
+        return {}
+
     def go(con):
         # an episode whose file changed has one row per content it had: the newest row says what it is now
         rows = con.execute("""WITH last AS (SELECT episode_id, content_hash, precheck_passed, reasons FROM (
