@@ -82,6 +82,9 @@ class ComputeSettings(BaseModel):
         "default: about 4 tasks per worker CPU, at most 200 episodes each"))
     ray_address: str = Field("", title="Ray cluster address", description="empty: start a local Ray")
     ray_num_cpus: int | None = Field(None, ge=1, title="local Ray CPUs", description="default: all")
+    warm_workers_min: float = Field(5.0, ge=0, le=1440, allow_inf_nan=False, title="warm workers (idle minutes)", description=(
+        "with a Ray address: the run's workers stay on the cluster, imports done and robots loaded, for the "
+        "next run, until this many minutes pass without a task (0: fresh workers every run)"))
     lock_wait_s: float = Field(3600.0, ge=0, title="catalog lock wait (s)",
                                description="how long to wait for another run writing the same catalog")
 

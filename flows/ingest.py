@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from prefect import flow, get_run_logger
+from prefect.context import FlowRunContext
 from prefect.runtime import flow_run
 from pydantic import BaseModel, Field
 
@@ -61,6 +62,8 @@ class IngestParameters(BaseModel):
         "auto: in this process for at most 8 episodes when no Ray address or CPU count is given, else Ray"))
     ray_address: str = Field("", description="Ray cluster address; empty = a local Ray")
     ray_num_cpus: int | None = Field(None, description="CPUs for a local Ray (default: all)")
+    warm_workers_min: float = Field(5.0, ge=0, le=1440, allow_inf_nan=False, description=(
+        "with a Ray address: minutes the warm workers wait for the next run's tasks (0: fresh workers every run)"))
     diagnostics: bool = Field(False, description="write per-tick Parquet diagnostics next to the catalog")
 
     def flow_kwargs(self) -> dict[str, Any]:
@@ -71,7 +74,8 @@ class IngestParameters(BaseModel):
                 "keep_diagnostics": self.diagnostics,
                 "reader": ReaderSettings(format=self.format, fps=self.fps, state_layout=self.state_layout),
                 "compute": ComputeSettings(runner=self.runner, batch_size=self.batch_size, ray_address=self.ray_address,
-                                           ray_num_cpus=self.ray_num_cpus, lock_wait_s=self.lock_wait_s),
+                                           ray_num_cpus=self.ray_num_cpus, lock_wait_s=self.lock_wait_s,
+                                           warm_workers_min=self.warm_workers_min),
                 "advanced": AdvancedSettings(scoring=curves_of(self.scoring), precheck=self.precheck, replay=self.replay,
                                              placement_search=v.search, fixed_offset_m=v.fixed_offset_m,
                                              fixed_yaw_deg=v.fixed_yaw_deg,
@@ -150,6 +154,9 @@ def _ingest_locked(params: IngestParameters, run_id: str, catalog: Catalog, opts
              "precheck_failed": totals["listed"] - totals["passed"],
              "precheck_failed_by_reason": dict(sorted(reasons.items(), key=lambda kv: (-kv[1], kv[0]))), "replays": totals["replays"],
              "skipped_already_scored": totals["skipped"], "tasks": len(futures), "nodes_used": len(nodes)}
+    runner = getattr(FlowRunContext.get(), "task_runner", None)
+    if hasattr(runner, "summary"):  # the warm workers of a running cluster (flows.warm_pool)
+        stats["warm_workers"] = runner.summary()
     return stats
 
 
@@ -179,10 +186,11 @@ def ingest_and_validate(
         state_layout=reader.state_layout, lock_wait_s=compute.lock_wait_s, scoring=score_params(weights, advanced.scoring),
         precheck=advanced.precheck, replay=advanced.replay, verdict=verdict_params(placement, retime, advanced),
         runner=compute.runner, batch_size=compute.batch_size, ray_address=compute.ray_address,
-        ray_num_cpus=compute.ray_num_cpus, diagnostics=keep_diagnostics)
+        ray_num_cpus=compute.ray_num_cpus, warm_workers_min=compute.warm_workers_min, diagnostics=keep_diagnostics)
     run_id = str(flow_run.get_id() or uuid.uuid4())
     kind, runner = task_runner(params.runner, params.ray_address, params.ray_num_cpus, params.source, params.format,
-                               ReadOptions(fps=params.fps, state_layout=params.state_layout))
+                               ReadOptions(fps=params.fps, state_layout=params.state_layout),
+                               warm_idle_s=60.0 * params.warm_workers_min)
     stats = {**_ingest.with_options(task_runner=runner)(params, run_id), "runner": kind}
     # the report and its summary artifact belong to the run the user started (not the inner subflow)
     stats["report"] = write_report(params.catalog, params.model_dump(mode="json"), run_id)

@@ -70,3 +70,42 @@ def test_auto_runner_runs_small_sources_in_process():
     assert runner_kind("auto", "", 2, count) == "ray"
     assert runner_kind("ray", "", None, count) == "ray" and runner_kind("local", "10.0.0.5:6379", 4, count) == "local"
     assert len(asked) == 3  # nothing counted when the answer does not depend on it
+
+
+def test_a_warm_pool_is_keyed_by_its_code_and_its_workers_environment(tmp_path, monkeypatch):
+    """An edited file (size or mtime) or another worker environment (another API) is another pool."""
+    import flows.warm_pool as wp
+
+    pkg = tmp_path / "pkg"
+    pkg.mkdir()
+    (pkg / "a.py").write_text("x = 1\n")
+    (pkg / "notes.txt").write_text("not code")
+    env = {"PREFECT_API_URL": "http://127.0.0.1:4200/api"}
+    key = wp.pool_key(env, roots=("pkg",), repo=tmp_path)
+    assert len(key) == 20 and key == wp.pool_key(dict(env), roots=("pkg",), repo=tmp_path)
+    assert wp.pool_key({"PREFECT_API_URL": "http://127.0.0.1:4201/api"}, roots=("pkg",), repo=tmp_path) != key
+    (pkg / "notes.txt").write_text("other notes")  # not code: the same pool
+    assert wp.pool_key(env, roots=("pkg",), repo=tmp_path) == key
+    (pkg / "a.py").write_text("x = 22\n")
+    assert wp.pool_key(env, roots=("pkg",), repo=tmp_path) != key
+
+
+def test_a_warm_pool_needs_a_cluster_and_a_lasting_api(monkeypatch):
+    """Warm workers only for a Ray address with a Prefect server that outlives the run (a temporary
+    API's URL is new every run); otherwise, and with 0 idle minutes, plain Ray tasks."""
+    from prefect.settings import PREFECT_API_URL, temporary_settings
+    from prefect_ray import RayTaskRunner
+
+    from flows.runners import ray_runner
+    from flows.warm_pool import WarmPoolTaskRunner
+
+    with temporary_settings({PREFECT_API_URL: "http://127.0.0.1:4200/api"}):
+        warm = ray_runner("127.0.0.1:6379", None, 300.0)
+        assert isinstance(warm, WarmPoolTaskRunner) and warm.idle_s == 300.0
+        assert type(ray_runner("127.0.0.1:6379", None, 0.0)) is RayTaskRunner
+        assert type(ray_runner("", 2, 300.0)) is RayTaskRunner  # a local Ray ends with the run
+        clone = warm.duplicate()
+        assert isinstance(clone, WarmPoolTaskRunner) and clone.idle_s == 300.0 and clone == warm
+        import pickle
+
+        assert pickle.loads(pickle.dumps(warm)).idle_s == 300.0  # a task's context carries the runner

@@ -609,17 +609,19 @@ def cmd_ingest(args: argparse.Namespace) -> int:
     params = IngestParameters(source=_uri(args.source), catalog=_uri(args.catalog), embodiments=embs,
                               format=args.format, fps=opts.fps, state_layout=opts.state_layout, scoring=scoring,
                               runner=args.runner, batch_size=args.batch_size, ray_address=args.ray_address,
-                              ray_num_cpus=args.ray_num_cpus, diagnostics=args.diagnostics, lock_wait_s=args.wait_lock,
-                              verdict=vp)
+                              ray_num_cpus=args.ray_num_cpus, warm_workers_min=args.warm_workers,
+                              diagnostics=args.diagnostics, lock_wait_s=args.wait_lock, verdict=vp)
     try:
         stats = run_ingest(params)
     except CatalogLocked as exc:
         raise UsageError(f"{exc}; try again later or pass --wait-lock SECONDS") from None
     why = ", ".join(f"{code} {n}" for code, n in stats.get("precheck_failed_by_reason", {}).items())
+    warm = stats.get("warm_workers") or {}
+    on = f" on {warm['actors']} warm Ray workers ({warm['reused']} kept from an earlier run)" if warm.get("actors") else ""
     print(dumps(stats) if args.json else
           f"catalog {stats['catalog']}: {stats['listed']} episodes listed, {stats['precheck_failed']} failed the pre-check"
           f"{f' ({why}; `vista precheck` says where)' if why else ''}, "
-          f"{stats['replays']} replays run, {stats['skipped_already_scored']} already scored")
+          f"{stats['replays']} replays run{on}, {stats['skipped_already_scored']} already scored")
     return 0
 
 
@@ -1209,6 +1211,9 @@ def build_parser() -> argparse.ArgumentParser:
     ig.add_argument("--runner", choices=("auto", "ray", "local"), default="auto")
     ig.add_argument("--ray-address", default="", help="Ray cluster address (default: a local Ray)")
     ig.add_argument("--ray-num-cpus", type=number(int, minimum=1))
+    ig.add_argument("--warm-workers", type=number(float, minimum=0, maximum=1440), default=5.0, metavar="MIN",
+                    help=("with --ray-address: the workers stay on the cluster, imports done and robots loaded, for the "
+                          "next run, until MIN minutes pass without a task (default 5; 0: fresh workers every run)"))
     ig.add_argument("--diagnostics", action="store_true")
     ig.add_argument("--placement", choices=("home", "search"), default="home",
                     help="home (the paper's rule) or search: the best rigid placement per episode (S_home and S_placed kept)")
