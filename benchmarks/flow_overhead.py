@@ -1,26 +1,33 @@
 """Orchestration overhead of ``ingest_and_validate`` at corpus scale, and the driver's memory.
 
-On the same generated corpus (short synthetic dual-arm episodes, FastUMI HDF5 files, 16 px video):
+On the same generated corpus (short synthetic dual-arm episodes, FastUMI HDF5 files, 16 px video),
+against **the work alone**: ``vista_core.ingest.validate_batch`` over the corpus (or its first
+``--baseline-episodes``; every distinct base is among them) on ``--cpus`` forked processes -- what
+the flow's tasks run (read once, pre-check, continuity, a replay per robot) on the same CPUs
+without Prefect or Ray (this machine's two cores give ~1.7x one core, not 2x).
 
-1. the work alone: ``vista_core.ingest.validate_batch`` over the corpus (or its first
-   ``--baseline-episodes``; every distinct base is among them) on ``--cpus`` forked processes --
-   what the flow's tasks run (read once, pre-check, continuity, a replay per robot) on the same
-   CPUs without Prefect or Ray (this machine's two cores give ~1.7x one core, not 2x); measured
-   again after the flows, which are held to the mean of the two (a shared machine drifts);
-2. the flow on a one-episode source (Prefect's API server, a local Ray, the report: the fixed
-   start-up cost of any run);
-3. the flow on the whole corpus with a local Ray of ``--cpus`` worker CPUs;
-4. the flow on the whole corpus again, against a Prefect API server and a Ray head node that are
-   already running (``prefect server start``, ``ray start --head``: the scaled-out setup of
-   docker/compose.yaml, where they outlive every run), their start-up not counted;
-5. optionally (``--big N``) the flow on N more episodes against the same running services (the
-   distinct bases repeated with small offsets, so every episode is its own), without a serial
-   baseline: its cost per episode, and its driver's peak RSS against run 4's.
+A shared machine's speed drifts by 20 % over minutes, more than the overhead measured, so the
+baseline runs between the flows, ABBA: ``B  warm  fresh  B  fresh  warm  B``, and each flow is
+held to the mean of the two baselines around it (a linear drift cancels; the spread of the two
+repetitions is printed).
+
+1. cold: the flow on a one-episode source and on the whole corpus with Prefect's temporary API
+   server and a local Ray started by the run itself (what a first ``vista ingest`` pays);
+2. against a Prefect API server and a Ray head node that are already running (``prefect server
+   start``, ``ray start --head``: the scaled-out setup of docker/compose.yaml, where they outlive
+   every run; their start-up not counted): a one-episode run (which starts the cluster's warm
+   workers, :mod:`flows.warm_pool`), then the whole corpus twice on the warm workers and twice with
+   fresh workers (``--warm-workers 0``, as Ray gives every job), interleaved with the baselines.
+   The baselines run beside the idle services; what those use is measured and printed (a
+   deployment runs them whether or not a run does);
+3. optionally (``--big N``) the flow on N more episodes against the same services (the distinct
+   bases repeated with small offsets, so every episode is its own), between two baselines of the
+   2,000: its cost per episode, and its driver's peak RSS against the 2,000-episode runs'.
 
 Each flow runs in a child process, which reports its wall time, its summary and its peak RSS (the
 driver's; Ray's workers and Prefect's server are other processes). Printed: the work per episode,
-the orchestration share ``(flow - work / cpus) / flow``, the driver's peak RSS per run, and a
-projection for 100,000 trajectories on 64 cores from the measured per-episode work.
+the orchestration share ``(flow - work / cpus) / flow`` of the wall time and of the CPU time, the
+driver's peak RSS per run, and a projection for 100,000 trajectories on 64 cores.
 
 Usage: python benchmarks/flow_overhead.py [--episodes 2000] [--seconds 1.0] [--cpus 2] [--big 10000]
 """
@@ -114,15 +121,17 @@ def child(spec: dict) -> None:
     t = time.perf_counter()
     stats = run_ingest(IngestParameters(source=spec["source"], catalog=spec["catalog"], embodiments=spec["robots"],
                                                  batch_size=spec["batch"], ray_num_cpus=spec["cpus"],
-                                                 ray_address=spec.get("ray_address", "")))
+                                                 ray_address=spec.get("ray_address", ""),
+                                                 warm_workers_min=spec.get("warm_min", 5.0)))
     wall = time.perf_counter() - t
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB -> MiB (Linux)
     print("RESULT " + json.dumps({"wall": wall, "stats": stats, "rss_mib": rss}))
 
 
 def run_flow(tmp: Path, source: Path, name: str, robots_: list[str], batch: int, cpus: int,
-             service: dict | None = None) -> dict:
-    spec = {"source": str(source), "catalog": str(tmp / f"catalog-{name}"), "robots": robots_, "batch": batch, "cpus": cpus}
+             service: dict | None = None, warm_min: float = 5.0) -> dict:
+    spec = {"source": str(source), "catalog": str(tmp / f"catalog-{name}"), "robots": robots_, "batch": batch, "cpus": cpus,
+            "warm_min": warm_min}
     # one Prefect home for every run, as a user has: its database is created by the first run only
     env = {**os.environ, "PREFECT_HOME": str(tmp / "prefect"), "RAY_TMPDIR": str(tmp / "ray")}
     if service is not None:  # a running API server and Ray cluster
@@ -232,85 +241,114 @@ def main() -> None:
     if args.child:
         return child(json.loads(args.child))
     robots_ = args.robots.split(",")
+    n = args.episodes
     tmp = Path(tempfile.mkdtemp(prefix="vista-flow-bench-"))
     try:
         t = time.perf_counter()
         raw = tmp / "raw"
-        generate(raw, args.episodes, args.seconds)
+        generate(raw, n, args.seconds)
         generate(tmp / "one", 1, args.seconds)
-        print(f"generated {args.episodes} episodes of {args.seconds:.1f} s in {time.perf_counter() - t:.0f} s; "
+        print(f"generated {n} episodes of {args.seconds:.1f} s in {time.perf_counter() - t:.0f} s; "
               f"robots {','.join(robots_)}; load {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
-        n_base = min(args.episodes, args.baseline_episodes or args.episodes)
-        sample, sample_replays, sample_cpu = work_alone(raw, robots_, 20, n_base, args.cpus)
-        if sample_replays == 0:
-            raise SystemExit(f"no generated episode passed the pre-check (--seconds {args.seconds} too short?)")
-        per_ep = sample * args.cpus / n_base  # CPU-seconds per episode with every core busy
-        work, replays = per_ep * args.episodes, sample_replays * args.episodes // n_base
-        print(f"work alone (no orchestrator, {args.cpus} forked processes, the first {n_base} episodes): {sample:.1f} s, "
-              f"{sample_replays} replays -> {1000 * per_ep:.0f} CPU-ms per episode "
-              f"({1000 * sample * args.cpus / max(sample_replays, 1):.0f} per replay); {work / args.cpus:.1f} s for all "
-              f"{args.episodes} on {args.cpus} CPUs")
+        n_base = min(n, args.baseline_episodes or n)
+        replays_box: list[int] = []
+
+        def baseline(label: str, token: str | None = None) -> dict:
+            """One run of the work alone: CPU-ms per episode by wall (x cpus) and by own CPU time."""
+            with tree_cpu(token) if token else contextlib.nullcontext({}) as tree:
+                wall, reps, cpu = work_alone(raw, robots_, 20, n_base, args.cpus)
+            if reps == 0:
+                raise SystemExit(f"no generated episode passed the pre-check (--seconds {args.seconds} too short?)")
+            replays_box.append(reps * n // n_base)
+            b = {"wall": wall, "ep": wall * args.cpus / n_base, "cpu_ep": cpu / n_base, "idle_cpu": tree.get("cpu", 0.0)}
+            extra = (f"; the idle services beside it used {b['idle_cpu']:.1f} CPU-s = "
+                     f"{b['idle_cpu'] / wall:.3f} of a core" if token else "")
+            print(f"  baseline {label}: {wall:.1f} s -> {1000 * b['ep']:.0f} CPU-ms per episode by the wall "
+                  f"({1000 * b['cpu_ep']:.0f} in the processes' own CPU time){extra}")
+            return b
+
+        def share(run: dict, before: dict, after: dict, episodes: int = n) -> dict:
+            """Orchestration shares of ``run`` against the mean of the baselines around it."""
+            ep = (before["ep"] + after["ep"]) / 2
+            cpu_ep = (before["cpu_ep"] + after["cpu_ep"]) / 2
+            ideal = ep * episodes / args.cpus
+            out = {"wall": run["wall"], "ideal": ideal, "share": (run["wall"] - ideal) / run["wall"]}
+            if "services_cpu" in run:
+                spent = run["driver_cpu"] + run["services_cpu"]
+                out.update(spent=spent, work_cpu=cpu_ep * episodes, cpu_share=(spent - cpu_ep * episodes) / spent)
+            return out
+
+        def warm(run: dict) -> str:
+            w = run["stats"].get("warm_workers")
+            return f"{w['reused']} of {w['actors']} warm workers reused" if w else "fresh workers"
+
+        def line(name: str, run: dict, sh: dict) -> str:
+            cpu = (f"; CPU {sh['spent']:.1f} s against the work's {sh['work_cpu']:.1f} s = {100 * sh['cpu_share']:.1f} %"
+                   if "spent" in sh else "")
+            return (f"  {name}: {run['wall']:.1f} s ({run['stats']['tasks']} tasks, {warm(run)}, driver peak RSS "
+                    f"{run['rss_mib']:.0f} MiB); ideal {sh['ideal']:.1f} s -> orchestration {100 * sh['share']:.1f} % of "
+                    f"the wall time{cpu}")
+
+        print("cold (Prefect's temporary API and a local Ray, started by the run itself):")
+        b0 = baseline("before")
         start = run_flow(tmp, tmp / "one", "one", robots_, args.batch_size, args.cpus)
-        print(f"flow start-up (one episode): {start['wall']:.1f} s; driver peak RSS {start['rss_mib']:.0f} MiB")
         full = run_flow(tmp, raw, "full", robots_, args.batch_size, args.cpus)
-        assert full["stats"]["replays"] == replays, full["stats"]
-        ideal = work / args.cpus
-        share = (full["wall"] - ideal) / full["wall"]
-        print(f"flow, {args.episodes} episodes on {args.cpus} Ray worker CPUs: {full['wall']:.1f} s "
-              f"({full['stats']['tasks']} tasks); ideal {ideal:.1f} s -> orchestration {full['wall'] - ideal:.1f} s "
-              f"= {100 * share:.1f} % of the wall time (start-up included; {100 * (full['wall'] - ideal - start['wall']) / full['wall']:.1f} % without it); "
-              f"driver peak RSS {full['rss_mib']:.0f} MiB")
-        print()
+        assert full["stats"]["replays"] == replays_box[0], full["stats"]
+        print(f"  one episode: {start['wall']:.1f} s (the start-up of any cold run)")
         big_raw = tmp / "big"
         if args.big:
             t = time.perf_counter()
             generate(big_raw, args.big, args.seconds)
             print(f"generated {args.big} more episodes for the --big run in {time.perf_counter() - t:.0f} s")
         with services(tmp, args.cpus) as svc:
-            one = run_flow(tmp, tmp / "one", "svc-one", robots_, args.batch_size, args.cpus, svc)
-            served = run_flow(tmp, raw, "svc-full", robots_, args.batch_size, args.cpus, svc)
-            assert served["stats"]["replays"] == replays, served["stats"]
-            big = run_flow(tmp, big_raw, "svc-big", robots_, args.batch_size, args.cpus, svc) if args.big else None
-        # the same baseline again, after the flows: a shared machine's speed drifts over minutes, so
-        # the flows are held to the mean of the baseline before and after them, and both are shown
-        again, _, again_cpu = work_alone(raw, robots_, 20, n_base, args.cpus)
-        cpu_ep = (sample_cpu + again_cpu) / 2 / n_base
-        per_ep2 = again * args.cpus / n_base
-        mean_ep = (per_ep + per_ep2) / 2
-        ideal = mean_ep * args.episodes / args.cpus
-        print(f"work alone again, after the flows: {again:.1f} s -> {1000 * per_ep2:.0f} CPU-ms per episode "
-              f"({100 * (per_ep2 / per_ep - 1):+.1f} % against the first); the flows below are held to the mean, "
-              f"{1000 * mean_ep:.0f} CPU-ms per episode. In CPU time (the processes' own seconds, which other tenants "
-              f"move less): {1000 * sample_cpu / n_base:.0f} and {1000 * again_cpu / n_base:.0f} CPU-ms per episode")
-
-        def cpu_share(run: dict, n: int) -> str:
-            """Orchestration in CPU time: everything the run's processes spent beyond the work's own."""
-            spent = run["driver_cpu"] + run["services_cpu"]
-            return (f"CPU: {spent:.1f} s in all (driver {run['driver_cpu']:.1f} s, server + Ray + workers "
-                    f"{run['services_cpu']:.1f} s) against the work's {cpu_ep * n:.1f} s -> orchestration "
-                    f"{100 * (spent - cpu_ep * n) / spent:.1f} % of the CPU time")
-
-        def share(wall: float, n: int) -> str:
-            """Orchestration share of a run of ``n`` episodes: against the mean baseline (and each)."""
-            of = [(wall - e * n / args.cpus) / wall for e in (mean_ep, per_ep, per_ep2)]
-            return (f"ideal {mean_ep * n / args.cpus:.1f} s -> orchestration {wall - mean_ep * n / args.cpus:.1f} s = "
-                    f"{100 * of[0]:.1f} % of the wall time ({100 * of[1]:.1f} % / {100 * of[2]:.1f} % against the "
-                    f"baseline before / after)")
-
-        print(f"flow against the running server and cluster: one episode {one['wall']:.1f} s; {args.episodes} episodes "
-              f"{served['wall']:.1f} s ({served['stats']['tasks']} tasks, nodes used {served['stats'].get('nodes_used')}); "
-              f"{share(served['wall'], args.episodes)} (target: under 10 %); {cpu_share(served, args.episodes)}; "
-              f"driver peak RSS {served['rss_mib']:.0f} MiB")
-        rate = args.episodes / served["wall"]  # at scale the server and cluster run: the projection's rate
+            print("against the running server and cluster (ABBA: B warm fresh B fresh warm B):")
+            one = run_flow(tmp, tmp / "one", "svc-one", robots_, args.batch_size, args.cpus, svc, warm_min=10.0)
+            print(f"  one episode: {one['wall']:.1f} s ({warm(one)}: this run starts them)")
+            b1 = baseline("1", svc["token"])
+            print(line("cold, whole corpus", full, share(full, b0, b1)))
+            runs: dict[str, list[tuple[dict, dict]]] = {"warm": [], "fresh": []}
+            plan = [("warm", "fresh"), ("fresh", "warm")]
+            bs = [b1]
+            for k, order in enumerate(plan):
+                done = []
+                for kind in order:
+                    r = run_flow(tmp, raw, f"svc-{kind}-{k}", robots_, args.batch_size, args.cpus, svc,
+                                 warm_min=10.0 if kind == "warm" else 0.0)
+                    assert r["stats"]["replays"] == replays_box[0], r["stats"]
+                    assert ("warm_workers" in r["stats"]) == (kind == "warm"), r["stats"]
+                    done.append((kind, r))
+                bs.append(baseline(str(k + 2), svc["token"]))
+                for kind, r in done:
+                    sh = share(r, bs[-2], bs[-1])
+                    runs[kind].append((r, sh))
+                    print(line(f"{kind} workers, {n} episodes", r, sh))
+            big = None
+            if args.big:
+                big = run_flow(tmp, big_raw, "svc-big", robots_, args.batch_size, args.cpus, svc, warm_min=10.0)
+                assert big["stats"]["replays"] == args.big * len(robots_), big["stats"]
+                bs.append(baseline("after the big run", svc["token"]))
+        idle = sum(b["idle_cpu"] for b in bs) / sum(b["wall"] for b in bs)
+        print(f"\nthe services idle (Prefect server, Ray daemons, the warm workers between runs): {idle:.3f} of a core "
+              f"= {100 * idle / args.cpus:.1f} % of {args.cpus} CPUs, measured beside the baselines (so inside them)")
+        for kind in ("warm", "fresh"):
+            shares = [sh["share"] for _, sh in runs[kind]]
+            cpu = [sh["cpu_share"] for _, sh in runs[kind]]
+            mean = sum(shares) / len(shares)
+            print(f"{kind} workers, {n} episodes: orchestration {100 * mean:.1f} % of the wall time (runs: "
+                  f"{', '.join(f'{100 * x:.1f}' for x in shares)} %), {100 * sum(cpu) / len(cpu):.1f} % of the CPU time; "
+                  f"with the idle services counted too: {100 * (mean + idle / args.cpus):.1f} %"
+                  + (" (target: under 10 %)" if kind == "warm" else ""))
+        rss = max(r["rss_mib"] for r, _ in runs["warm"] + runs["fresh"])
+        rate = n / (sum(r["wall"] for r, _ in runs["warm"]) / len(runs["warm"]))
         if big is not None:
-            assert big["stats"]["replays"] == args.big * len(robots_), big["stats"]
-            print(f"flow, {args.big} episodes, against the same server and cluster: {big['wall']:.1f} s = "
-                  f"{1000 * big['wall'] / args.big:.1f} ms per episode ({big['stats']['tasks']} tasks); "
-                  f"{share(big['wall'], args.big)}; {cpu_share(big, args.big)}; driver peak RSS {big['rss_mib']:.0f} MiB = "
-                  f"{big['rss_mib'] / served['rss_mib']:.2f}x the {args.episodes}-episode run's (allowed: 1.2x)")
+            sh = share(big, bs[-2], bs[-1], args.big)
+            print(f"flow, {args.big} episodes, warm workers: {big['wall']:.1f} s = {1000 * big['wall'] / args.big:.1f} ms per "
+                  f"episode ({big['stats']['tasks']} tasks, {warm(big)}); orchestration {100 * sh['share']:.1f} % of the "
+                  f"wall time, {100 * sh['cpu_share']:.1f} % of the CPU time; driver peak RSS {big['rss_mib']:.0f} MiB = "
+                  f"{big['rss_mib'] / rss:.2f}x the {n}-episode runs' largest ({rss:.0f} MiB; allowed: 1.2x)")
             rate = args.big / big["wall"]
-        # projection: the measured per-core rate (against running services; the --big run's where
-        # given), scaled to 64 cores (the same orchestration share)
+        # projection: the measured per-core rate (warm workers against running services; the --big
+        # run's where given), scaled to 64 cores (the same orchestration share)
         hours = 100_000 / (rate * 64 / args.cpus) / 3600
         print(f"\nprojection: 100,000 trajectories of {args.seconds:.1f} s x {len(robots_)} robots on 64 cores of this "
               f"machine: {hours:.2f} h ({rate / args.cpus:.2f} episodes/s per core measured)")
