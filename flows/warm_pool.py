@@ -85,11 +85,12 @@ class WarmWorker:
                     os._exit(0)
                 return
 
-    def run(self, *upstream: Any, **kwargs: Any) -> Any:
-        """:meth:`RayTaskRunner._run_prefect_task` in this process (the task's final state)."""
+    def run(self, **kwargs: Any) -> Any:
+        """:meth:`RayTaskRunner._run_prefect_task` in this process (the task's final state; a task
+        with upstream futures never comes here: it runs as a plain Ray task)."""
         self.busy += 1
         try:
-            return RayTaskRunner._run_prefect_task(*upstream, **kwargs)
+            return RayTaskRunner._run_prefect_task(**kwargs)
         finally:
             self.busy -= 1
             self.calls += 1
@@ -192,7 +193,7 @@ class WarmPoolTaskRunner(RayTaskRunner):
         self._replaced: set[int] = set()
         self._free: deque[int] = deque()  # indexes of this run's idle workers
         self._inflight: dict[Any, int] = {}  # Ray reference -> the worker running it
-        self._queue: deque[tuple[WarmFuture, list[Any], dict[str, Any]]] = deque()
+        self._queue: deque[tuple[WarmFuture, dict[str, Any]]] = deque()
         self._thread: threading.Thread | None = None
         self._stopped = False
 
@@ -257,7 +258,7 @@ class WarmPoolTaskRunner(RayTaskRunner):
     def submit(self, task, parameters: dict[str, Any], wait_for=None, dependencies=None):
         if not self._started:
             raise RuntimeError("The task runner must be started before submitting work.")
-        exchanged, upstream = self._exchange_prefect_for_ray_futures(parameters)
+        _, upstream = self._exchange_prefect_for_ray_futures(parameters)
         if RemoteOptionsContext.get().current_remote_options or upstream or wait_for:
             # resources asked for, or upstream futures to wait on: Ray schedules it as a plain task
             return super().submit(task, parameters, wait_for=wait_for, dependencies=dependencies)
@@ -268,16 +269,15 @@ class WarmPoolTaskRunner(RayTaskRunner):
         task_inputs = {k: collect_task_run_inputs_sync(v, future_cls=PrefectRayFuture) for k, v in parameters.items()}
         context = serialize_context(asset_ctx_kwargs={"task": task, "task_run_id": task_run_id, "task_inputs": task_inputs,
                                                       "copy_to_child_ctx": True})
-        parameters = exchanged
-        kwargs = {"task": task, "task_run_id": task_run_id, "parameters": parameters, "wait_for": wait_for,
+        kwargs = {"task": task, "task_run_id": task_run_id, "parameters": parameters, "wait_for": None,
                   "dependencies": dependencies, "context": context}
 
         def fallback():
-            return ray.remote(RayTaskRunner._run_prefect_task).options(name=task.name).remote(*upstream, **kwargs)
+            return ray.remote(RayTaskRunner._run_prefect_task).options(name=task.name).remote(**kwargs)
 
         future = WarmFuture(task_run_id, fallback)
         with self._lock:
-            self._queue.append((future, upstream, kwargs))
+            self._queue.append((future, kwargs))
             self._pump()
             if self._thread is None:
                 self._thread = threading.Thread(target=self._watch_inflight, name="vista-warm-dispatch", daemon=True)
@@ -287,13 +287,13 @@ class WarmPoolTaskRunner(RayTaskRunner):
     def _pump(self) -> None:
         """Hand queued tasks to idle workers; with every worker lost, to plain Ray tasks. Called
         with the lock held."""
-        while self._queue and (self._free or not (self._inflight or self._free)):
-            future, upstream, kwargs = self._queue.popleft()
+        while self._queue and (self._free or not self._inflight):
+            future, kwargs = self._queue.popleft()
             if not self._free:  # no worker left: the rest run as plain tasks
                 ref, future._fallback = future._fallback(), None
             else:
                 i = self._free.popleft()
-                ref = self._actors[i].run.options(name=kwargs["task"].name).remote(*upstream, **kwargs)
+                ref = self._actors[i].run.options(name=kwargs["task"].name).remote(**kwargs)
                 self._inflight[ref] = i
             future._assign(ref)
 
