@@ -79,7 +79,8 @@ class ComputeSettings(BaseModel):
         "auto: in this process for a source of at most 8 episodes when no Ray address or CPU count is given "
         "(starting Ray costs ~15 s), else Ray; ray: always Ray; local: always in this process, one task at a time"))
     batch_size: int | None = Field(None, ge=1, title="episodes per Ray task", description=(
-        "default: about 4 tasks per worker CPU, at most 200 episodes each"))
+        "default: large tasks first (about 4 per worker CPU, at most 200 episodes each), then ever smaller "
+        "ones so the workers finish together"))
     ray_address: str = Field("", title="Ray cluster address", description="empty: start a local Ray")
     ray_num_cpus: int | None = Field(None, ge=1, title="local Ray CPUs", description="default: all")
     warm_workers_min: float = Field(5.0, ge=0, le=1440, allow_inf_nan=False, title="warm workers (idle minutes)", description=(

@@ -37,7 +37,7 @@ from typing import Any, Iterable
 from uuid import uuid4
 
 import ray
-from prefect.context import serialize_context
+import prefect.context as prefect_context
 from prefect.states import State, exception_to_crashed_state
 from prefect.utilities.asyncutils import run_coro_as_sync
 from prefect.utilities.engine import collect_task_run_inputs_sync
@@ -58,6 +58,26 @@ def pool_key(env_vars: dict[str, str], roots: Iterable[str] = CODE_ROOTS, repo: 
     """20 hex digits: :func:`vista_core.code_key.code_key` of ``roots`` (of ``repo``, default this
     checkout) and ``env_vars`` (the workers' environment)."""
     return code_key(roots, json.dumps(env_vars, sort_keys=True), repo)
+
+
+def serialized_context(asset_ctx_kwargs: dict[str, Any], cache: dict[str, Any]) -> dict[str, Any]:
+    """What :func:`prefect.context.serialize_context` returns, with the settings' part kept in
+    ``cache`` for as long as the same settings object is current: dumping Prefect's settings is
+    ~20 ms of every submit and a run's settings do not change under it (a test holds this equal
+    to Prefect's own)."""
+    settings = prefect_context.SettingsContext.get()
+    if cache.get("of") is not settings:
+        cache.update(of=settings, value=settings.serialize() if settings else {})
+    engine, task_run, tags = (prefect_context.EngineContext.get(), prefect_context.TaskRunContext.get(),
+                              prefect_context.TagsContext.get())
+    deployment_id = prefect_context._deployment_id.get()
+    return {"flow_run_context": engine.serialize() if engine else {},
+            "task_run_context": task_run.serialize() if task_run else {},
+            "tags_context": tags.serialize() if tags else {},
+            "settings_context": cache["value"],
+            "asset_context": prefect_context.AssetContext.from_task_and_inputs(**asset_ctx_kwargs).serialize(),
+            "deployment_id": str(deployment_id) if deployment_id else None,
+            "deployment_parameters": prefect_context._deployment_parameters.get()}
 
 
 @ray.remote(num_cpus=0, max_restarts=0, concurrency_groups={"control": 1})
@@ -196,12 +216,13 @@ class WarmPoolTaskRunner(RayTaskRunner):
         self._queue: deque[tuple[WarmFuture, dict[str, Any]]] = deque()
         self._thread: threading.Thread | None = None
         self._stopped = False
+        self._settings_dump: dict[str, Any] = {}
 
     def __getstate__(self) -> dict[str, Any]:
         """Settings only: the flow that a task's context carries holds this runner, and a worker
         needs neither its lock nor the pool's handles."""
         live = ("_lock", "_actors", "_touched", "_free", "_inflight", "_queue", "_thread", "_ray_context", "_slots",
-                "_replaced")
+                "_replaced", "_settings_dump")
         return {k: v for k, v in self.__dict__.items() if k not in live}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -267,8 +288,8 @@ class WarmPoolTaskRunner(RayTaskRunner):
                 return super().submit(task, parameters, wait_for=wait_for, dependencies=dependencies)
         task_run_id = uuid4()
         task_inputs = {k: collect_task_run_inputs_sync(v, future_cls=PrefectRayFuture) for k, v in parameters.items()}
-        context = serialize_context(asset_ctx_kwargs={"task": task, "task_run_id": task_run_id, "task_inputs": task_inputs,
-                                                      "copy_to_child_ctx": True})
+        context = serialized_context({"task": task, "task_run_id": task_run_id, "task_inputs": task_inputs,
+                                      "copy_to_child_ctx": True}, self._settings_dump)
         kwargs = {"task": task, "task_run_id": task_run_id, "parameters": parameters, "wait_for": None,
                   "dependencies": dependencies, "context": context}
 

@@ -1,5 +1,5 @@
 """The Ray task runner: workers report to this run's Prefect API, and batches are sized to the
-cluster."""
+cluster (large first, then smaller)."""
 
 from __future__ import annotations
 
@@ -7,14 +7,27 @@ import os
 
 import pytest
 
-from flows.ingest import MAX_AUTO_BATCH, batch_size
+from flows.ingest import MAX_AUTO_BATCH, MIN_AUTO_BATCH, batch_plan
 
 
-def test_automatic_batches_give_every_cpu_about_four_tasks():
-    assert batch_size(2000, None, 2) == 200 and batch_size(1000, None, 2) == 125
-    assert batch_size(30, None, 2) == 4 and batch_size(1, None, 64) == 1 and batch_size(0, None, 2) == 1
-    assert batch_size(100_000, None, 64) == MAX_AUTO_BATCH  # 500 tasks
-    assert batch_size(2000, 25, 2) == 25 and batch_size(30, 25, 2) == 4  # asked: at most, ~8 tasks when few
+def test_automatic_batches_are_large_first_then_ever_smaller_so_the_workers_finish_together():
+    # guided self-scheduling, worked by hand: each task takes ceil(left / cpus), 20..min(200, n / 8)
+    assert batch_plan(2000, None, 2) == [200] * 9 + [100, 50, 25, 25]  # 2000-1800 = 200 -> 100 -> 50 -> 25+25
+    assert batch_plan(400, None, 2) == [50] * 7 + [25, 25]  # hi = ceil(400 / 8) = 50
+    assert batch_plan(30, None, 2) == [4] * 7 + [2]  # hi = lo = ceil(30 / 8) = 4
+    assert batch_plan(1, None, 64) == [1] and batch_plan(0, None, 2) == []
+    big = batch_plan(100_000, None, 64)
+    assert sum(big) == 100_000 and big[0] == MAX_AUTO_BATCH and min(big) == MIN_AUTO_BATCH
+    assert big == sorted(big[:-1], reverse=True) + big[-1:] and big[-1] < 2 * MIN_AUTO_BATCH  # never grows back
+    for n, cpus in ((2000, 2), (10_000, 2), (777, 3), (41, 1), (5, 4)):
+        plan = batch_plan(n, None, cpus)
+        assert sum(plan) == n and all(p >= 1 for p in plan)
+
+
+def test_an_asked_batch_size_is_kept_but_leaves_every_worker_work():
+    assert batch_plan(2000, 25, 2) == [25] * 80
+    assert batch_plan(30, 25, 2) == [4] * 7 + [2]  # ~8 tasks when there are few episodes
+    assert batch_plan(10, 3, 2) == [2] * 5
 
 
 def test_only_workers_on_this_machine_get_the_loopback_api_url():
@@ -109,3 +122,32 @@ def test_a_warm_pool_needs_a_cluster_and_a_lasting_api(monkeypatch):
         import pickle
 
         assert pickle.loads(pickle.dumps(warm)).idle_s == 300.0  # a task's context carries the runner
+
+
+def test_the_warm_pools_task_context_is_prefects_own_with_the_settings_dumped_once():
+    """The runner keeps the settings' dump between submits (~20 ms each); what it hands a worker
+    must stay exactly what Prefect's ``serialize_context`` gives (a Prefect upgrade that changes
+    the context's keys fails here)."""
+    from uuid import uuid4
+
+    from prefect import flow, tags, task
+    from prefect.context import serialize_context
+
+    from flows.warm_pool import serialized_context
+
+    @task
+    def noop(x: int) -> int:
+        return x
+
+    @flow
+    def probe() -> list[bool]:
+        cache: dict = {}
+        same = []
+        with tags("vista-probe"):
+            for _ in range(2):  # the second call from the cache
+                kwargs = {"task": noop, "task_run_id": uuid4(), "task_inputs": {"x": set()}, "copy_to_child_ctx": True}
+                ours = serialized_context(kwargs, cache)
+                same.append(ours == serialize_context(asset_ctx_kwargs=kwargs) and ours["tags_context"] != {})
+        return same + [cache["value"] == serialize_context()["settings_context"] != {}]
+
+    assert probe() == [True, True, True]

@@ -1207,7 +1207,8 @@ def build_parser() -> argparse.ArgumentParser:
     ig.add_argument("--state-layout", help="LeRobot observation.state layout (see `vista precheck --help`)")
     ig.add_argument("--weights")
     ig.add_argument("--batch-size", type=number(int, minimum=1), default=None,
-                    help="episodes per Ray task (default: about 4 tasks per worker CPU, at most 200 each)")
+                    help="episodes per Ray task (default: large tasks first, about 4 per worker CPU and at most 200 "
+                         "each, then ever smaller ones so the workers finish together)")
     ig.add_argument("--runner", choices=("auto", "ray", "local"), default="auto")
     ig.add_argument("--ray-address", default="", help="Ray cluster address (default: a local Ray)")
     ig.add_argument("--ray-num-cpus", type=number(int, minimum=1))
