@@ -24,6 +24,14 @@ repetitions is printed).
    bases repeated with small offsets, so every episode is its own), between two baselines of the
    2,000: its cost per episode, and its driver's peak RSS against the 2,000-episode runs'.
 
+The drift on this machine can also be fast (one pair of warm runs measured 72.3 and 52.6 s within
+five minutes), so each run is measured against itself too: every task reports the CPU seconds its
+thread spent on the work (``work_cpu_s``: reading, pre-check, replays; not Prefect, Ray or the
+catalog write), and ``1 - work_cpu_s / (cpus x wall)`` is the share of the CPUs' wall time that
+went to anything else -- the driver's start and end, Prefect's task engine, dispatch, a worker
+waiting for the last task, the services, other tenants. Its CPU-ms per episode, printed beside the
+baselines', shows whether the work itself ran slower in the workers.
+
 Each flow runs in a child process, which reports its wall time, its summary and its peak RSS (the
 driver's; Ray's workers and Prefect's server are other processes). Printed: the work per episode,
 the orchestration share ``(flow - work / cpus) / flow`` of the wall time and of the CPU time, the
@@ -282,12 +290,20 @@ def main() -> None:
             w = run["stats"].get("warm_workers")
             return f"{w['reused']} of {w['actors']} warm workers reused" if w else "fresh workers"
 
+        def in_run(run: dict) -> float:
+            """The share of the CPUs' wall time that went to anything but the work, from the run alone:
+            1 - (the CPU seconds the tasks' threads spent on the work) / (cpus x wall)."""
+            return 1.0 - run["stats"]["work_cpu_s"] / (args.cpus * run["wall"])
+
         def line(name: str, run: dict, sh: dict) -> str:
             cpu = (f"; CPU {sh['spent']:.1f} s against the work's {sh['work_cpu']:.1f} s = {100 * sh['cpu_share']:.1f} %"
                    if "spent" in sh else "")
+            work = run["stats"]["work_cpu_s"]
             return (f"  {name}: {run['wall']:.1f} s ({run['stats']['tasks']} tasks, {warm(run)}, driver peak RSS "
                     f"{run['rss_mib']:.0f} MiB); ideal {sh['ideal']:.1f} s -> orchestration {100 * sh['share']:.1f} % of "
-                    f"the wall time{cpu}")
+                    f"the wall time{cpu}\n    in the run itself: the tasks' work {work:.1f} CPU-s "
+                    f"({1000 * work / run['stats']['listed']:.0f} CPU-ms per episode) of {args.cpus} x {run['wall']:.1f} s "
+                    f"-> orchestration {100 * in_run(run):.1f} %")
 
         print("cold (Prefect's temporary API and a local Ray, started by the run itself):")
         b0 = baseline("before")
@@ -333,18 +349,22 @@ def main() -> None:
         for kind in ("warm", "fresh"):
             shares = [sh["share"] for _, sh in runs[kind]]
             cpu = [sh["cpu_share"] for _, sh in runs[kind]]
+            mine = [in_run(r) for r, _ in runs[kind]]
             mean = sum(shares) / len(shares)
-            print(f"{kind} workers, {n} episodes: orchestration {100 * mean:.1f} % of the wall time (runs: "
+            print(f"{kind} workers, {n} episodes: orchestration {100 * sum(mine) / len(mine):.1f} % of the CPUs' wall time "
+                  f"in the runs themselves (runs: {', '.join(f'{100 * x:.1f}' for x in mine)} %)"
+                  + (" (target: under 10 %)" if kind == "warm" else "") +
+                  f"; against the baselines {100 * mean:.1f} % of the wall time (runs: "
                   f"{', '.join(f'{100 * x:.1f}' for x in shares)} %), {100 * sum(cpu) / len(cpu):.1f} % of the CPU time; "
-                  f"with the idle services counted too: {100 * (mean + idle / args.cpus):.1f} %"
-                  + (" (target: under 10 %)" if kind == "warm" else ""))
+                  f"with the idle services counted too: {100 * (mean + idle / args.cpus):.1f} %")
         rss = max(r["rss_mib"] for r, _ in runs["warm"] + runs["fresh"])
         rate = n / (sum(r["wall"] for r, _ in runs["warm"]) / len(runs["warm"]))
         if big is not None:
             sh = share(big, bs[-2], bs[-1], args.big)
             print(f"flow, {args.big} episodes, warm workers: {big['wall']:.1f} s = {1000 * big['wall'] / args.big:.1f} ms per "
-                  f"episode ({big['stats']['tasks']} tasks, {warm(big)}); orchestration {100 * sh['share']:.1f} % of the "
-                  f"wall time, {100 * sh['cpu_share']:.1f} % of the CPU time; driver peak RSS {big['rss_mib']:.0f} MiB = "
+                  f"episode ({big['stats']['tasks']} tasks, {warm(big)}); orchestration {100 * in_run(big):.1f} % in the run "
+                  f"itself, {100 * sh['share']:.1f} % of the wall time against the baselines, "
+                  f"{100 * sh['cpu_share']:.1f} % of the CPU time; driver peak RSS {big['rss_mib']:.0f} MiB = "
                   f"{big['rss_mib'] / rss:.2f}x the {n}-episode runs' largest ({rss:.0f} MiB; allowed: 1.2x)")
             rate = args.big / big["wall"]
         # projection: the measured per-core rate (warm workers against running services; the --big

@@ -165,19 +165,22 @@ def _ingest_locked(params: IngestParameters, run_id: str, catalog: Catalog, opts
     futures = progress(futures, total=len(futures), desc="ingest", unit="batch")  # at a terminal
     totals: dict[str, int] = {"listed": 0, "passed": 0, "episode_rows": 0, "replays": 0, "skipped": 0}
     nodes: set[str] = set()
+    work_cpu_s = 0.0
     reasons: Counter[str] = Counter()  # a few codes at most: the driver's memory does not grow with the corpus
     for f in futures:  # each batch wrote its own catalog parts when it finished; the driver keeps counts
         c = f.result()
         for k in totals:
             totals[k] += c[k]
         reasons.update(c.get("failed_reasons", {}))
+        work_cpu_s += c.get("work_cpu_s", 0.0)
         if c.get("node"):
             nodes.add(c["node"])
     stats = {"run_id": run_id, "catalog": catalog.uri, "listed": totals["listed"],
              "episode_rows_written": totals["episode_rows"], "precheck_passed": totals["passed"],
              "precheck_failed": totals["listed"] - totals["passed"],
              "precheck_failed_by_reason": dict(sorted(reasons.items(), key=lambda kv: (-kv[1], kv[0]))), "replays": totals["replays"],
-             "skipped_already_scored": totals["skipped"], "tasks": len(futures), "nodes_used": len(nodes)}
+             "skipped_already_scored": totals["skipped"], "tasks": len(futures), "nodes_used": len(nodes),
+             "work_cpu_s": round(work_cpu_s, 3)}
     runner = getattr(FlowRunContext.get(), "task_runner", None)
     if hasattr(runner, "summary"):  # the warm workers of a running cluster (flows.warm_pool)
         stats["warm_workers"] = runner.summary()

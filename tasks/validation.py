@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import socket
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -34,16 +35,19 @@ def validate_batch(refs: list[ingest.EpisodeRef], robot_folders: list[str], conf
                    verdict_params: VerdictParams | None, diagnostics_dir: str | None, catalog: str) -> dict[str, Any]:
     """Pre-check, continuity and every robot's replay for one batch, each episode read once; the
     batch's rows written as atomic catalog parts (so a finished batch survives whatever happens to
-    the run after it). Returns counts (the pre-check failures by reason code too) and the Ray node
-    that ran it."""
+    the run after it). Returns counts (the pre-check failures by reason code too), ``work_cpu_s``
+    (the CPU seconds of this thread on the work itself: reading, pre-check, replays; not Prefect's,
+    Ray's or the catalog write's) and the Ray node that ran it."""
+    work = time.thread_time()
     res = ingest.validate_batch(refs, robot_folders, config, replay, score_params, run_id, known=known, options=options,
                                 verdict_params=verdict_params, diagnostics_dir=diagnostics_dir)
+    work = time.thread_time() - work
     cat = Catalog(catalog)
     cat.append("episodes", res.episode_rows, run_id)
     cat.append("scores", res.score_rows, run_id)
     return {"listed": res.listed, "passed": res.passed, "episode_rows": len(res.episode_rows),
             "replays": len(res.score_rows), "skipped": res.skipped_replays, "failed_reasons": res.failed_reasons,
-            "node": _ray_node()}
+            "work_cpu_s": work, "node": _ray_node()}
 
 
 def _ray_node() -> str:

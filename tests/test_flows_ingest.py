@@ -95,11 +95,18 @@ def test_a_few_episodes_run_in_the_flows_own_process_with_the_same_scores(raw, t
         finally:
             shutil.rmtree(ray_tmp, ignore_errors=True)
 
+    import resource
+
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     local, ray_started = run(tmp_path / "local")
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
     assert local["runner"] == "local" and not ray_started
     assert local["listed"] == 5 and local["replays"] == 6 and local["nodes_used"] == 1
+    # the tasks' own CPU on the work: within what the whole `vista` process spent (imports, Prefect too)
+    spent = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
+    assert 0.0 < local["work_cpu_s"] < spent, (local["work_cpu_s"], spent)
     on_ray, ray_started = run(tmp_path / "ray", "--runner", "ray")
-    assert on_ray["runner"] == "ray" and ray_started and on_ray["replays"] == 6
+    assert on_ray["runner"] == "ray" and ray_started and on_ray["replays"] == 6 and on_ray["work_cpu_s"] > 0.0
 
     def rows(cat, table, key):
         return {key(r): r for r in Catalog(cat).read(table).to_pylist()}
