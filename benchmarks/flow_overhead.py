@@ -214,7 +214,8 @@ def services(tmp: Path, cpus: int):
 
     token = uuid.uuid4().hex
     env = {**os.environ, reaper.TOKEN_ENV: token, "PREFECT_HOME": str(tmp / "prefect-server"),
-           "PREFECT_SERVER_ANALYTICS_ENABLED": "false", "RAY_USAGE_STATS_ENABLED": "0", "PYTHONPATH": str(ROOT)}
+           "PREFECT_SERVER_ANALYTICS_ENABLED": "false", "RAY_USAGE_STATS_ENABLED": "0", "PYTHONPATH": str(ROOT),
+           "RAY_prestart_worker_first_driver": "0"}  # as the README's scale-out commands and docker/compose.yaml
     env.pop("RAY_ADDRESS", None)
     ray_port = free_port()
     ray_tmp = Path(tempfile.mkdtemp(prefix="vfb", dir="/tmp"))  # short: Ray's socket paths

@@ -31,6 +31,7 @@ services:
     shm_size: 2gb
     environment:
       PREFECT_API_URL: http://prefect-server:4200/api
+      RAY_prestart_worker_first_driver: "0"  # idle workers without the runs' runtime env: never used (README)
     volumes: ["${VISTA_DATA:-./data}:/data"]
 
   ray-worker:
@@ -39,6 +40,7 @@ services:
     shm_size: 2gb
     environment:
       PREFECT_API_URL: http://prefect-server:4200/api
+      RAY_prestart_worker_first_driver: "0"
     volumes: ["${VISTA_DATA:-./data}:/data"]
     depends_on: [ray-head]
 

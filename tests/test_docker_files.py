@@ -20,6 +20,9 @@ def test_compose_services_and_env_configuration():
     assert server.startswith("postgresql+asyncpg://") and "${POSTGRES_PASSWORD}" in server
     worker = compose["services"]["worker"]["environment"]
     assert worker["VISTA_RAY_ADDRESS"] == "ray-head:6379" and worker["PREFECT_API_URL"].endswith("/api")
+    # Ray's prestarted idle workers carry no runtime env, so the pipeline's tasks never use them (README)
+    assert all(compose["services"][n]["environment"]["RAY_prestart_worker_first_driver"] == "0"
+               for n in ("ray-head", "ray-worker"))
 
 
 def test_dockerfile_installs_from_the_lock():

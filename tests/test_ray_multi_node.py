@@ -38,7 +38,8 @@ def cluster(free_port):
     token = uuid.uuid4().hex
     # short folders: Ray's unix sockets live under the temp folder (path limit ~107 bytes)
     tmp = [Path(tempfile.mkdtemp(prefix="vray", dir="/tmp")) for _ in range(2)]
-    env = {**os.environ, reaper.TOKEN_ENV: token, "PYTHONPATH": str(REPO), "RAY_USAGE_STATS_ENABLED": "0"}
+    env = {**os.environ, reaper.TOKEN_ENV: token, "PYTHONPATH": str(REPO), "RAY_USAGE_STATS_ENABLED": "0",
+           "RAY_prestart_worker_first_driver": "0"}  # as the README's commands
     env.pop("RAY_ADDRESS", None)
     port = free_port()
     try:
