@@ -57,7 +57,7 @@ class IngestParameters(BaseModel):
     verdict: VerdictParams = Field(default_factory=VerdictParams, description="placement (home / search / fixed) and retiming")
     batch_size: int | None = Field(None, ge=1, description=(
         "episodes per Ray task; default: large tasks first (about 4 per worker CPU, at most 200 episodes "
-        "each: each task costs ~0.25 s of orchestration), then ever smaller ones so the workers finish together"))
+        "each: each task costs ~0.3 CPU-s of orchestration), then ever smaller ones so the workers finish together"))
     runner: Literal["auto", "ray", "local"] = Field("auto", description=(
         "auto: in this process for at most 8 episodes when no Ray address or CPU count is given, else Ray"))
     ray_address: str = Field("", description="Ray cluster address; empty = a local Ray")
@@ -92,10 +92,10 @@ def batch_plan(n_episodes: int, asked: int | None, cpus: int) -> list[int]:
     ``asked``: that many each (but at least ~8 tasks when there are few episodes, so every worker
     has work). Automatically: guided self-scheduling. Each next task takes ``ceil(R / cpus)`` of
     the ``R`` episodes still unassigned, between ``MIN_AUTO_BATCH`` and ``hi = ceil(n / (4 cpus))``
-    (at most ``MAX_AUTO_BATCH``): large tasks first (each task costs ~0.25 s of orchestration,
-    so fewer are cheaper), then ever smaller ones, so the workers finish together instead of one
-    waiting out the other's last 200-episode task (2,000 episodes on 2 CPUs: 14 tasks
-    200 x 9, 100, 50, 25, 20, 5 instead of 10 x 200)."""
+    (at most ``MAX_AUTO_BATCH``), a remainder below the smallest joining the last task: large tasks
+    first (each task costs ~0.3 CPU-s of orchestration, so fewer are cheaper), then ever smaller
+    ones, so the workers finish together instead of one waiting out the other's last 200-episode
+    task (2,000 episodes on 2 CPUs: 13 tasks, 200 x 9, 100, 50, 25, 25, instead of 10 x 200)."""
     if n_episodes <= 0:
         return []
     cpus = max(1, cpus)
