@@ -121,13 +121,14 @@ def write_report(catalog: str, run: dict[str, Any], run_id: str) -> str:
     (markdown) and a link to the report."""
     from prefect.artifacts import create_link_artifact, create_markdown_artifact
 
-    from vista_core.report.html import summary_markdown, write_report as _write
+    from vista_core.report.html import report_data, summary_markdown, write_report as _write
 
     cat = Catalog(catalog)
-    path = _write(cat, cat.root / "reports" / f"report-{run_id[:8]}.html", run=run)
+    data = report_data(cat)  # one read of the catalog for both
+    path = _write(cat, cat.root / "reports" / f"report-{run_id[:8]}.html", run=run, data=data)
     where = cat.put_file(path, f"reports/{path.name}")  # a remote catalog keeps its reports too
     link = where if "://" in where else Path(where).resolve().as_uri()
-    create_markdown_artifact(markdown=summary_markdown(cat, link), key="vista-validation-summary",
+    create_markdown_artifact(markdown=summary_markdown(cat, link, data), key="vista-validation-summary",
                              description="VISTA validation summary")
     create_link_artifact(link=link, link_text=f"VISTA report {path.name}", key="vista-validation-report",
                          description="the self-contained HTML report (open in a browser)")

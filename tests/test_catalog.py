@@ -68,7 +68,7 @@ def test_schema_version_is_checked(tmp_path):
 
 
 def test_report_and_markdown(tmp_path):
-    from vista_core.report.html import summary_markdown, write_report
+    from vista_core.report.html import report_data, summary_markdown, write_report
 
     cat = Catalog(tmp_path / "c")
     cat.append("episodes", [ep("h1"), ep("h2"), ep("bad", passed=False, reasons=["non_finite"])], "r")
@@ -91,6 +91,11 @@ def test_report_and_markdown(tmp_path):
     assert "<td>bad</td>" in text  # a failed episode by name, with its reason
     md = summary_markdown(cat, out)
     assert "| rm75 | 1 | 20.0 | 20.0 |" in md and "| S_cross | 1 | 30.0 | 30.0 |" in md and str(out) in md
+    # the flow reads the catalog once for both: the same report and the same summary
+    data = report_data(cat)
+    assert data["score_version"] == "v2" and data["summary"]["episodes"] == 3
+    again = write_report(cat, tmp_path / "again.html", run={"source": "/raw"}, data=data)
+    assert again.read_text() == text and summary_markdown(cat, out, data) == md
 
 
 def test_report_histograms_count_each_score_into_its_ten_point_bin():

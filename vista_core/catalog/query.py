@@ -120,21 +120,22 @@ def known_state(catalog: Catalog) -> dict[str, Any]:
 def summary(catalog: Catalog) -> dict[str, Any]:
     """Counts, pre-check reasons, S / S_cross statistics per score version and embodiment, replays
     that could not run, and quarantined parts."""
+    return using(catalog, lambda con: summary_in(con, catalog))
 
-    def go(con):
-        n, n_pass = con.execute("SELECT count(*), count(*) FILTER (WHERE precheck_passed) FROM episodes").fetchone()
-        reasons: Counter = Counter()
-        for (rs,) in con.execute("SELECT reasons FROM episodes WHERE NOT precheck_passed").fetchall():
-            reasons.update(rs or [])
-        per = con.execute("""SELECT score_version, embodiment, count("S"), avg("S"), median("S"), min("S"), max("S")
-                             FROM scores GROUP BY ALL ORDER BY ALL""").fetchall()
-        cross = con.execute("""SELECT score_version, count(S_cross), avg(S_cross), median(S_cross) FROM cross_scores
-                               GROUP BY ALL ORDER BY ALL""").fetchall()
-        errors = con.execute("""SELECT episode_id, embodiment, error FROM scores WHERE error IS NOT NULL
-                                ORDER BY 1, 2""").fetchall()
-        return n, n_pass, reasons, per, cross, errors
 
-    n, n_pass, reasons, per, cross, errors = using(catalog, go)
+def summary_in(con, catalog: Catalog) -> dict[str, Any]:
+    """:func:`summary` on an open connection ``con`` with ``catalog``'s views (one connection for
+    several reads: opening one costs ~0.1 s)."""
+    n, n_pass = con.execute("SELECT count(*), count(*) FILTER (WHERE precheck_passed) FROM episodes").fetchone()
+    reasons: Counter = Counter()
+    for (rs,) in con.execute("SELECT reasons FROM episodes WHERE NOT precheck_passed").fetchall():
+        reasons.update(rs or [])
+    per = con.execute("""SELECT score_version, embodiment, count("S"), avg("S"), median("S"), min("S"), max("S")
+                         FROM scores GROUP BY ALL ORDER BY ALL""").fetchall()
+    cross = con.execute("""SELECT score_version, count(S_cross), avg(S_cross), median(S_cross) FROM cross_scores
+                           GROUP BY ALL ORDER BY ALL""").fetchall()
+    errors = con.execute("""SELECT episode_id, embodiment, error FROM scores WHERE error IS NOT NULL
+                            ORDER BY 1, 2""").fetchall()
     return {
         "catalog": catalog.uri, "episodes": int(n), "precheck_passed": int(n_pass or 0), "precheck_failed": int(n - (n_pass or 0)),
         "reasons": dict(reasons.most_common()),

@@ -56,7 +56,13 @@ class Selected:
 
 
 def latest_score_version(catalog: Catalog) -> str | None:
-    row = using(catalog, lambda con: con.execute("SELECT score_version FROM scores ORDER BY scored_at DESC LIMIT 1").fetchone())
+    """The score version of the catalog's newest score row (None without scores)."""
+    return using(catalog, latest_score_version_in)
+
+
+def latest_score_version_in(con) -> str | None:
+    """:func:`latest_score_version` on an open connection with the catalog's views."""
+    row = con.execute("SELECT score_version FROM scores ORDER BY scored_at DESC LIMIT 1").fetchone()
     return row[0] if row else None
 
 

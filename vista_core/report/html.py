@@ -23,7 +23,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from vista_core.catalog.query import summary, using
+from vista_core.catalog.query import summary_in, using
 from vista_core.catalog.store import Catalog
 
 THRESHOLDS = (("pre-training", 40.0), ("fine-tuning", 80.0))  # SelectionPolicy's defaults
@@ -111,15 +111,15 @@ def _pct(k: int, n: int) -> str:
     return f"{k}/{n} ({100.0 * k / n:.0f} %)" if n else "0/0"
 
 
-def write_report(catalog: Catalog, out: Path, *, run: dict[str, Any] | None = None, worst: int = 3) -> Path:
-    """Write ``out`` (one self-contained HTML file) for the catalog's latest score version."""
-    from vista_core.catalog.select import latest_score_version
-    from vista_core.replay.diagnostics import plot_replay
-
-    s = summary(catalog)
-    sv = latest_score_version(catalog)
+def report_data(catalog: Catalog, worst: int = 3) -> dict[str, Any]:
+    """What the report and its summary show, read in one connection: ``summary``
+    (:func:`~vista_core.catalog.query.summary`), ``score_version`` (the latest), ``per`` (each
+    robot's score values), ``cross`` (S_cross values), ``failed`` (pre-check failures) and
+    ``worst`` (the ``worst`` lowest-S rows per robot)."""
+    from vista_core.catalog.select import latest_score_version_in
 
     def go(con):
+        sv = latest_score_version_in(con)
         per = _score_rows(con, sv) if sv else {}
         cross = [r[0] for r in con.execute("SELECT S_cross FROM cross_scores WHERE score_version = ? AND S_cross IS NOT NULL",
                                            [sv]).fetchall()] if sv else []
@@ -128,9 +128,21 @@ def write_report(catalog: Catalog, out: Path, *, run: dict[str, Any] | None = No
         worst_rows = con.execute("""SELECT embodiment, episode_id, "S", s_tc, s_sr, s_ef, cause, diagnostics FROM (
             SELECT *, row_number() OVER (PARTITION BY embodiment ORDER BY "S", episode_id) AS k FROM scores
             WHERE score_version = ? AND "S" IS NOT NULL) WHERE k <= ? ORDER BY embodiment, "S" """, [sv, worst]).fetchall() if sv else []
-        return per, cross, failed, worst_rows
+        return {"summary": summary_in(con, catalog), "score_version": sv, "per": per, "cross": cross, "failed": failed,
+                "worst": worst_rows, "worst_n": worst}
 
-    per, cross, failed, worst_rows = using(catalog, go)
+    return using(catalog, go)
+
+
+def write_report(catalog: Catalog, out: Path, *, run: dict[str, Any] | None = None, worst: int = 3,
+                 data: dict[str, Any] | None = None) -> Path:
+    """Write ``out`` (one self-contained HTML file) for the catalog's latest score version
+    (``data``: :func:`report_data`, read here when not given)."""
+    from vista_core.replay.diagnostics import plot_replay
+
+    data = data or report_data(catalog, worst)
+    s, sv, worst = data["summary"], data["score_version"], data["worst_n"]
+    per, cross, failed, worst_rows = data["per"], data["cross"], data["failed"], data["worst"]
     esc = html.escape
     n = s["episodes"]
     parts = [f"<h1>VISTA validation report</h1><p class='sub'>catalog <code>{esc(catalog.uri)}</code>"
@@ -201,11 +213,11 @@ def write_report(catalog: Catalog, out: Path, *, run: dict[str, Any] | None = No
     return out
 
 
-def summary_markdown(catalog: Catalog, report: str | Path | None = None) -> str:
-    from vista_core.catalog.select import latest_score_version
-
-    s = summary(catalog)
-    sv = latest_score_version(catalog)
+def summary_markdown(catalog: Catalog, report: str | Path | None = None, data: dict[str, Any] | None = None) -> str:
+    """The summary table (markdown) of the latest score version, with a link to ``report``
+    (``data``: :func:`report_data`, read here when not given)."""
+    data = data or report_data(catalog)
+    s, sv = data["summary"], data["score_version"]
     lines = [f"**{s['episodes']} episodes**: {s['precheck_passed']} passed the pre-check, {s['precheck_failed']} failed", ""]
     if s["reasons"]:
         lines += ["| reason | episodes |", "|---|---|"] + [f"| {k} | {v} |" for k, v in s["reasons"].items()] + [""]
