@@ -80,6 +80,41 @@ def serialized_context(asset_ctx_kwargs: dict[str, Any], cache: dict[str, Any]) 
             "deployment_parameters": prefect_context._deployment_parameters.get()}
 
 
+class KeptContext:
+    """What a warm worker keeps from one task to the next so that Prefect's task engine does not
+    rebuild it for each (measured per task on this machine: ~0.19 s of pydantic-settings work to
+    build the run's settings from their dump, ~0.04 s for each of the two API clients, each
+    loading the CA bundle into a new SSL context).
+
+    :meth:`run` is ``RayTaskRunner._run_prefect_task(**kwargs)`` with the settings built once per
+    distinct dump (the same environment builds the same settings from it) and handed to
+    ``hydrated_context`` ready-made, and one API client per task: a client context entered
+    around the engine, which ``hydrated_context`` and the engine then both use."""
+
+    def __init__(self) -> None:
+        self._key: str | None = None
+        self._settings: Any = None
+
+    def settings(self, dump: dict[str, Any] | None):
+        """A :class:`prefect.context.SettingsContext` of ``dump`` (built on the first call with
+        that dump; None for an empty dump)."""
+        if not dump:
+            return None
+        key = json.dumps(dump, sort_keys=True, default=str)
+        if key != self._key:
+            self._settings, self._key = prefect_context.SettingsContext(**dump), key
+        return self._settings
+
+    def run(self, kwargs: dict[str, Any]) -> Any:
+        context = kwargs.get("context") or {}
+        kept = self.settings(context.get("settings_context"))
+        if kept is None:
+            return RayTaskRunner._run_prefect_task(**kwargs)
+        ready = {"profile": kept.profile, "settings": kept.settings}
+        with prefect_context.SettingsContext(**ready), prefect_context.SyncClientContext():
+            return RayTaskRunner._run_prefect_task(**{**kwargs, "context": {**context, "settings_context": ready}})
+
+
 @ray.remote(num_cpus=0, max_restarts=0, concurrency_groups={"control": 1})
 class WarmWorker:
     """One warm worker process. ``run`` executes a Prefect task (one at a time: the default group's
@@ -91,6 +126,7 @@ class WarmWorker:
         self.last = time.monotonic()
         self.busy = 0
         self.calls = 0
+        self.kept = KeptContext()
         threading.Thread(target=self._watch, name="vista-warm-idle", daemon=True).start()
 
     def _watch(self) -> None:
@@ -106,11 +142,12 @@ class WarmWorker:
                 return
 
     def run(self, **kwargs: Any) -> Any:
-        """:meth:`RayTaskRunner._run_prefect_task` in this process (the task's final state; a task
-        with upstream futures never comes here: it runs as a plain Ray task)."""
+        """:meth:`RayTaskRunner._run_prefect_task` in this process, through :class:`KeptContext`
+        (the task's final state; a task with upstream futures never comes here: it runs as a plain
+        Ray task)."""
         self.busy += 1
         try:
-            return RayTaskRunner._run_prefect_task(**kwargs)
+            return self.kept.run(kwargs)
         finally:
             self.busy -= 1
             self.calls += 1

@@ -151,3 +151,48 @@ def test_the_warm_pools_task_context_is_prefects_own_with_the_settings_dumped_on
         return same + [cache["value"] == serialize_context()["settings_context"] != {}]
 
     assert probe() == [True, True, True]
+
+
+def test_a_warm_worker_builds_the_runs_settings_once_and_one_api_client_per_task(monkeypatch):
+    """Prefect's task engine rebuilds the run's settings from their dump (~0.19 s) and opens two
+    API clients (~0.04 s each) for every task; a warm worker (``KeptContext``) builds the settings
+    once per dump and opens one client per task, and the tasks still run and complete as before."""
+    from concurrent.futures import ThreadPoolExecutor
+    from uuid import uuid4
+
+    from prefect import flow, task
+    from prefect.client.orchestration import SyncPrefectClient
+    from prefect.settings import get_current_settings
+
+    from flows.warm_pool import KeptContext, serialized_context
+
+    clients: list = []
+    real_init = SyncPrefectClient.__init__
+
+    def counted_init(self, *args, **kwargs):  # the real client, counted
+        clients.append(self)
+        real_init(self, *args, **kwargs)
+
+    monkeypatch.setattr(SyncPrefectClient, "__init__", counted_init)
+
+    @task
+    def double(x: int) -> tuple[int, int]:
+        return 2 * x, id(get_current_settings())
+
+    @flow
+    def probe() -> tuple[list, KeptContext]:
+        kept, cache, out = KeptContext(), {}, []
+        for x in (1, 2):
+            run_id = uuid4()
+            context = serialized_context({"task": double, "task_run_id": run_id, "task_inputs": {"x": set()},
+                                          "copy_to_child_ctx": True}, cache)
+            before = len(clients)
+            with ThreadPoolExecutor(1) as pool:  # a thread starts with no Prefect context, as a worker's does
+                state = pool.submit(kept.run, {"task": double, "task_run_id": run_id, "parameters": {"x": x},
+                                               "wait_for": None, "dependencies": None, "context": context}).result()
+            out.append((state.is_completed(), state.result(), len(clients) - before))
+        return out, kept
+
+    out, kept = probe()
+    settings_id = id(kept._settings.settings)
+    assert out == [(True, (2, settings_id), 1), (True, (4, settings_id), 1)]
