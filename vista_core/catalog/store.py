@@ -295,16 +295,19 @@ class Catalog:
     def run(self, fn: Callable[[], Any]) -> Any:
         """Run a read ``fn`` that scans parts; a part DuckDB cannot read is quarantined and ``fn``
         runs again (never more often than there are parts)."""
-        for _ in range(len(self.part_files()) + 1):
+        left = None  # tries left: the parts there are at the first failure (not listed on the way to a success)
+        while True:
             try:
                 return fn()
             except Exception as exc:  # noqa: BLE001 - inspected below, re-raised if not a bad part
                 bad = None if self.loc else _failing_part(exc, self.root)
                 if bad is None:
                     raise
+                left = len(self.part_files()) if left is None else left - 1
+                if left <= 0:
+                    raise CatalogError(f"{self.uri}: parts keep failing to read") from exc
                 table = bad.parent.name
                 self.quarantine(table, bad, f"DuckDB could not read it: {str(exc).splitlines()[0][:300]}")
-        raise CatalogError(f"{self.uri}: parts keep failing to read")
 
     def read(self, table: str) -> pa.Table:
         import duckdb
