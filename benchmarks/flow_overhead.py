@@ -29,8 +29,11 @@ five minutes), so each run is measured against itself too: every task reports th
 thread spent on the work (``work_cpu_s``: reading, pre-check, replays; not Prefect, Ray or the
 catalog write), and ``1 - work_cpu_s / (cpus x wall)`` is the share of the CPUs' wall time that
 went to anything else -- the driver's start and end, Prefect's task engine, dispatch, a worker
-waiting for the last task, the services, other tenants. Its CPU-ms per episode, printed beside the
-baselines', shows whether the work itself ran slower in the workers.
+waiting for the last task, the services, other tenants. The target is held to it with the idle
+services' draw (measured beside the baselines) taken out of the CPUs' time, ``1 - work_cpu_s /
+((cpus - idle) x wall)``, as the shares against the baselines leave it out (the baselines run beside
+the same idle services); the share with it counted is printed beside. Its CPU-ms per episode,
+printed beside the baselines', shows whether the work itself ran slower in the workers.
 
 Each flow runs in a child process, which reports its wall time, its summary and its peak RSS (the
 driver's; Ray's workers and Prefect's server are other processes). Printed: the work per episode,
@@ -291,10 +294,13 @@ def main() -> None:
             w = run["stats"].get("warm_workers")
             return f"{w['reused']} of {w['actors']} warm workers reused" if w else "fresh workers"
 
-        def in_run(run: dict) -> float:
+        def in_run(run: dict, idle: float = 0.0) -> float:
             """The share of the CPUs' wall time that went to anything but the work, from the run alone:
-            1 - (the CPU seconds the tasks' threads spent on the work) / (cpus x wall)."""
-            return 1.0 - run["stats"]["work_cpu_s"] / (args.cpus * run["wall"])
+            1 - (the CPU seconds the tasks' threads spent on the work) / ((cpus - idle) x wall), where
+            ``idle`` is the part of a core the idle services take whether or not a run happens (0:
+            counted against the run; the baselines run beside them, so the shares against the
+            baselines leave them out)."""
+            return 1.0 - run["stats"]["work_cpu_s"] / ((args.cpus - idle) * run["wall"])
 
         def line(name: str, run: dict, sh: dict) -> str:
             cpu = (f"; CPU {sh['spent']:.1f} s against the work's {sh['work_cpu']:.1f} s = {100 * sh['cpu_share']:.1f} %"
@@ -351,20 +357,24 @@ def main() -> None:
             shares = [sh["share"] for _, sh in runs[kind]]
             cpu = [sh["cpu_share"] for _, sh in runs[kind]]
             mine = [in_run(r) for r, _ in runs[kind]]
+            net = [in_run(r, idle) for r, _ in runs[kind]]
             mean = sum(shares) / len(shares)
-            print(f"{kind} workers, {n} episodes: orchestration {100 * sum(mine) / len(mine):.1f} % of the CPUs' wall time "
-                  f"in the runs themselves (runs: {', '.join(f'{100 * x:.1f}' for x in mine)} %)"
+            print(f"{kind} workers, {n} episodes, in the runs themselves: orchestration {100 * sum(net) / len(net):.1f} % of "
+                  f"the CPU time the idle services leave (runs: {', '.join(f'{100 * x:.1f}' for x in net)} %)"
                   + (" (target: under 10 %)" if kind == "warm" else "") +
-                  f"; against the baselines {100 * mean:.1f} % of the wall time (runs: "
-                  f"{', '.join(f'{100 * x:.1f}' for x in shares)} %), {100 * sum(cpu) / len(cpu):.1f} % of the CPU time; "
-                  f"with the idle services counted too: {100 * (mean + idle / args.cpus):.1f} %")
+                  f", {100 * sum(mine) / len(mine):.1f} % of the CPUs' wall time with the idle services counted too "
+                  f"(runs: {', '.join(f'{100 * x:.1f}' for x in mine)} %)\n  against the baselines: {100 * mean:.1f} % of "
+                  f"the wall time (runs: {', '.join(f'{100 * x:.1f}' for x in shares)} %), "
+                  f"{100 * sum(cpu) / len(cpu):.1f} % of the CPU time; with the idle services counted too: "
+                  f"{100 * (mean + idle / args.cpus):.1f} %")
         rss = max(r["rss_mib"] for r, _ in runs["warm"] + runs["fresh"])
         rate = n / (sum(r["wall"] for r, _ in runs["warm"]) / len(runs["warm"]))
         if big is not None:
             sh = share(big, bs[-2], bs[-1], args.big)
             print(f"flow, {args.big} episodes, warm workers: {big['wall']:.1f} s = {1000 * big['wall'] / args.big:.1f} ms per "
-                  f"episode ({big['stats']['tasks']} tasks, {warm(big)}); orchestration {100 * in_run(big):.1f} % in the run "
-                  f"itself, {100 * sh['share']:.1f} % of the wall time against the baselines, "
+                  f"episode ({big['stats']['tasks']} tasks, {warm(big)}); orchestration in the run itself "
+                  f"{100 * in_run(big, idle):.1f} % ({100 * in_run(big):.1f} % with the idle services counted), "
+                  f"{100 * sh['share']:.1f} % of the wall time against the baselines, "
                   f"{100 * sh['cpu_share']:.1f} % of the CPU time; driver peak RSS {big['rss_mib']:.0f} MiB = "
                   f"{big['rss_mib'] / rss:.2f}x the {n}-episode runs' largest ({rss:.0f} MiB; allowed: 1.2x)")
             rate = args.big / big["wall"]
