@@ -1,0 +1,56 @@
+"""The CLI's one scan of the installed packages' entry points answers as the standard library does."""
+
+from __future__ import annotations
+
+import importlib.metadata as metadata
+
+import pytest
+
+from vista_cli import entry_point_scan
+
+
+@pytest.fixture
+def installed():
+    entry_point_scan.install()
+    yield
+    entry_point_scan.uninstall()
+
+
+def _names(eps) -> list[tuple[str, str, str]]:
+    return sorted((e.group, e.name, e.value) for e in eps)
+
+
+def test_same_answers_from_one_scan(installed, monkeypatch):
+    original = metadata.entry_points.__wrapped__
+    expected = {g: _names(original(group=g)) for g in ("console_scripts", "pydantic", "mujoco.plugins", "fsspec.specs")}
+    expected_named = _names(original(group="console_scripts", name="vista"))
+    assert expected_named == [("console_scripts", "vista", "vista_cli.main:main")]  # this project's own script
+    assert expected["console_scripts"] and expected["fsspec.specs"]  # groups that exist here: the test can fail
+
+    for g, want in expected.items():
+        assert _names(metadata.entry_points(group=g)) == want
+    assert _names(metadata.entry_points(group="console_scripts", name="vista")) == expected_named
+    everything = metadata.entry_points()  # no selection: every group, as the standard library's SelectableGroups
+    assert set(everything.groups) == set(original().groups)
+    assert _names(everything.select(group="fsspec.specs")) == expected["fsspec.specs"]
+
+
+def test_scans_once(monkeypatch):
+    calls = []
+    real = metadata.entry_points
+
+    def counted(**params):
+        calls.append(params)
+        return real(**params)
+
+    monkeypatch.setattr(metadata, "entry_points", counted)
+    try:
+        entry_point_scan.install()
+        entry_point_scan.install()  # idempotent: not wrapped twice
+        for g in ("pydantic", "mujoco.plugins", "numcodecs.codecs"):
+            metadata.entry_points(group=g)
+        metadata.entry_points()
+        assert calls == [{}]  # one full scan, every selection answered from it
+    finally:
+        entry_point_scan.uninstall()
+    assert metadata.entry_points is counted  # restored
