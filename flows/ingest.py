@@ -131,8 +131,15 @@ def _split(items: list, sizes: list[int]) -> list[list]:
     return out
 
 
-@flow(name="ingest-and-validate-run")
-def _ingest(params: IngestParameters, run_id: str) -> dict[str, Any]:
+def _ingest(params: IngestParameters, run_id: str, runner: Any) -> dict[str, Any]:
+    """The run's work, its batches submitted to ``runner`` (started, and this flow run's context
+    switched to it, for as long as the run lasts): no subflow, whose flow run cost ~0.3 s of every
+    run's start while both CPUs sat idle."""
+    with runner, FlowRunContext.get().model_copy(update={"task_runner": runner}):
+        return _ingest_on_runner(params, run_id)
+
+
+def _ingest_on_runner(params: IngestParameters, run_id: str) -> dict[str, Any]:
     log = get_run_logger()
     catalog = Catalog(params.catalog)
     opts = ReadOptions(fps=params.fps, state_layout=params.state_layout)
@@ -218,8 +225,7 @@ def ingest_and_validate(
     kind, runner = task_runner(params.runner, params.ray_address, params.ray_num_cpus, params.source, params.format,
                                ReadOptions(fps=params.fps, state_layout=params.state_layout),
                                warm_idle_s=60.0 * params.warm_workers_min)
-    stats = {**_ingest.with_options(task_runner=runner)(params, run_id), "runner": kind}
-    # the report and its summary artifact belong to the run the user started (not the inner subflow)
+    stats = {**_ingest(params, run_id, runner), "runner": kind}
     stats["report"] = write_report(params.catalog, params.model_dump(mode="json"), run_id)
     get_run_logger().info("ingest: %s", stats)
     return stats
