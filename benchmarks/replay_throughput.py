@@ -184,9 +184,11 @@ def fixed_cost(name: str = "rm75") -> tuple[float, float, float]:
             return out
 
         walls = timed(score, env, 4)[1:]  # the first compiles the modules
-        imports = timed([sys.executable, "-c", "import vista_cli.main, vista_core.ingest, vista_core.formats.umi_zarr, zarr, robots"],
+        # as the CLI imports them: the installed packages' entry points scanned once (vista_cli.entry_point_scan)
+        once = "from vista_cli import entry_point_scan; entry_point_scan.install(); "
+        imports = timed([sys.executable, "-c", once + "import vista_cli.main, vista_core.ingest, vista_core.formats.umi_zarr, zarr, robots"],
                         env, 3)
-        libraries = timed([sys.executable, "-c", "import numpy, mujoco, zarr, pydantic, yaml"], env, 3)
+        libraries = timed([sys.executable, "-c", once + "import numpy, mujoco, zarr, pydantic, yaml"], env, 3)
         bare = timed([sys.executable, "-c", "pass"], env, 3)
         print(f"  interpreter start and the scoring path's imports alone: {min(imports):.2f} s; of that the interpreter "
               f"{min(bare):.2f} s and the third-party libraries it needs (numpy, mujoco, zarr, pydantic, PyYAML) "
