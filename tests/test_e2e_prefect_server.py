@@ -112,7 +112,15 @@ def test_ui_triggered_runs_through_the_prefect_api(stack):
     api, cat_dir = stack["api"], stack["catalog"]
     params = {"source": str(stack["raw"]), "catalog": str(cat_dir), "embodiments": ["rm75", "acone"],
               "compute": {"batch_size": 2, "ray_num_cpus": 2}}
-    run_and_wait(api, "ingest_and_validate", "nightly", params)
+    fr = run_and_wait(api, "ingest_and_validate", "nightly", params)
+    # one flow run per ingest: the batches are its own task runs (3 episodes, batch size 2 -> at least 8
+    # tasks asked, so one each), no inner subflow between them
+    children = httpx.post(f"{api}/flow_runs/filter", json={"flow_runs": {"parent_flow_run_id": {"any_": [fr["id"]]}}},
+                          timeout=10).json()
+    assert children == []
+    task_runs = httpx.post(f"{api}/task_runs/filter", json={"flow_runs": {"id": {"any_": [fr["id"]]}}}, timeout=10).json()
+    batches = [t for t in task_runs if t["task_key"].startswith("validate_batch") or t["name"].startswith("validate-batch")]
+    assert len(batches) == 3 and all(t["state"]["type"] == "COMPLETED" for t in batches), task_runs
     cat = Catalog(cat_dir)
     eps = {r["episode_id"]: r for r in cat.read("episodes").to_pylist()}
     assert len(eps) == 3 and eps["episode_bad.hdf5"]["reasons"] == ["non_finite"]
