@@ -54,3 +54,20 @@ def test_scans_once(monkeypatch):
     finally:
         entry_point_scan.uninstall()
     assert metadata.entry_points is counted  # restored
+
+
+def test_the_cli_installs_it_for_the_scoring_commands_only(tmp_path, monkeypatch, capsys):
+    from vista_cli.main import main
+    from vista_core.synth.generate import SynthConfig, synth_episode, write_episodes
+
+    monkeypatch.setenv("MUJOCO_GL", "disable")
+    monkeypatch.setenv("VISTA_WARM", "0")  # run here, not on a warm scorer
+    write_episodes([synth_episode(7, SynthConfig(image_size=16, n_waypoints=1))], "fastumi_hdf5", tmp_path, "ep", fps=30.0)
+    try:
+        assert main(["formats"]) == 0
+        assert not hasattr(metadata.entry_points, "__wrapped__")  # a command that may be a long-running one: stdlib
+        assert main(["precheck", str(tmp_path)]) == 0
+        assert hasattr(metadata.entry_points, "__wrapped__")
+    finally:
+        entry_point_scan.uninstall()
+    assert "1 passed" in capsys.readouterr().out

@@ -8,9 +8,11 @@ MuJoCo (``mujoco.plugins``), numcodecs (its codecs) and fsspec (its file systems
 
 :func:`install` makes ``importlib.metadata.entry_points`` read them once per process and answer
 every later call from that one scan, with the same selection semantics (``group=``, ``name=``, ...;
-no arguments gives the same ``SelectableGroups``). A command-line process is short-lived and
-installs no packages while it runs, so the one scan is current for its whole life. The library
-(``vista_core``) never installs it; only the CLI's entry point does.
+no arguments gives the same ``SelectableGroups``). The CLI installs it for ``vista score`` and
+``vista precheck`` only: short-lived processes, during which no package is installed, so the one scan
+stays current for their whole life (not for the long-running ones, ``vista serve`` or ``deploy``,
+which should see a package installed beside them as the standard library would). The library
+(``vista_core``) never installs it.
 """
 
 from __future__ import annotations

@@ -1447,9 +1447,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if extra:
         own = getattr(args, "_parser", parser)
         own.error(_unknown_arguments(own, extra))
-    from vista_cli import entry_point_scan
+    if args.func in (cmd_score, cmd_precheck):  # short-lived (what the warm scorer serves); not the servers
+        from vista_cli import entry_point_scan
 
-    entry_point_scan.install()  # pydantic, MuJoCo, numcodecs and fsspec each scan them at import
+        entry_point_scan.install()  # pydantic, MuJoCo, numcodecs and fsspec each scan them at import
     if args.func is not cmd_robots_render and "MUJOCO_GL" not in os.environ:
         # no OpenGL context needed: skip loading MuJoCo's windowing backend (a user's MUJOCO_GL wins)
         os.environ.update(MUJOCO_GL="disable", VISTA_MUJOCO_GL_DEFAULTED="1")
