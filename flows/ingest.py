@@ -133,8 +133,8 @@ def _split(items: list, sizes: list[int]) -> list[list]:
 
 def _ingest(params: IngestParameters, run_id: str, runner: Any) -> dict[str, Any]:
     """The run's work, its batches submitted to ``runner`` (started, and this flow run's context
-    switched to it, for as long as the run lasts): no subflow, whose flow run cost ~0.3 s of every
-    run's start while both CPUs sat idle."""
+    switched to it, for as long as the run lasts): no subflow, whose flow run cost ~0.23 s of every
+    run's start while both CPUs sat idle (a warm one-episode run: 1.61 -> 1.38 s, median of 6 pairs)."""
     with runner, FlowRunContext.get().model_copy(update={"task_runner": runner}):
         return _ingest_on_runner(params, run_id)
 
