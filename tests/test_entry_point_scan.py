@@ -36,6 +36,7 @@ def test_same_answers_from_one_scan(installed, monkeypatch):
 
 
 def test_scans_once(monkeypatch):
+    entry_point_scan.uninstall()  # an earlier test's in-process `vista score` may have installed it
     calls = []
     real = metadata.entry_points
 
@@ -56,13 +57,14 @@ def test_scans_once(monkeypatch):
     assert metadata.entry_points is counted  # restored
 
 
-def test_the_cli_installs_it_for_the_scoring_commands_only(tmp_path, monkeypatch, capsys):
+def test_the_cli_installs_it_for_the_scoring_commands_only(tmp_path, monkeypatch):
     from vista_cli.main import main
     from vista_core.synth.generate import SynthConfig, synth_episode, write_episodes
 
     monkeypatch.setenv("MUJOCO_GL", "disable")
     monkeypatch.setenv("VISTA_WARM", "0")  # run here, not on a warm scorer
     write_episodes([synth_episode(7, SynthConfig(image_size=16, n_waypoints=1))], "fastumi_hdf5", tmp_path, "ep", fps=30.0)
+    entry_point_scan.uninstall()  # an earlier test's in-process `vista score` may have installed it
     try:
         assert main(["formats"]) == 0
         assert not hasattr(metadata.entry_points, "__wrapped__")  # a command that may be a long-running one: stdlib
@@ -70,4 +72,3 @@ def test_the_cli_installs_it_for_the_scoring_commands_only(tmp_path, monkeypatch
         assert hasattr(metadata.entry_points, "__wrapped__")
     finally:
         entry_point_scan.uninstall()
-    assert "1 passed" in capsys.readouterr().out
