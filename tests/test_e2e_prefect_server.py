@@ -113,8 +113,8 @@ def test_ui_triggered_runs_through_the_prefect_api(stack):
     params = {"source": str(stack["raw"]), "catalog": str(cat_dir), "embodiments": ["rm75", "acone"],
               "compute": {"batch_size": 2, "ray_num_cpus": 2}}
     fr = run_and_wait(api, "ingest_and_validate", "nightly", params)
-    # one flow run per ingest: the batches are its own task runs (3 episodes, batch size 2 -> at least 8
-    # tasks asked, so one each), no inner subflow between them
+    # one flow run per ingest, no inner subflow: the batches are its own task runs (3 episodes, batch size
+    # 2, but at least ~8 tasks asked for so few: one episode a task, 3 tasks)
     children = httpx.post(f"{api}/flow_runs/filter", json={"flow_runs": {"parent_flow_run_id": {"any_": [fr["id"]]}}},
                           timeout=10).json()
     assert children == []

@@ -20,7 +20,7 @@ def _names(eps) -> list[tuple[str, str, str]]:
     return sorted((e.group, e.name, e.value) for e in eps)
 
 
-def test_same_answers_from_one_scan(installed, monkeypatch):
+def test_same_answers_from_one_scan(installed):
     original = metadata.entry_points.__wrapped__
     expected = {g: _names(original(group=g)) for g in ("console_scripts", "pydantic", "mujoco.plugins", "fsspec.specs")}
     expected_named = _names(original(group="console_scripts", name="vista"))
