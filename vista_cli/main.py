@@ -1447,7 +1447,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if extra:
         own = getattr(args, "_parser", parser)
         own.error(_unknown_arguments(own, extra))
-    if args.func in (cmd_score, cmd_precheck):  # short-lived (what the warm scorer serves); not the servers
+    if args.command in warm.WARM_COMMANDS:  # the short-lived scoring commands; not the servers
         from vista_cli import entry_point_scan
 
         entry_point_scan.install()  # pydantic, MuJoCo, numcodecs and fsspec each scan them at import
