@@ -121,3 +121,42 @@ def test_vectorised_rescore_equals_rowwise():
     for i in range(0, n, 7):
         s = rescore(RawMeasures(*(c[i] for c in cols)), p)
         assert (vec["s_tc"][i], vec["s_sr"][i], vec["s_ef"][i], vec["S"][i]) == pytest.approx((s.s_tc, s.s_sr, s.s_ef, s.S), abs=1e-12)
+
+
+@given(st.lists(st.one_of(st.integers(-10**12, 10**12), st.floats(-1e12, 1e12, allow_nan=False)), min_size=1, max_size=40))
+def test_median_is_numpys(values):
+    from vista_core.stats import median
+
+    assert median(values) == float(np.median(np.asarray(values, dtype=np.float64)))
+
+
+def test_median_edge_cases():
+    from vista_core.stats import median
+
+    assert median([3]) == 3.0 and median([4, 1]) == 2.5 and median([5, 1, 3]) == 3.0
+    assert median(np.array([33_333_333, 33_333_334, 33_333_333, 33_333_335], dtype=np.int64)) == 33_333_333.5
+    assert np.isnan(median([])) and np.isnan(median([1.0, float("nan"), 2.0]))
+
+
+def test_continuity_and_precheck_do_not_load_numpy_masked_arrays(tmp_path):
+    """np.median loads numpy.ma on its first call (~10 ms of every short `vista score`): reading
+    an episode, its pre-check and its continuity measures take their medians without it. In a fresh
+    interpreter, on a file written here."""
+    import subprocess
+    import sys
+
+    from vista_core.synth.generate import SynthConfig, synth_episode, write_episodes
+
+    write_episodes([synth_episode(3, SynthConfig(image_size=16, n_waypoints=1))], "umi_zarr", tmp_path / "raw", "one", fps=30.0)
+    code = ("import sys\n"
+            "from vista_core.formats.refs import list_refs, load_refs\n"
+            "from vista_core.precheck import precheck\n"
+            "from vista_core.scoring.continuity import continuity_measures\n"
+            f"(_, ep), = list(load_refs(list_refs({str(tmp_path / 'raw')!r})))\n"
+            "pre = precheck(ep)\n"
+            "m = continuity_measures(ep)\n"
+            "assert pre.passed and abs(m.sample_hz - 30.0) < 1e-3, (pre.reasons, m)\n"
+            "print('numpy.ma' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "False"

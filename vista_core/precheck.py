@@ -22,6 +22,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from vista_core.episode import NS_PER_S, ArmTrack, CameraStream, Episode, LoadFailure
 from vista_core.rotations import quat_angle_between
+from vista_core.stats import median
 from vista_core.video import VideoError, VideoFrames
 
 
@@ -247,7 +248,7 @@ def _check_camera(f: _Findings, key: str, cam: CameraStream, cfg: PrecheckConfig
         f.add(Reason.VIDEO_UNREADABLE, f"camera {key}: {src.describe()} holds no frames")
     shared = any(c is cam.t_ns or np.array_equal(c, cam.t_ns) for c in pose_clocks)
     if not shared and n_t >= 2:
-        period = float(np.median(np.diff(cam.t_ns))) / NS_PER_S
+        period = median(np.diff(cam.t_ns)) / NS_PER_S
         limit = max(cfg.max_video_gap_s, cfg.video_gap_periods * period) if period > 0 else cfg.max_video_gap_s
         _check_clock(f, f"camera {key}", cam.t_ns, limit, Reason.VIDEO_GAP)
 

@@ -29,6 +29,7 @@ import numpy as np
 
 from vista_core.episode import ArmTrack, CameraStream, Episode, seconds_to_ns
 from vista_core.formats.base import FormatSpec, LoadResult, NotRepresentable, ReadOptions, RowBuffer, failure
+from vista_core.stats import median
 from vista_core.video import VideoFrames, write_video
 
 NAME = "fastumi_session"
@@ -93,7 +94,7 @@ def read_frame_timestamps(path: Path) -> np.ndarray:
     vals = np.asarray([float(r[col]) for r in body], dtype=np.float64)
     if vals.size < 2:
         return seconds_to_ns(vals)
-    dt = float(np.median(np.abs(np.diff(vals))))
+    dt = median(np.abs(np.diff(vals)))
     scale = 1.0 if dt < 1.0 else 1e-3 if dt < 1e3 else 1e-6 if dt < 1e6 else 1e-9
     return seconds_to_ns(vals * scale)
 

@@ -18,6 +18,7 @@ import numpy as np
 from vista_core.episode import NS_PER_S, Episode
 from vista_core.rotations import quat_angle_between
 from vista_core.scoring.curves import GCurve, rotation_curve, translation_curve
+from vista_core.stats import median
 
 
 @dataclass(frozen=True)
@@ -51,14 +52,14 @@ def continuity_measures(ep: Episode) -> ContinuityMeasures:
         dp = np.linalg.norm(np.diff(arm.position[idx], axis=0), axis=1)
         dr = np.degrees(quat_angle_between(q[:-1], q[1:]))  # sign-invariant: q and -q are one rotation
         n_steps += dp.size
-        rates.append(NS_PER_S / float(np.median(np.diff(t))))
+        rates.append(NS_PER_S / median(np.diff(t)))
         i, j = int(np.argmax(dp)), int(np.argmax(dr))
         if dp[i] > best_p[0] or best_p[1] is None:
             best_p = (float(dp[i]), name, int(idx[i + 1]), float(t[i + 1] - arm.t_ns[0]) / NS_PER_S)
         if dr[j] > best_r[0] or best_r[1] is None:
             best_r = (float(dr[j]), name, int(idx[j + 1]), float(t[j + 1] - arm.t_ns[0]) / NS_PER_S)
     return ContinuityMeasures(best_p[0], best_r[0], best_p[1], best_p[2], best_p[3], best_r[1], best_r[2], best_r[3],
-                              float(np.median(rates)) if rates else 0.0, n_steps)
+                              median(rates) if rates else 0.0, n_steps)
 
 
 def continuity_score(max_step_pos_m: float, max_step_rot_deg: float,
