@@ -184,15 +184,25 @@ def fixed_cost(name: str = "rm75") -> tuple[float, float, float]:
             return out
 
         walls = timed(score, env, 4)[1:]  # the first compiles the modules
-        # as the CLI imports them: the installed packages' entry points scanned once (vista_cli.entry_point_scan)
+        # the imports as the CLI makes them: the installed packages' entry points scanned once
+        # (vista_cli.entry_point_scan) and MuJoCo without its windowing backend (MUJOCO_GL=disable)
+        bare_env = {**env, "MUJOCO_GL": "disable"}
         once = "from vista_cli import entry_point_scan; entry_point_scan.install(); "
-        imports = timed([sys.executable, "-c", once + "import vista_cli.main, vista_core.ingest, vista_core.formats.umi_zarr, zarr, robots"],
-                        env, 3)
-        libraries = timed([sys.executable, "-c", once + "import numpy, mujoco, zarr, pydantic, yaml"], env, 3)
-        bare = timed([sys.executable, "-c", "pass"], env, 3)
+        n = 5
+        imports = timed([sys.executable, "-c", once + "import vista_cli.main, vista_core.ingest, vista_core.formats.umi_zarr, "
+                         "zarr, robots"], bare_env, n)
+        # zarr's store check imports fsspec; the reader registers imagecodecs' codecs
+        third = "import numpy, mujoco, zarr, fsspec, imagecodecs.numcodecs, yaml"
+        # pydantic's package is lazy: what our modules take from it is imported on first use
+        libraries = timed([sys.executable, "-c", once + third + "; from pydantic import BaseModel, ConfigDict, Field, "
+                           "field_validator, model_validator; from pydantic.json_schema import SkipJsonSchema"], bare_env, n)
+        no_pydantic = timed([sys.executable, "-c", once + third], bare_env, n)
+        bare = timed([sys.executable, "-c", "pass"], bare_env, n)
         print(f"  interpreter start and the scoring path's imports alone: {min(imports):.2f} s; of that the interpreter "
-              f"{min(bare):.2f} s and the third-party libraries it needs (numpy, mujoco, zarr, pydantic, PyYAML) "
-              f"{min(libraries) - min(bare):.2f} s: the floor of a fresh process")
+              f"{min(bare):.2f} s, the third-party libraries it needs (numpy, MuJoCo, zarr with fsspec and imagecodecs' codecs, "
+              f"PyYAML, pydantic) {min(libraries) - min(bare):.2f} s (pydantic's import {min(libraries) - min(no_pydantic):.2f} s "
+              f"of it) and our own modules {min(imports) - min(libraries):.2f} s (pydantic's model builds among them)")
+        print(f"  the floor of a fresh process (the interpreter and those libraries): {min(libraries):.2f} s")
         warm_env = {**env, "VISTA_WARM_DIR": str(tmp / "warm")}
         subprocess.run([vista, "warm", "start"], check=True, env=warm_env, capture_output=True)
         try:
@@ -208,12 +218,24 @@ def fixed_cost(name: str = "rm75") -> tuple[float, float, float]:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
+def report_fixed_cost() -> None:
+    wall, warm, replay = fixed_cost()
+    print(f"fixed cost of one `vista score` run (a short synthetic demonstration, rm75): {wall:.2f} s wall, {replay:.2f} s of it "
+          f"the replay -> {wall - replay:.2f} s fixed (interpreter, imports, listing, reading, output; target <= 0.4 s)")
+    print(f"on a warm scorer (`vista warm start`): {warm:.2f} s wall -> {warm - replay:.2f} s fixed")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--robots", default="rm75,acone,r1pro")
     ap.add_argument("--repeats", type=int, default=2, help="runs of each variant, interleaved (the fastest counts)")
+    ap.add_argument("--fixed-cost-only", action="store_true", help="only the fixed cost of one `vista score` run")
     args = ap.parse_args()
+    if args.fixed_cost_only:
+        print(f"load {os.getloadavg()[0]:.2f}")
+        report_fixed_cost()
+        return
     ep = trajectory(args.seconds)
     names = args.robots.split(",")
     print(f"trajectory: {args.seconds:.0f} s dual-arm, 60 Hz samples -> 50 Hz control, 500 Hz physics; 1 core; "
@@ -266,10 +288,8 @@ def main() -> None:
     print("\nfidelity: the compiled loop against the Python loop, and the distance-query skipping against every pair every tick")
     worst = fidelity(names)
     print(f"largest score difference: {worst:.1e} points (allowed: 1)")
-    wall, warm, replay = fixed_cost()
-    print(f"\nfixed cost of one `vista score` run (a short synthetic demonstration, rm75): {wall:.2f} s wall, {replay:.2f} s of it "
-          f"the replay -> {wall - replay:.2f} s fixed (interpreter, imports, listing, reading, output)")
-    print(f"on a warm scorer (`vista warm start`): {warm:.2f} s wall -> {warm - replay:.2f} s fixed")
+    print()
+    report_fixed_cost()
     print("\ntargets (issue 14): >= 2,500 ticks/s per core on rm75, >= 2,000 on acone and r1pro, each >= 1.5x its naive "
           "baseline, with IK to convergence, limits, avoidance, physics and every pair; fixed cost <= 0.4 s")
 
