@@ -31,7 +31,9 @@ def test_tasks_do_not_import_flows():
 def test_scoring_path_loads_no_unused_heavy_libraries():
     """`vista score` pays for every import at each start: its path (the CLI, listing, reading,
     replay, scoring) must not load scipy (through mink's solve_ik -> qpsolvers), pyarrow (the
-    catalog's) or the orchestrators, which it never uses. Checked in a fresh interpreter."""
+    catalog's), pydantic (the flows' parameter forms: ~0.13 s with its model builds; the settings
+    are vista_core.settings records) or the orchestrators, which it never uses. Checked in a fresh
+    interpreter."""
     import json
     import subprocess
     import sys
@@ -40,7 +42,7 @@ def test_scoring_path_loads_no_unused_heavy_libraries():
             "print(json.dumps(sorted({k.split('.')[0] for k in sys.modules})))")
     loaded = set(json.loads(subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True).stdout))
     assert {"mujoco", "numpy", "daqp"} <= loaded  # the replay's own
-    assert loaded & {"scipy", "qpsolvers", "pyarrow", "duckdb", "pandas", "torch", "prefect", "ray"} == set()
+    assert loaded & {"scipy", "qpsolvers", "pyarrow", "duckdb", "pandas", "torch", "prefect", "ray", "pydantic"} == set()
     # and the replay still uses mink's compiled SE(3) operations
     from vista_core.replay import ik
 

@@ -2,9 +2,9 @@
 
 Python 3.11's ``importlib.metadata.entry_points()`` reads every installed distribution's
 ``entry_points.txt`` each time it is called (~270 distributions in this project's environment:
-~20 ms a call). The scoring stack calls it four times while importing -- pydantic (its plugins),
-MuJoCo (``mujoco.plugins``), numcodecs (its codecs) and fsspec (its file systems) -- ~80 ms of a
-fresh ``vista score`` reading the same files four times. Answered from one scan, the run takes
+~20 ms a call). The scoring stack called it four times while importing -- pydantic (its plugins;
+off the path since), MuJoCo (``mujoco.plugins``), numcodecs (its codecs) and fsspec (its file
+systems) -- ~80 ms of a fresh ``vista score`` reading the same files four times. Answered from one scan, the run takes
 ~40 ms less (0.584 -> 0.547 s wall, median of 15 A/B pairs; the first scan costs the most).
 
 :func:`install` makes ``importlib.metadata.entry_points`` read them once per process and answer

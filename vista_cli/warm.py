@@ -1,6 +1,6 @@
 """The warm scorer: ``vista score`` and ``vista precheck`` served by a resident process that has
-imported the scoring stack already (NumPy, MuJoCo, zarr, h5py, the pydantic models, the built-in
-robots: about 1.4 s of every fresh run on a 2-core machine).
+imported the scoring stack already (NumPy, MuJoCo, zarr, h5py, the settings records, the built-in
+robots: most of a fresh run's start on a 2-core machine).
 
 ``vista warm start`` launches it in the background. While it runs, ``vista score`` and
 ``vista precheck`` hand it their command line, working folder, environment and umask, and their
@@ -192,7 +192,7 @@ def try_serve(argv: list[str]) -> int | None:
 
 def preload() -> None:
     """Import what ``vista score`` and ``vista precheck`` import, and run each once-per-process
-    scan (the installed packages' entry points, pydantic's schema builds, the robot models)."""
+    scan (the installed packages' entry points, the settings' type hints, the robot models)."""
     os.environ.setdefault("MUJOCO_GL", "disable")  # no OpenGL context for scoring
     import vista_cli.main
     import vista_core.formats.refs  # noqa: F401

@@ -1,4 +1,4 @@
-"""Embodiments: a robot model (MJCF, or URDF) plus a short YAML spec, validated by pydantic.
+"""Embodiments: a robot model (MJCF, or URDF) plus a short YAML spec, validated on load (:mod:`vista_core.settings`).
 
 A robot folder holds ``model.xml`` (or the file ``model`` names) and ``embodiment.yaml``. The
 YAML is the one source of truth for what MuJoCo models do not carry: which joints form each arm
@@ -20,7 +20,8 @@ from typing import Any, Literal, Sequence
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, Field, field_validator, model_validator
+
+from vista_core.settings import Settings, setting
 
 SPEC_FILE = "embodiment.yaml"
 #: libyaml's safe loader where PyYAML has it: the same documents, a reference robot's spec in ~1 ms
@@ -28,48 +29,48 @@ SPEC_FILE = "embodiment.yaml"
 _SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
 
-class GripperSpec(BaseModel):
+class GripperSpec(Settings):
     """Parallel gripper: each finger joint's position = ``scale * width + offset`` (width in m)."""
 
     joints: list[str]
     scale: float = 0.5
     offset: float = 0.0
-    max_width_m: float = Field(gt=0)
+    max_width_m: float = setting(gt=0)
 
 
-class ArmSpec(BaseModel):
+class ArmSpec(Settings):
     """One arm. For models without sites (URDF), ``ee_body`` + ``ee_offset_m`` place the site."""
 
-    joints: list[str] = Field(min_length=1)
+    joints: list[str] = setting(min_length=1)
     ee_site: str
-    ee_body: str | None = Field(None, description="add the ee site to this body (URDF models have no sites)")
+    ee_body: str | None = setting(None, description="add the ee site to this body (URDF models have no sites)")
     ee_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     flange_site: str | None = None
     gripper: GripperSpec | None = None
 
 
-class ControllerGroup(BaseModel):
+class ControllerGroup(Settings):
     """Joint-level position servo for a group of joints: ``tau = kp (q* - q) - kv qdot``, clipped."""
 
     joints: list[str]
-    kp: float = Field(gt=0, description="N·m/rad (N/m for prismatic)")
-    kv: float = Field(ge=0, description="N·m·s/rad")
-    force_limit: float = Field(gt=0, description="N·m (N for prismatic)")
+    kp: float = setting(gt=0, description="N·m/rad (N/m for prismatic)")
+    kv: float = setting(ge=0, description="N·m·s/rad")
+    force_limit: float = setting(gt=0, description="N·m (N for prismatic)")
 
 
-class CollisionSpec(BaseModel):
+class CollisionSpec(Settings):
     """Self-collision set: every geom pair between two listed groups (or inside one group), minus
     pairs of bodies that are adjacent in the kinematic tree, pairs fewer than ``min_joint_gap``
     joints apart (a wrist's or shoulder's links are close by construction, as SRDFs disable), and
     the listed exclusions."""
 
-    groups: dict[str, list[str]] = Field(description="group -> body names (their geoms join the group)")
-    pairs: list[tuple[str, str]] = Field(description="group pairs to check; (g, g) checks within a group")
-    exclude_bodies: list[tuple[str, str]] = Field(default_factory=list)
-    min_joint_gap: int = Field(1, ge=1, description="skip body pairs fewer joints apart than this (1 = adjacent only)")
+    groups: dict[str, list[str]] = setting(description="group -> body names (their geoms join the group)")
+    pairs: list[tuple[str, str]] = setting(description="group pairs to check; (g, g) checks within a group")
+    exclude_bodies: list[tuple[str, str]] = setting(default_factory=list)
+    min_joint_gap: int = setting(1, ge=1, description="skip body pairs fewer joints apart than this (1 = adjacent only)")
 
 
-class AlignmentSpec(BaseModel):
+class AlignmentSpec(Settings):
     """How a relative UMI trajectory is placed on this robot (see SPEC §5).
 
     The demonstration pose relative to its first sample is applied at the arm's home TCP:
@@ -83,42 +84,36 @@ class AlignmentSpec(BaseModel):
     single_arm: str = "right"
 
 
-class NamedHome(BaseModel):
+class NamedHome(Settings):
     """An alternative home (for example the authors' published one), selectable by name so a
     published setting can be reproduced; joints not listed keep the default home."""
 
-    home: dict[str, float] = Field(description="joint -> position (rad or m)")
+    home: dict[str, float] = setting(description="joint -> position (rad or m)")
     description: str = ""
 
 
-class EmbodimentSpec(BaseModel):
+class EmbodimentSpec(Settings):
     name: str
     description: str = ""
     model: str = "model.xml"
     arms: dict[Literal["left", "right"], ArmSpec]
-    extra_joints: list[str] = Field(default_factory=list, description="actuated joints besides the arms' (torso)")
-    ik_joints: list[str] = Field(default_factory=list,
+    extra_joints: list[str] = setting(default_factory=list, description="actuated joints besides the arms' (torso)")
+    ik_joints: list[str] = setting(default_factory=list,
                                  description="of extra_joints, those the IK may move for any driven arm (a whole-body "
                                              "torso); the others hold their home")
-    home: dict[str, float] = Field(default_factory=dict, description="joint -> home position; others use the 'home' keyframe or 0")
-    velocity_limits: dict[str, float] = Field(description="joint -> max speed (rad/s or m/s)")
+    home: dict[str, float] = setting(default_factory=dict, description="joint -> home position; others use the 'home' keyframe or 0")
+    velocity_limits: dict[str, float] = setting(description="joint -> max speed (rad/s or m/s)")
     controller: list[ControllerGroup]
     collision: CollisionSpec
-    alignment: AlignmentSpec = AlignmentSpec()
-    homes: dict[str, NamedHome] = Field(default_factory=dict, description="named alternative homes (e.g. 'paper')")
-    table_height_m: float = Field(0.0, description="height of the work surface in the robot frame")
+    alignment: AlignmentSpec = setting(default_factory=AlignmentSpec)
+    homes: dict[str, NamedHome] = setting(default_factory=dict, description="named alternative homes (e.g. 'paper')")
+    table_height_m: float = setting(0.0, description="height of the work surface in the robot frame")
     sources: str = ""
 
-    @field_validator("velocity_limits")
-    @classmethod
-    def _positive(cls, v: dict[str, float]) -> dict[str, float]:
-        bad = [k for k, x in v.items() if not x > 0]
+    def check(self) -> None:
+        bad = [k for k, x in self.velocity_limits.items() if not x > 0]
         if bad:
             raise ValueError(f"velocity limits must be > 0: {bad}")
-        return v
-
-    @model_validator(mode="after")
-    def _every_actuated_joint_is_specified(self) -> "EmbodimentSpec":
         actuated = self.actuated_joints()
         controlled = [j for g in self.controller for j in g.joints]
         dup = {j for j in controlled if controlled.count(j) > 1}
@@ -136,7 +131,6 @@ class EmbodimentSpec(BaseModel):
         unknown = [g for pair in self.collision.pairs for g in pair if g not in self.collision.groups]
         if unknown:
             raise ValueError(f"collision pairs name unknown groups {sorted(set(unknown))}")
-        return self
 
     def actuated_joints(self) -> list[str]:
         out = list(self.extra_joints)

@@ -18,10 +18,10 @@ from enum import Enum
 from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
 
 from vista_core.episode import NS_PER_S, ArmTrack, CameraStream, Episode, LoadFailure
 from vista_core.rotations import quat_angle_between
+from vista_core.settings import Settings, setting
 from vista_core.stats import median
 from vista_core.video import VideoError, VideoFrames
 
@@ -45,26 +45,24 @@ class Reason(str, Enum):
     ARMS_NOT_OVERLAPPING = "arms_not_overlapping"
 
 
-class PrecheckConfig(BaseModel):
+class PrecheckConfig(Settings):
     """Pre-check thresholds (seconds, metres, degrees)."""
-    model_config = ConfigDict(allow_inf_nan=False)
 
-
-    min_samples: int = Field(10, ge=2, description="fewest pose samples per arm")
-    min_duration_s: float = Field(1.0, ge=0, description="shortest pose-clock span")
-    max_pose_gap_s: float = Field(0.10, gt=0, description="largest pose sample interval")
-    max_gripper_gap_s: float = Field(0.20, gt=0, description="largest gripper sample interval (own clock)")
-    max_video_gap_s: float = Field(0.03, gt=0, description="largest video frame interval (own clock)")
-    video_gap_periods: float = Field(1.5, gt=1, description="...or this many nominal frame periods, if larger")
-    quat_norm_tol: float = Field(0.01, gt=0, description="allowed | |q| - 1 |")
-    max_speed_m_s: float = Field(3.0, gt=0, description="faster TCP motion is a tracking jump")
-    max_angular_speed_deg_s: float = Field(1000.0, gt=0, description="faster TCP rotation is a tracking jump")
-    max_lost_run_s: float = Field(0.10, ge=0, description="longest run of tracking-lost samples")
-    max_lost_fraction: float = Field(0.05, ge=0, le=1, description="largest share of tracking-lost samples")
-    min_arm_overlap: float = Field(0.9, ge=0, le=1, description="left/right time overlap / union (dual arm)")
-    require_gripper: bool = Field(True, description="a gripper stream per arm (where the format has one)")
-    require_camera: bool = Field(True, description="a camera per arm (where the format has video)")
-    decode_check: str = Field("first_last", pattern="^(none|first|first_last)$", description="frames decoded per camera")
+    min_samples: int = setting(10, ge=2, description="fewest pose samples per arm")
+    min_duration_s: float = setting(1.0, ge=0, description="shortest pose-clock span")
+    max_pose_gap_s: float = setting(0.10, gt=0, description="largest pose sample interval")
+    max_gripper_gap_s: float = setting(0.20, gt=0, description="largest gripper sample interval (own clock)")
+    max_video_gap_s: float = setting(0.03, gt=0, description="largest video frame interval (own clock)")
+    video_gap_periods: float = setting(1.5, gt=1, description="...or this many nominal frame periods, if larger")
+    quat_norm_tol: float = setting(0.01, gt=0, description="allowed | |q| - 1 |")
+    max_speed_m_s: float = setting(3.0, gt=0, description="faster TCP motion is a tracking jump")
+    max_angular_speed_deg_s: float = setting(1000.0, gt=0, description="faster TCP rotation is a tracking jump")
+    max_lost_run_s: float = setting(0.10, ge=0, description="longest run of tracking-lost samples")
+    max_lost_fraction: float = setting(0.05, ge=0, le=1, description="largest share of tracking-lost samples")
+    min_arm_overlap: float = setting(0.9, ge=0, le=1, description="left/right time overlap / union (dual arm)")
+    require_gripper: bool = setting(True, description="a gripper stream per arm (where the format has one)")
+    require_camera: bool = setting(True, description="a camera per arm (where the format has video)")
+    decode_check: str = setting("first_last", pattern="^(none|first|first_last)$", description="frames decoded per camera")
 
 
 @dataclass

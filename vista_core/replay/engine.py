@@ -13,12 +13,10 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import asdict, dataclass, field
-from typing import Annotated, Any
+from typing import Any
 
 import mujoco
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
-from pydantic.json_schema import SkipJsonSchema
 
 from vista_core.embodiment import Embodiment
 from vista_core.episode import Episode
@@ -28,21 +26,21 @@ from vista_core.replay.ik import IKParams, TickIK
 from vista_core.replay.sim import JointServoSim
 from vista_core.scoring.aggregate import RawMeasures, ScoreParams, rescore
 from vista_core.scoring.continuity import ContinuityMeasures, continuity_measures
+from vista_core.settings import Settings, setting
 
 SCORER_VERSION = "replay-2"  # settled start, all-pair avoidance + clearance, daqp QP, diagnosed causes
 
 
-class ReplayParams(BaseModel):
-    model_config = ConfigDict(allow_inf_nan=False)
+class ReplayParams(Settings):
 
-    control_hz: float = Field(50.0, gt=0, title="control rate (Hz)", description="IK and controller ticks per second")
-    home: str = Field("default", description="which home of the robot the demonstration is placed at ('paper': the authors')")
-    settle: bool = Field(True, description="start from the first targets solved to convergence (not from the home joints)")
-    physics_hz: float = Field(500.0, gt=0, title="physics rate (Hz)", description="MuJoCo steps per second")
-    ik: IKParams = Field(default_factory=IKParams)
-    collision_cutoff_m: float = Field(0.1, gt=0, title="collision distance cut-off (m)",
+    control_hz: float = setting(50.0, gt=0, title="control rate (Hz)", description="IK and controller ticks per second")
+    home: str = setting("default", description="which home of the robot the demonstration is placed at ('paper': the authors')")
+    settle: bool = setting(True, description="start from the first targets solved to convergence (not from the home joints)")
+    physics_hz: float = setting(500.0, gt=0, title="physics rate (Hz)", description="MuJoCo steps per second")
+    ik: IKParams = setting(default_factory=IKParams)
+    collision_cutoff_m: float = setting(0.1, gt=0, title="collision distance cut-off (m)",
                                       description="distances beyond this are not resolved")
-    keep_diagnostics: Annotated[bool, SkipJsonSchema()] = False  # set by the run's diagnostics option, not a form field
+    keep_diagnostics: bool = setting(False, form=False)  # set by the run's diagnostics option, not a form field
 
 
 @dataclass

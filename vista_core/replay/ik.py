@@ -42,10 +42,10 @@ from types import ModuleType
 import daqp
 import mujoco
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
 
 from vista_core.embodiment import COLLISION_GEOM_GROUP, Embodiment
 from vista_core.replay.collisions import PairDistances
+from vista_core.settings import Settings, setting
 
 
 def _compiled_lie_ops() -> ModuleType:
@@ -70,23 +70,22 @@ def _compiled_lie_ops() -> ModuleType:
 _lie = _compiled_lie_ops()
 
 
-class IKParams(BaseModel):
-    model_config = ConfigDict(allow_inf_nan=False)
+class IKParams(Settings):
 
-    max_iters: int = Field(8, ge=1)
-    tol_pos_m: float = Field(1e-4, gt=0)
-    tol_rot_rad: float = Field(1e-3, gt=0)
-    position_cost: float = Field(1.0, gt=0)
-    orientation_cost: float = Field(0.3, gt=0)
-    posture_cost: float = Field(1.0, ge=0, description="weight of the pull towards home in the null space (clearance = clearance_cost)")
-    posture_gain: float = Field(0.05, ge=0, le=1, description="share of the posture error corrected per iteration")
-    limit_cost: float = Field(20.0, ge=0, description="null-space push away from joint limits within 15 % of the range")
-    damping: float = Field(1e-4, ge=0)
+    max_iters: int = setting(8, ge=1)
+    tol_pos_m: float = setting(1e-4, gt=0)
+    tol_rot_rad: float = setting(1e-3, gt=0)
+    position_cost: float = setting(1.0, gt=0)
+    orientation_cost: float = setting(0.3, gt=0)
+    posture_cost: float = setting(1.0, ge=0, description="weight of the pull towards home in the null space (clearance = clearance_cost)")
+    posture_gain: float = setting(0.05, ge=0, le=1, description="share of the posture error corrected per iteration")
+    limit_cost: float = setting(20.0, ge=0, description="null-space push away from joint limits within 15 % of the range")
+    damping: float = setting(1e-4, ge=0)
     collision_avoidance: bool = True
-    collision_min_distance_m: float = Field(0.01, ge=0)
-    collision_detection_m: float = Field(0.1, gt=0)
-    clearance_m: float = Field(0.045, ge=0, description="pairs closer than this are pushed apart (0 = off)")
-    clearance_cost: float = Field(100.0, ge=0, description="weight of the clearance term in the null space (m^-2 against rad^-2)")
+    collision_min_distance_m: float = setting(0.01, ge=0)
+    collision_detection_m: float = setting(0.1, gt=0)
+    clearance_m: float = setting(0.045, ge=0, description="pairs closer than this are pushed apart (0 = off)")
+    clearance_cost: float = setting(100.0, ge=0, description="weight of the clearance term in the null space (m^-2 against rad^-2)")
 
 
 class Kinematics:

@@ -30,34 +30,32 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
 
 from vista_core.embodiment import Embodiment
 from vista_core.episode import Episode
 from vista_core.replay.alignment import AlignedTrajectory, Placement, align
 from vista_core.replay.collisions import CollisionMonitor
 from vista_core.scoring.aggregate import ScoreParams
+from vista_core.settings import Settings, setting
 
 
-class PlacementParams(BaseModel):
+class PlacementParams(Settings):
     """Where the search may put the demonstration and how hard it looks."""
 
-    model_config = ConfigDict(allow_inf_nan=False)
 
-    box_m: float = Field(0.25, ge=0, le=1.0, description="translation of the start within ±box_m of home (m, per axis)")
-    yaw_deg: float = Field(60.0, ge=0, le=180, description="yaw about the robot's vertical axis within ±yaw_deg (deg)")
-    waypoints: int = Field(10, ge=2, le=200, description="subsampled ticks each candidate is screened on")
-    rounds: int = Field(3, ge=1, le=8, description="pattern-search rounds (each halves the step)")
-    good_enough: float = Field(99.0, ge=0, le=100, description="skip the search when home already scores this S")
+    box_m: float = setting(0.25, ge=0, le=1.0, description="translation of the start within ±box_m of home (m, per axis)")
+    yaw_deg: float = setting(60.0, ge=0, le=180, description="yaw about the robot's vertical axis within ±yaw_deg (deg)")
+    waypoints: int = setting(10, ge=2, le=200, description="subsampled ticks each candidate is screened on")
+    rounds: int = setting(3, ge=1, le=8, description="pattern-search rounds (each halves the step)")
+    good_enough: float = setting(99.0, ge=0, le=100, description="skip the search when home already scores this S")
 
 
-class RetimeParams(BaseModel):
-    model_config = ConfigDict(allow_inf_nan=False)
+class RetimeParams(Settings):
 
-    k_max: float = Field(3.0, ge=1.0, le=20.0, description="largest slow-down factor tried")
-    target_s_ef: float = Field(90.0, ge=0, le=100, description="s_ef the retimed replay must reach")
-    keep_s: float = Field(5.0, ge=0, le=100, description="...and its S may be at most this far below S at k_max")
-    tol: float = Field(0.02, gt=0, le=1.0, description="bisection stops when the bracket is this narrow (in k)")
+    k_max: float = setting(3.0, ge=1.0, le=20.0, description="largest slow-down factor tried")
+    target_s_ef: float = setting(90.0, ge=0, le=100, description="s_ef the retimed replay must reach")
+    keep_s: float = setting(5.0, ge=0, le=100, description="...and its S may be at most this far below S at k_max")
+    tol: float = setting(0.02, gt=0, le=1.0, description="bisection stops when the bracket is this narrow (in k)")
 
 
 @dataclass

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from pydantic import BaseModel, ConfigDict, Field
 
 from vista_core.embodiment import Embodiment
 from vista_core.episode import Episode
@@ -20,19 +19,19 @@ from vista_core.replay.engine import EpisodeScore, ReplayParams, score_episode
 from vista_core.replay.placement import PlacementParams, RetimeParams, retime, screener_for, search_placement
 from vista_core.scoring.aggregate import ScoreParams
 from vista_core.scoring.continuity import ContinuityMeasures, continuity_measures
+from vista_core.settings import Settings, setting
 
 
-class VerdictParams(BaseModel):
+class VerdictParams(Settings):
     """What is asked of a verdict beyond the replay settings."""
 
-    model_config = ConfigDict(allow_inf_nan=False)
 
-    placement: str = Field("home", pattern="^(home|search|fixed)$",
+    placement: str = setting("home", pattern="^(home|search|fixed)$",
                            description="home: the paper's rule; search: the best rigid placement; fixed: ``fixed_offset_m``/``fixed_yaw_deg``")
-    search: PlacementParams = Field(default_factory=PlacementParams)
-    fixed_offset_m: tuple[float, float, float] = Field((0.0, 0.0, 0.0), description="a stored dataset placement (m)")
-    fixed_yaw_deg: float = Field(0.0, ge=-180, le=180)
-    retime: RetimeParams | None = Field(None, description="find the slow-down that makes the demonstration executable")
+    search: PlacementParams = setting(default_factory=PlacementParams)
+    fixed_offset_m: tuple[float, float, float] = setting((0.0, 0.0, 0.0), description="a stored dataset placement (m)")
+    fixed_yaw_deg: float = setting(0.0, ge=-180, le=180)
+    retime: RetimeParams | None = setting(None, description="find the slow-down that makes the demonstration executable")
 
 
 @dataclass

@@ -12,29 +12,26 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from vista_core.scoring.continuity import continuity_score
 from vista_core.scoring.curves import CollisionMap, GCurve, rotation_curve, translation_curve
+from vista_core.settings import Settings, setting
 
 
-class ScoreParams(BaseModel):
+class ScoreParams(Settings):
     """Everything that maps raw measures to scores."""
 
-    model_config = ConfigDict(allow_inf_nan=False)
 
-    weights: tuple[float, float, float] = Field(
+    weights: tuple[float, float, float] = setting(
         (1.0, 1.0, 1.0), description="w1 (continuity s_tc), w2 (self-collision s_sr), w3 (fidelity s_ef): each >= 0, sum 3")
-    pos_curve: GCurve = Field(default_factory=translation_curve)
-    rot_curve: GCurve = Field(default_factory=rotation_curve)
-    collision: CollisionMap = Field(default_factory=CollisionMap)
+    pos_curve: GCurve = setting(default_factory=translation_curve)
+    rot_curve: GCurve = setting(default_factory=rotation_curve)
+    collision: CollisionMap = setting(default_factory=CollisionMap)
 
-    @field_validator("weights")
-    @classmethod
-    def _weights(cls, w: tuple[float, float, float]) -> tuple[float, float, float]:
+    def check(self) -> None:
+        w = self.weights
         if not all(np.isfinite(x) and x >= 0 for x in w) or not abs(sum(w) - 3.0) <= 1e-9:
             raise ValueError(f"weights must be >= 0 and sum to 3, got {w}")
-        return w
 
 
 @dataclass(frozen=True)

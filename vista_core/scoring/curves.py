@@ -16,25 +16,23 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from vista_core.settings import Settings, setting
 
 
-class GCurve(BaseModel):
+class GCurve(Settings):
     """Parameters of g; ``d_*`` in the curve's unit (mm or deg)."""
 
-    model_config = ConfigDict(allow_inf_nan=False)
 
-    d_min: float = Field(ge=0)
+    d_min: float = setting(ge=0)
     d_max: float
-    d_scale: float = Field(gt=0)
-    alpha: float = Field(40.0, ge=0, le=100)
-    beta: float = Field(60.0, ge=0, le=100)
+    d_scale: float = setting(gt=0)
+    alpha: float = setting(40.0, ge=0, le=100)
+    beta: float = setting(60.0, ge=0, le=100)
 
-    @model_validator(mode="after")
-    def _ordered(self) -> "GCurve":
+    def check(self) -> None:
         if not self.d_max > self.d_min:
             raise ValueError("d_max must exceed d_min")
-        return self
 
     def __call__(self, d: ArrayLike) -> NDArray[np.float64]:
         d = np.asarray(d, dtype=np.float64)
@@ -53,19 +51,16 @@ def rotation_curve() -> GCurve:
     return GCurve(d_min=1.0, d_max=9.0, d_scale=20.0)
 
 
-class CollisionMap(BaseModel):
+class CollisionMap(Settings):
     """s_sr from the minimum link-link distance (m): 0 at <= d_col_min, 100 at >= d_col_max."""
 
-    model_config = ConfigDict(allow_inf_nan=False)
 
-    d_col_min: float = Field(0.005, ge=0)
-    d_col_max: float = Field(0.045)
+    d_col_min: float = setting(0.005, ge=0)
+    d_col_max: float = setting(0.045)
 
-    @model_validator(mode="after")
-    def _ordered(self) -> "CollisionMap":
+    def check(self) -> None:
         if not self.d_col_max > self.d_col_min:
             raise ValueError("d_col_max must exceed d_col_min")
-        return self
 
     def __call__(self, d: ArrayLike) -> NDArray[np.float64]:
         d = np.asarray(d, dtype=np.float64)
