@@ -192,17 +192,18 @@ def fixed_cost(name: str = "rm75") -> tuple[float, float, float]:
         imports = timed([sys.executable, "-c", once + "import vista_cli.main, vista_core.ingest, vista_core.formats.umi_zarr, "
                          "zarr, robots"], bare_env, n)
         # zarr's store check imports fsspec; the reader registers imagecodecs' codecs
-        third = "import numpy, mujoco, zarr, fsspec, imagecodecs.numcodecs, yaml"
-        # pydantic's package is lazy: what our modules take from it is imported on first use
-        libraries = timed([sys.executable, "-c", once + third + "; from pydantic import BaseModel, ConfigDict, Field, "
-                           "field_validator, model_validator; from pydantic.json_schema import SkipJsonSchema"], bare_env, n)
-        no_pydantic = timed([sys.executable, "-c", once + third], bare_env, n)
+        libraries = timed([sys.executable, "-c", once + "import numpy, mujoco, zarr, fsspec, imagecodecs.numcodecs, yaml"],
+                          bare_env, n)
         bare = timed([sys.executable, "-c", "pass"], bare_env, n)
+        # pydantic (Prefect's parameter forms) is off the scoring path (vista_core.settings); what it would add
+        pydantic = timed([sys.executable, "-c", once + "from pydantic import BaseModel, ConfigDict, Field"], bare_env, n)
+        scan = timed([sys.executable, "-c", once], bare_env, n)
         print(f"  interpreter start and the scoring path's imports alone: {min(imports):.2f} s; of that the interpreter "
               f"{min(bare):.2f} s, the third-party libraries it needs (numpy, MuJoCo, zarr with fsspec and imagecodecs' codecs, "
-              f"PyYAML, pydantic) {min(libraries) - min(bare):.2f} s (pydantic's import {min(libraries) - min(no_pydantic):.2f} s "
-              f"of it) and our own modules {min(imports) - min(libraries):.2f} s (pydantic's model builds among them)")
-        print(f"  the floor of a fresh process (the interpreter and those libraries): {min(libraries):.2f} s")
+              f"PyYAML) {min(libraries) - min(bare):.2f} s and our own modules {min(imports) - min(libraries):.2f} s; "
+              f"the floor of a fresh process (the interpreter and those libraries): {min(libraries):.2f} s")
+        print(f"  (pydantic, off this path since the settings are plain records, would add {min(pydantic) - min(scan):.2f} s "
+              "to import, and its model builds)")
         warm_env = {**env, "VISTA_WARM_DIR": str(tmp / "warm")}
         subprocess.run([vista, "warm", "start"], check=True, env=warm_env, capture_output=True)
         try:
