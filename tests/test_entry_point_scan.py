@@ -24,7 +24,7 @@ def test_same_answers_from_one_scan(installed):
     original = metadata.entry_points.__wrapped__
     expected = {g: _names(original(group=g)) for g in ("console_scripts", "pydantic", "mujoco.plugins", "fsspec.specs")}
     expected_named = _names(original(group="console_scripts", name="vista"))
-    assert expected_named == [("console_scripts", "vista", "vista_cli.main:main")]  # this project's own script
+    assert expected_named == [("console_scripts", "vista", "vista_cli.main:cli")]  # this project's own script
     assert expected["console_scripts"] and expected["fsspec.specs"]  # groups that exist here: the test can fail
 
     for g, want in expected.items():

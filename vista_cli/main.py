@@ -1434,7 +1434,38 @@ def _unknown_arguments(parser: argparse.ArgumentParser, extra: list[str]) -> str
     return msg
 
 
+#: set by :func:`main` for the short-lived scoring commands: :func:`cli` may then end the process
+#: without the interpreter's teardown
+_fast_exit = False
+
+
+def cli() -> None:
+    """The ``vista`` console script: :func:`main` on the command line, then its exit status.
+
+    After ``vista score`` and ``vista precheck`` (``warm.WARM_COMMANDS``) the process ends without
+    the interpreter's teardown -- freeing every module of NumPy, MuJoCo and zarr one by one, ~25 ms
+    of a run whose answer is already printed -- once its output streams are flushed and the exit
+    handlers have run (logging's, multiprocessing's, temporary files'), as mypy's fast exit does.
+    Every other command exits normally."""
+    code = main()
+    if not _fast_exit:
+        sys.exit(code)
+    import atexit
+    import warnings
+
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (BrokenPipeError, OSError, ValueError):  # a closed pipe (`| head`): nothing more to say
+            pass
+    with warnings.catch_warnings():  # numcodecs registers a deprecated function as its exit handler
+        warnings.simplefilter("ignore")
+        atexit._run_exitfuncs()
+    os._exit(code)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    global _fast_exit
     from vista_cli import warm
 
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -1450,7 +1481,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command in warm.WARM_COMMANDS:  # the short-lived scoring commands; not the servers
         from vista_cli import entry_point_scan
 
-        entry_point_scan.install()  # pydantic, MuJoCo, numcodecs and fsspec each scan them at import
+        entry_point_scan.install()  # MuJoCo, numcodecs and fsspec each scan them at import
+        _fast_exit = True
     if args.func is not cmd_robots_render and "MUJOCO_GL" not in os.environ:
         # no OpenGL context needed: skip loading MuJoCo's windowing backend (a user's MUJOCO_GL wins)
         os.environ.update(MUJOCO_GL="disable", VISTA_MUJOCO_GL_DEFAULTED="1")
@@ -1473,4 +1505,4 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    cli()
