@@ -112,6 +112,9 @@ def test_pydantic_validates_and_describes_them():
     form = IngestParameters.model_json_schema()
     assert {"ReplayParams", "IKParams", "ScoreParams", "GCurve", "PrecheckConfig", "VerdictParams"} <= set(form["$defs"])
     assert form["$defs"]["PrecheckConfig"]["properties"]["min_samples"]["minimum"] == 2
+    # a form shows the record's own docstring, never the signature dataclasses write for one without
+    assert form["$defs"]["PrecheckConfig"]["description"] == "Pre-check thresholds (seconds, metres, degrees)."
+    assert "description" not in form["$defs"]["ReplayParams"]
 
 
 def test_robot_specs_load_and_refuse_by_name(tmp_path):

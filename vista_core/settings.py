@@ -61,11 +61,13 @@ class Settings:
 
     _hints: ClassVar[dict[str, Any] | None] = None
     _pydantic: ClassVar[Any] = None
+    _doc: ClassVar[str | None] = None
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
         cls._hints = None
         cls._pydantic = None
+        cls._doc = cls.__dict__.get("__doc__")  # its own; dataclasses writes the signature where there is none
         dataclasses.dataclass(cls, kw_only=True)
 
     def __post_init__(self) -> None:
@@ -141,7 +143,7 @@ class Settings:
                 elif f.default_factory is not dataclasses.MISSING:
                     meta["default_factory"] = f.default_factory
                 fields[f.name] = (hints[f.name] if shown else SkipJsonSchema[hints[f.name]], Field(**meta))
-            model = create_model(cls.__name__, __config__=ConfigDict(allow_inf_nan=False), __doc__=cls.__doc__,
+            model = create_model(cls.__name__, __config__=ConfigDict(allow_inf_nan=False), __doc__=cls._doc,
                                  __module__=cls.__module__, **fields)
             cls._pydantic = model
         return cls._pydantic
