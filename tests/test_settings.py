@@ -137,7 +137,7 @@ def test_robot_specs_load_and_refuse_by_name(tmp_path):
 
     refused(lambda d: d.pop("velocity_limits"), "missing velocity_limits")
     refused(lambda d: d["arms"].update(middle=d["arms"]["left"]), "must be one of 'left', 'right'")
-    refused(lambda d: d["controller"][0].update(kp=-1), r"ControllerGroup.kp: must be > 0")
+    refused(lambda d: d["controller"][0].update(kp=-1), r"EmbodimentSpec.controller\[0\]: ControllerGroup.kp: must be > 0")
     refused(lambda d: d["controller"][0].update(kp=".nan"), "ControllerGroup.kp: expected a number")
     refused(lambda d: d["arms"]["left"].update(joints=[]), "needs at least 1")
     refused(lambda d: d.update(table_height_m=float("inf")), "finite")
