@@ -99,8 +99,8 @@ class EmbodimentSpec(Settings):
     arms: dict[Literal["left", "right"], ArmSpec]
     extra_joints: list[str] = setting(default_factory=list, description="actuated joints besides the arms' (torso)")
     ik_joints: list[str] = setting(default_factory=list,
-                                 description="of extra_joints, those the IK may move for any driven arm (a whole-body "
-                                             "torso); the others hold their home")
+                                   description="of extra_joints, those the IK may move for any driven arm (a whole-body "
+                                               "torso); the others hold their home")
     home: dict[str, float] = setting(default_factory=dict, description="joint -> home position; others use the 'home' keyframe or 0")
     velocity_limits: dict[str, float] = setting(description="joint -> max speed (rad/s or m/s)")
     controller: list[ControllerGroup]

@@ -157,10 +157,11 @@ def _build(cls: type[Settings], obj: Any, where: str) -> Settings:
                and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
     if missing:
         raise SettingsError(f"{where}: missing {', '.join(missing)}")
+    kwargs = {k: v for k, v in obj.items() if k in names}
     if where == cls.__name__:
-        return cls(**{k: v for k, v in obj.items() if k in names})
+        return cls(**kwargs)
     try:  # a nested record: where in the outer one it sits
-        return cls(**{k: v for k, v in obj.items() if k in names})
+        return cls(**kwargs)
     except SettingsError as exc:
         raise SettingsError(f"{where}: {exc}") from None
 

@@ -32,14 +32,13 @@ SCORER_VERSION = "replay-2"  # settled start, all-pair avoidance + clearance, da
 
 
 class ReplayParams(Settings):
-
     control_hz: float = setting(50.0, gt=0, title="control rate (Hz)", description="IK and controller ticks per second")
     home: str = setting("default", description="which home of the robot the demonstration is placed at ('paper': the authors')")
     settle: bool = setting(True, description="start from the first targets solved to convergence (not from the home joints)")
     physics_hz: float = setting(500.0, gt=0, title="physics rate (Hz)", description="MuJoCo steps per second")
     ik: IKParams = setting(default_factory=IKParams)
     collision_cutoff_m: float = setting(0.1, gt=0, title="collision distance cut-off (m)",
-                                      description="distances beyond this are not resolved")
+                                        description="distances beyond this are not resolved")
     keep_diagnostics: bool = setting(False, form=False)  # set by the run's diagnostics option, not a form field
 
 

@@ -71,7 +71,6 @@ _lie = _compiled_lie_ops()
 
 
 class IKParams(Settings):
-
     max_iters: int = setting(8, ge=1)
     tol_pos_m: float = setting(1e-4, gt=0)
     tol_rot_rad: float = setting(1e-3, gt=0)

@@ -42,7 +42,6 @@ from vista_core.settings import Settings, setting
 class PlacementParams(Settings):
     """Where the search may put the demonstration and how hard it looks."""
 
-
     box_m: float = setting(0.25, ge=0, le=1.0, description="translation of the start within ±box_m of home (m, per axis)")
     yaw_deg: float = setting(60.0, ge=0, le=180, description="yaw about the robot's vertical axis within ±yaw_deg (deg)")
     waypoints: int = setting(10, ge=2, le=200, description="subsampled ticks each candidate is screened on")
@@ -51,7 +50,6 @@ class PlacementParams(Settings):
 
 
 class RetimeParams(Settings):
-
     k_max: float = setting(3.0, ge=1.0, le=20.0, description="largest slow-down factor tried")
     target_s_ef: float = setting(90.0, ge=0, le=100, description="s_ef the retimed replay must reach")
     keep_s: float = setting(5.0, ge=0, le=100, description="...and its S may be at most this far below S at k_max")

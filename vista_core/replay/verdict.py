@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-
 from vista_core.embodiment import Embodiment
 from vista_core.episode import Episode
 from vista_core.replay.alignment import Placement
@@ -25,9 +24,8 @@ from vista_core.settings import Settings, setting
 class VerdictParams(Settings):
     """What is asked of a verdict beyond the replay settings."""
 
-
     placement: str = setting("home", pattern="^(home|search|fixed)$",
-                           description="home: the paper's rule; search: the best rigid placement; fixed: ``fixed_offset_m``/``fixed_yaw_deg``")
+                             description="home: the paper's rule; search: the best rigid placement; fixed: ``fixed_offset_m``/``fixed_yaw_deg``")
     search: PlacementParams = setting(default_factory=PlacementParams)
     fixed_offset_m: tuple[float, float, float] = setting((0.0, 0.0, 0.0), description="a stored dataset placement (m)")
     fixed_yaw_deg: float = setting(0.0, ge=-180, le=180)

@@ -21,7 +21,6 @@ from vista_core.settings import Settings, setting
 class ScoreParams(Settings):
     """Everything that maps raw measures to scores."""
 
-
     weights: tuple[float, float, float] = setting(
         (1.0, 1.0, 1.0), description="w1 (continuity s_tc), w2 (self-collision s_sr), w3 (fidelity s_ef): each >= 0, sum 3")
     pos_curve: GCurve = setting(default_factory=translation_curve)

@@ -23,7 +23,6 @@ from vista_core.settings import Settings, setting
 class GCurve(Settings):
     """Parameters of g; ``d_*`` in the curve's unit (mm or deg)."""
 
-
     d_min: float = setting(ge=0)
     d_max: float
     d_scale: float = setting(gt=0)
@@ -53,7 +52,6 @@ def rotation_curve() -> GCurve:
 
 class CollisionMap(Settings):
     """s_sr from the minimum link-link distance (m): 0 at <= d_col_min, 100 at >= d_col_max."""
-
 
     d_col_min: float = setting(0.005, ge=0)
     d_col_max: float = setting(0.045)
