@@ -56,7 +56,7 @@ def baseline_rtt(seconds: float) -> float:
     port = free_port()
     ep = [f"tcp/127.0.0.1:{port}"]
     root = Path(tempfile.mkdtemp())
-    router = open_router(ep, Security(users=dict(USERS)), root)
+    router = open_router(ep, Security(users=dict(USERS), robots={"b": "robot"}), root)  # the same rules as a fleet
     server = open_client(ep, Credentials("robot", USERS["robot"]))
     reply = P.encode(P.CommandReply(accepted=True, queue_len=1))
     q = server.declare_queryable("vista/robots/b/cmd", lambda query: query.reply(query.key_expr, reply))

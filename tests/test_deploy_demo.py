@@ -28,8 +28,11 @@ def test_cli_demo_reports_every_robot_and_stops_cleanly(tmp_path, free_port):
     path = tmp_path / "demo.yaml"
     path.write_text(yaml.safe_dump(cfg))
     # a relative --config path works (the processes run elsewhere)
+    state = tmp_path / "state"
+    tracked = subprocess.run(["git", "status", "--porcelain", "--untracked-files=all"], cwd=REPO, capture_output=True, text=True)
     p = subprocess.run([str(Path(sys.executable).parent / "vista"), "deploy", "demo", "--seconds", "3", "--config", "demo.yaml", "--json"],
-                       capture_output=True, text=True, timeout=300, env={**os.environ, "TMPDIR": str(tmp_path)}, cwd=tmp_path)
+                       capture_output=True, text=True, timeout=300, env={**os.environ, "TMPDIR": str(tmp_path),
+                                                                         "VISTA_STATE_DIR": str(state)}, cwd=tmp_path)
     assert p.returncode == 0, p.stderr[-3000:]
     out = json.loads(p.stdout.strip().splitlines()[-1])
     assert set(out["robots"]) == {"rm75-1", "acone-1", "r1pro-1"}
@@ -40,10 +43,13 @@ def test_cli_demo_reports_every_robot_and_stops_cleanly(tmp_path, free_port):
     unclean = {name: code for name, code in out["exit_codes"].items() if code != 0}
     assert not unclean, "; ".join(f"{name} exited {code}: ...{(Path(out['logs']) / f'{name}.log').read_text()[-1500:]}"
                                   for name, code in unclean.items())
-    # the demo's secrets were made at its start, one per node, readable by their owner only
-    keys = sorted((Path(out["logs"]) / "keys").glob("*.key"))
-    assert [k.stem for k in keys] == ["host", "robot-acone-1", "robot-r1pro-1", "robot-rm75-1", "satellite-sat-a", "satellite-sat-b"]
-    assert all(k.stat().st_mode & 0o777 == 0o600 for k in keys)
+    # the demo's secrets were made fresh in the state folder (0700), and went with the run; nothing in the
+    # checkout changed (the processes ran in it)
+    work = Path(out["logs"])
+    assert work.parent == state and work.stat().st_mode & 0o777 == 0o700
+    assert not (work / "keys").exists() and not list(state.rglob("*.key")) and not list(state.rglob("zenoh-users*"))
+    after = subprocess.run(["git", "status", "--porcelain", "--untracked-files=all"], cwd=REPO, capture_output=True, text=True)
+    assert after.stdout == tracked.stdout, after.stdout
     # a normal run and stop log no ERROR line and no traceback
     for log in Path(out["logs"]).glob("*.log"):
         text = log.read_text()

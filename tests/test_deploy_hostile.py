@@ -1,10 +1,14 @@
 """Attacks on the deployment service, each from a real identity of the fleet, against separate
-processes on loopback (host + router, two satellites, two robots): one identity per node, made by
-``vista deploy keys``; chunks bound to the satellite the host assigned; observations validated
-before any policy sees them. ``pytest -k 'deploy and hostile'`` selects them."""
+processes on loopback (host + router, two satellites, three robots at 20 Hz): one identity per
+node, made by ``vista deploy keys``; the router denies by default and grants each identity its
+own keys only (session.GRANTS); chunks bound to the satellite the host assigned; observations
+rate-limited and validated before any policy sees them. Each attack runs while the robots'
+command rates are measured: every robot keeps above 0.8x its rate throughout.
+``pytest -k 'deploy and hostile'`` selects them."""
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import threading
@@ -21,7 +25,7 @@ from vista_core.deploy.config import load_deploy_config
 from vista_core.deploy.session import open_client, payload_bytes
 
 RATE = 20.0
-ROBOTS = ("rm75-1", "acone-1")
+ROBOTS = ("rm75-1", "acone-1", "r1pro-1")
 pytestmark = pytest.mark.slow
 
 
@@ -86,7 +90,8 @@ def test_deploy_hostile_wrong_shape_observations_leave_every_satellite_serving(f
     assert all(rate > 0.8 * RATE for rate in rates.values()), rates
     assert all(s["alive"] and s["assigned"] for s in st["satellites"].values()), st["satellites"]
     served_by = st["satellites"][assigned(st, "rm75-1")]
-    assert served_by["rejected_by_robot"]["rm75-1"]["state shape"] >= 10, served_by
+    rejected = served_by["rejected_by_robot"]["rm75-1"]
+    assert rejected["state shape"] + rejected.get("rate limit", 0) >= 10 and rejected["state shape"] >= 5, served_by
     assert served_by["infer_errors"] == 0
 
 
@@ -208,7 +213,7 @@ def test_deploy_status_shows_rates_latency_and_what_went_wrong(fleet):
     assert p.returncode == 0, p.stderr
     lines = p.stdout.splitlines()
     assert lines[0].split()[:4] == ["robot", "satellite", "model", "cmd"] and "underrun" in lines[0]
-    rows = {line.split()[0]: line for line in lines[1:3]}
+    rows = {line.split()[0]: line for line in lines[1:1 + len(ROBOTS)]}
     assert set(rows) == set(ROBOTS) and all("scripted" in r for r in rows.values())
     assert "obs rejected: state shape" in rows["rm75-1"], rows  # the first attack, counted and shown
     assert any(line.startswith("sat-a ") and "alive" in line for line in lines)
@@ -220,3 +225,334 @@ def test_deploy_status_shows_rates_latency_and_what_went_wrong(fleet):
     assert w.returncode == 0, err
     assert out.count("(Ctrl-C to stop)") >= 2 and "Traceback" not in err
     assert os.path.exists(fleet.config)
+
+
+# --- deny by default: no identity reaches further than its own keys -------------------------------
+
+
+class Attack:
+    """Run ``fn`` over and over in a thread while the robots' command rates are measured."""
+
+    def __init__(self, fn, period_s: float = 0.05):
+        self.fn, self.period_s, self.stop, self.errors = fn, period_s, threading.Event(), []
+        self.thread = threading.Thread(target=self._loop, daemon=True)
+
+    def _loop(self) -> None:
+        while not self.stop.is_set():
+            try:
+                self.fn()
+            except Exception as exc:  # noqa: BLE001 - an attack the router refuses may raise on the attacker's side
+                self.errors.append(exc)
+            self.stop.wait(self.period_s)
+
+    def __enter__(self):
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.stop.set()
+        self.thread.join(10)
+
+
+def held(rates: dict[str, float]) -> None:
+    assert all(rate > 0.8 * RATE for rate in rates.values()), rates
+
+
+def replies(session, key: str, payload: bytes = b"", timeout: float = 0.5) -> list:
+    return [r for r in session.get(key, payload=payload, timeout=timeout) if r.ok is not None]
+
+
+def positions(fleet, rid: str, seconds: float) -> list[np.ndarray]:
+    """The robot's reported positions (its observations, read as the host) over ``seconds``."""
+    watcher = session_as(fleet, "host")
+    seen: list[np.ndarray] = []
+    sub = watcher.declare_subscriber(P.key_obs(rid), lambda s: seen.append(P.decode(payload_bytes(s.payload)).state[:3]))
+    try:
+        time.sleep(seconds)
+    finally:
+        sub.undeclare()
+        watcher.close()
+    return seen
+
+
+def test_deploy_hostile_no_key_commands_another_robot(fleet):
+    """A robot's and a satellite's key, on the exact key and on every wildcard that covers it."""
+    victim = "acone-1"
+    st = positions(fleet, victim, 0.5)
+    start = st[-1].copy()
+    keys = [P.key_cmd(victim), f"vista/robots/{victim}/*", f"vista/robots/{victim}/**", "vista/robots/a$*/cmd",
+            "vista/robots/*/cmd", "vista/robots/**", "vista/**"]
+    got: list = []
+    sessions = [session_as(fleet, u) for u in ("robot-rm75-1", "satellite-sat-b", "operator")]
+
+    def attack() -> None:
+        pose = np.tile(np.concatenate([start + [0.5, 0, 0], [0, 0, 0, 1]]), (2, 1))
+        cmd = P.encode(P.Command(victim, 1, time.time_ns() + 50_000_000, pose, np.full(2, 0.04), "evil"))
+        for s in sessions:
+            for k in keys:
+                got.extend(replies(s, k, cmd, timeout=0.2))
+
+    try:
+        with Attack(attack, 0.0):
+            seen_after = positions(fleet, victim, 3.0)
+            rates = commands_keep_coming(fleet, 2.0)
+    finally:
+        for s in sessions:
+            s.close()
+    assert got == [], [str(r.ok.key_expr) for r in got]  # not one command reached a robot
+    assert max(float(np.linalg.norm(p - start)) for p in seen_after) < 0.06  # its scripted 2 cm circle, not +0.5 m
+    held(rates)
+
+
+def test_deploy_hostile_no_key_takes_over_a_robots_command_stream(fleet):
+    """Queryables on other robots' command keys (exact and wildcard) answering "accepted": they
+    receive nothing, and every robot keeps executing the host's commands."""
+    fake = P.encode(P.CommandReply(accepted=True, queue_len=0))
+    taken: list[str] = []
+    thieves = [session_as(fleet, u) for u in ("robot-rm75-1", "satellite-sat-a")]
+    handles = []
+
+    def steal(q) -> None:
+        taken.append(str(q.key_expr))
+        q.reply(q.key_expr, fake)
+
+    s0 = fleet.status()
+    try:
+        for s in thieves:
+            for k in ("vista/robots/*/cmd", "vista/robots/acone-1/cmd", "vista/robots/**", "vista/**"):
+                handles.append(s.declare_queryable(k, steal))
+        time.sleep(3.0)
+        s1 = fleet.status()
+    finally:
+        for h in handles:
+            h.undeclare()
+        for s in thieves:
+            s.close()
+    assert taken == []
+    dt = s1["uptime_s"] - s0["uptime_s"]
+    executed = {rid: (s1["robots"][rid]["robot"]["executed"] - s0["robots"][rid]["robot"]["executed"]) / dt for rid in ROBOTS}
+    held(executed)
+
+
+def test_deploy_hostile_no_robot_reconfigures_a_satellite_or_announces_a_model(fleet):
+    robot = session_as(fleet, "robot-rm75-1")
+    before = fleet.status()
+    empty = json.dumps({"satellite_id": "sat-a", "generation": 999, "robots": [], "model": {"kind": "hold"}}).encode()
+    announced = P.encode(P.ModelPublished("evil", 1, "/tmp/evil"))
+    acks: list = []
+
+    def attack() -> None:
+        for k in ("vista/satellites/sat-a/config", "vista/satellites/sat-a/*", "vista/satellites/**", "vista/**"):
+            acks.extend(replies(robot, k, empty, timeout=0.2))
+        for k in ("vista/models/published", "vista/models/*", "vista/*/published", "vista/**"):
+            robot.put(k, announced)
+
+    try:
+        with Attack(attack, 0.05):
+            rates = commands_keep_coming(fleet, 3.0)
+    finally:
+        robot.close()
+    after = fleet.status()
+    assert acks == []
+    for sid in ("sat-a", "sat-b"):
+        assert after["satellites"][sid]["announcements"] == before["satellites"][sid]["announcements"]  # none arrived
+        assert after["satellites"][sid]["assigned"] and after["satellites"][sid]["model_version"] == "scripted"
+    assert {assigned(after, rid) for rid in ROBOTS} <= {"sat-a", "sat-b"}
+    held(rates)
+    logs = "".join(p.read_text() for p in fleet.logdir.glob("satellite-*.log"))
+    assert "Traceback" not in logs
+
+
+def test_deploy_hostile_no_key_reads_what_is_not_its_own(fleet):
+    """A robot sees nothing of another robot (nor the status); a satellite reads observations but
+    not the status; the operator reads the status (positive control)."""
+    robot, satellite, operator = (session_as(fleet, u) for u in ("robot-rm75-1", "satellite-sat-a", "operator"))
+    seen: list[str] = []
+    subs = [robot.declare_subscriber(k, lambda s: seen.append(str(s.key_expr)))
+            for k in ("vista/robots/acone-1/obs", "vista/robots/*/obs", "vista/health/**", "vista/satellites/**", "vista/**")]
+    try:
+        time.sleep(1.5)
+        assert seen == []
+        for who in (robot, satellite):
+            assert replies(who, P.KEY_STATUS, timeout=1.0) == []
+        assert len(replies(operator, P.KEY_STATUS, timeout=3.0)) == 1
+    finally:
+        for s in subs:
+            s.undeclare()
+        for s in (robot, satellite, operator):
+            s.close()
+
+
+# --- a robot's own key cannot starve it ----------------------------------------------------------
+
+
+def real_epoch(fleet, rid: str) -> tuple[int, int]:
+    """(epoch, last seq) of the robot's real stream, read off the wire as the host."""
+    watcher = session_as(fleet, "host")
+    real: list[P.Observation] = []
+    sub = watcher.declare_subscriber(P.key_obs(rid), lambda s: real.append(P.decode(payload_bytes(s.payload))))
+    try:
+        deadline = time.time() + 5
+        while not real and time.time() < deadline:
+            time.sleep(0.05)
+    finally:
+        sub.undeclare()
+        watcher.close()
+    return real[-1].epoch, real[-1].seq
+
+
+def test_deploy_hostile_a_seq_jump_costs_only_itself(fleet):
+    victim = "r1pro-1"
+    epoch, seq = real_epoch(fleet, victim)
+    attacker = session_as(fleet, f"robot-{victim}")
+    try:
+        attacker.put(P.key_obs(victim), P.encode(observation(victim, seq + 9_999, epoch=epoch)))  # within the old window
+        time.sleep(0.3)
+        rates = commands_keep_coming(fleet, 3.0)
+    finally:
+        attacker.close()
+    held(rates)
+
+
+def test_deploy_hostile_observations_dated_ahead_never_evict_the_real_ones(fleet):
+    victim = "r1pro-1"
+    epoch, seq = real_epoch(fleet, victim)
+    attacker = session_as(fleet, f"robot-{victim}")
+    st0 = fleet.status()
+    try:
+        for k in range(120):
+            o = observation(victim, seq + 1 + k, epoch=epoch)
+            o.t_ns += 3600 * 10**9  # an hour ahead
+            attacker.put(P.key_obs(victim), P.encode(o))
+            time.sleep(0.1 / 3)  # within the key's rate budget: each is judged on its timestamp
+        rates = commands_keep_coming(fleet, 3.0)
+    finally:
+        attacker.close()
+    st = fleet.status()
+    sat = assigned(st, victim)
+    future = st["satellites"][sat]["rejected_by_robot"][victim].get("future timestamp", 0) \
+        - st0["satellites"][sat]["rejected_by_robot"].get(victim, {}).get("future timestamp", 0)
+    assert future >= 60, st["satellites"][sat]["rejected_by_robot"]
+    held(rates)
+
+
+def test_deploy_hostile_an_observation_flood_stalls_no_other_robot(fleet):
+    victim = "r1pro-1"
+    attacker = session_as(fleet, f"robot-{victim}")
+    payload = P.encode(observation(victim, 1))
+
+    def flood() -> None:
+        for _ in range(200):  # ~4,000 observations a second
+            attacker.put(P.key_obs(victim), payload)
+
+    try:
+        with Attack(flood, 0.05):
+            during = commands_keep_coming(fleet, 3.0)
+        time.sleep(0.5)
+        after = commands_keep_coming(fleet, 2.0)
+    finally:
+        attacker.close()
+    held({rid: r for rid, r in during.items() if rid != victim})  # the others, throughout
+    held(after)  # and the victim, once its own key stops flooding
+    st = fleet.status()
+    assert st["satellites"][assigned(st, victim)]["rejected_by_robot"][victim].get("rate limit", 0) > 1000
+
+
+# --- no one stops everyone --------------------------------------------------------------------
+
+
+def test_deploy_hostile_status_query_floods_do_not_stall_control(fleet):
+    robot, operator = session_as(fleet, "robot-rm75-1"), session_as(fleet, "operator")
+    answered: list = []
+
+    def flood() -> None:
+        for s in (robot, operator):
+            for _ in range(150):  # 3,000 a second from each
+                answered.append(s.get(P.KEY_STATUS, timeout=0.5))
+
+    try:
+        with Attack(flood, 0.05):
+            rates = executed_rates(fleet, 3.0)  # from the robots' own health: the status is what is flooded
+        time.sleep(1.0)
+        st = fleet.status()
+    finally:
+        robot.close()
+        operator.close()
+    held(rates)
+    assert st["refused"]["status: rate limit"] > 100  # the operator's flood: answered with an error at once
+
+
+def executed_rates(fleet, seconds: float) -> dict[str, float]:
+    """Commands each robot executed per second over ``seconds``, from its health messages (read as the host)."""
+    watcher = session_as(fleet, "host")
+    first: dict[str, tuple[int, int]] = {}
+    last: dict[str, tuple[int, int]] = {}
+
+    def on(sample) -> None:
+        h = P.decode(payload_bytes(sample.payload), P.Health)
+        first.setdefault(h.node_id, (h.t_ns, h.status["executed"]))
+        last[h.node_id] = (h.t_ns, h.status["executed"])
+
+    subs = [watcher.declare_subscriber(P.key_health("robots", rid), on) for rid in ROBOTS]
+    try:
+        time.sleep(seconds)
+    finally:
+        for sub in subs:
+            sub.undeclare()
+        watcher.close()
+    return {rid: (last[rid][1] - first[rid][1]) / max(1e-9, (last[rid][0] - first[rid][0]) / 1e9) if rid in last else 0.0
+            for rid in ROBOTS}
+
+
+def test_deploy_hostile_idle_connections_do_not_lock_out_a_restarting_node(fleet):
+    import socket
+
+    host, port = fleet.cfg.connect[0].removeprefix("tcp/").rsplit(":", 1)
+    idle = []
+    try:
+        for _ in range(101):
+            idle.append(socket.create_connection((host, int(port)), timeout=2))
+        t0 = time.monotonic()
+        s = session_as(fleet, "operator")  # a node that restarts now
+        try:
+            assert len(replies(s, P.KEY_STATUS, timeout=3.0)) == 1
+        finally:
+            s.close()
+        assert time.monotonic() - t0 < 2.0
+        held(commands_keep_coming(fleet, 1.0))
+    finally:
+        for sock in idle:
+            sock.close()
+
+
+# --- malformed and spoofed --------------------------------------------------------------------
+
+
+def test_deploy_hostile_malformed_messages_are_counted_never_a_traceback(fleet):
+    import msgpack
+
+    robot, satellite = session_as(fleet, "robot-rm75-1"), session_as(fleet, "satellite-sat-a")
+    body = msgpack.unpackb(P.encode(observation("rm75-1", 1)), raw=False)
+    body["state"] = {"nd": "float64", "shape": [1 << 23, 1 << 23, 1 << 23, 1 << 23], "data": b"\x00" * 8}  # overflows int64
+    overflow = msgpack.packb(body, use_bin_type=True)
+    bad_health = msgpack.unpackb(P.encode(P.Health("sat-a", "satellite", time.time_ns(), {})), raw=False)
+    bad_health["status"] = {"rejected_by_robot": {"rm75-1": "many"}, "robots": [["nested"]]}
+    try:
+        for _ in range(5):
+            robot.put(P.key_obs("rm75-1"), overflow)
+            satellite.put(P.key_health("satellites", "sat-a"), msgpack.packb(bad_health, use_bin_type=True))
+            time.sleep(0.1)
+        rates = commands_keep_coming(fleet, 2.0)
+    finally:
+        robot.close()
+        satellite.close()
+    st = fleet.status()
+    held(rates)
+    assert st["satellites"][assigned(st, "rm75-1")]["rejected_by_robot"]["rm75-1"].get("malformed", 0) >= 1
+    assert st["refused"].get("health: health of a satellite", 0) >= 1, st["refused"]
+    status = subprocess.run([str(Path(sys.executable).parent / "vista"), "deploy", "status", "--config", fleet.config],
+                            capture_output=True, text=True, timeout=60)
+    assert status.returncode == 0 and "Traceback" not in status.stderr, status.stderr
+    for log in fleet.logdir.glob("*.log"):
+        text = log.read_text()
+        assert "Traceback" not in text and "callback error" not in text, (log.name, text[-2000:])

@@ -5,7 +5,6 @@ every robot; a killed satellite's robots reassigned (timed)."""
 
 from __future__ import annotations
 
-import logging
 import time
 from pathlib import Path
 
@@ -15,8 +14,6 @@ import yaml
 
 from vista_cli.deploy import Service
 from vista_core.deploy import protocol as P
-from vista_core.deploy.config import SafetyConfig
-from vista_core.deploy.robot_node import EchoRobot, RobotNode
 from vista_core.deploy.session import Credentials, open_client, payload_bytes
 
 REPO = Path(__file__).resolve().parents[1]
@@ -99,49 +96,51 @@ def test_every_robot_is_commanded_at_its_rate_with_bounded_queues(service):
     assert sorted(len(s["assigned"]) for s in s1["satellites"].values()) == [1, 2]
 
 
-def test_only_the_host_can_command_a_robot_and_malformed_commands_are_rejected(service, caplog):
+def test_only_the_host_can_command_a_robot_and_malformed_commands_are_rejected(service):
     import zenoh
 
     with pytest.raises(zenoh.ZError):  # no credentials: the router refuses the link
         open_client([service.endpoint], None)
     with pytest.raises(zenoh.ZError):  # wrong password
         open_client([service.endpoint], Credentials("host", "guess"))
-    probe_session = open_client([service.endpoint], Credentials("robot", USERS["robot"]))
-    probe = RobotNode(probe_session, EchoRobot(["left", "right"]), "probe", control_hz=RATE, obs_hz=1, safety=SafetyConfig())
+    robot = open_client([service.endpoint], Credentials("robot", USERS["robot"]))
     intruder = open_client([service.endpoint], Credentials("satellite", USERS["satellite"]))
     host = open_client([service.endpoint], Credentials("host", USERS["host"]))
+    victim = "rm75-1"  # a real robot process: it answers every command that reaches it
     try:
         time.sleep(0.5)
-        cmd = P.Command("probe", 1, time.time_ns() + 10**9, probe.current[0] + [0.01, 0, 0, 0, 0, 0, 0], np.full(2, 0.03))
-        replies = list(intruder.get(P.key_cmd("probe"), payload=P.encode(cmd), timeout=1.0))
-        assert [r for r in replies if r.ok is not None] == []
-        assert probe.counters["received"] == 0 and len(probe.queue) == 0  # it never reached the robot
-        # nor can it reconfigure a satellite
-        assert [r for r in intruder.get(P.key_config("sat-a"), payload=b"{}", timeout=1.0) if r.ok is not None] == []
+        pose = np.tile([0.4, 0.0, 0.4, 0, 0, 0, 1.0], (2, 1))
+        cmd = P.Command(victim, 1, time.time_ns() + 10**8, pose, np.full(2, 0.03))
+        for who in (intruder, robot):  # a satellite's and a robot's identity: the query never reaches it
+            assert [r for r in who.get(P.key_cmd(victim), payload=P.encode(cmd), timeout=1.0) if r.ok is not None] == []
+        # nor can they reconfigure a satellite
+        for who in (intruder, robot):
+            assert [r for r in who.get(P.key_config("sat-a"), payload=b"{}", timeout=1.0) if r.ok is not None] == []
         # a robot user cannot pose as a satellite: its action chunks never reach a subscriber
         seen: list[str] = []
-        sub = host.declare_subscriber(P.key_chunk("sat-a", "probe"), lambda smp: seen.append(P.decode(payload_bytes(smp.payload)).satellite_id))
-        chunk = P.ActionChunk("probe", 1, time.time_ns(), 0.05, np.tile(probe.current[0], (4, 1, 1)), np.full((4, 2), 0.03), "x")
+        sub = host.declare_subscriber(P.key_chunk("sat-a", victim), lambda smp: seen.append(P.decode(payload_bytes(smp.payload)).satellite_id))
+        chunk = P.ActionChunk(victim, 1, time.time_ns(), 0.05, np.tile(pose, (4, 1, 1)), np.full((4, 2), 0.03), "x")
         time.sleep(0.3)
         chunk.satellite_id = "fake"
-        probe_session.put(P.key_chunk("sat-a", "probe"), P.encode(chunk))
-        chunk.satellite_id = "real"
-        intruder.put(P.key_chunk("sat-a", "probe"), P.encode(chunk))  # the satellite user may (positive control)
+        robot.put(P.key_chunk("sat-a", victim), P.encode(chunk))
+        chunk.satellite_id = "probe"
+        intruder.put(P.key_chunk("sat-a", victim), P.encode(chunk))  # the satellite user may (positive control)
         time.sleep(0.5)
         sub.undeclare()
-        assert seen == ["real"]
-        # the host user can command (positive control)
-        ok = [P.decode(payload_bytes(r.ok.payload)) for r in host.get(P.key_cmd("probe"), payload=P.encode(cmd), timeout=2.0) if r.ok]
-        assert len(ok) == 1 and ok[0].accepted and len(probe.queue) == 1
-        # malformed: rejected with its reason, logged, counted; the queue is unchanged
-        with caplog.at_level(logging.WARNING, logger="vista.deploy.robot"):
-            bad = [P.decode(payload_bytes(r.ok.payload)) for r in host.get(P.key_cmd("probe"), payload=b"\x93garbage", timeout=2.0) if r.ok]
+        assert "fake" not in seen and "probe" in seen
+        # the host user can command (positive control): the robot answers
+        ok = [P.decode(payload_bytes(r.ok.payload)) for r in host.get(P.key_cmd(victim), payload=P.encode(cmd), timeout=2.0) if r.ok]
+        assert len(ok) == 1 and isinstance(ok[0], P.CommandReply)
+        # malformed: rejected with its reason, logged, counted
+        bad = [P.decode(payload_bytes(r.ok.payload)) for r in host.get(P.key_cmd(victim), payload=b"\x93garbage", timeout=2.0) if r.ok]
         assert len(bad) == 1 and not bad[0].accepted and bad[0].reason.startswith("malformed:")
-        assert any("rejected a command: malformed" in rec.getMessage() for rec in caplog.records)
-        assert probe.counters["malformed"] == 1 and len(probe.queue) == 1
+        deadline = time.time() + 10
+        while time.time() < deadline and not service.status()["robots"][victim]["robot"].get("malformed"):
+            time.sleep(0.25)
+        assert service.status()["robots"][victim]["robot"]["malformed"] >= 1
+        assert "rejected a command: malformed" in (service.logdir / f"robot-{victim}.log").read_text()
     finally:
-        probe.close()
-        for s in (probe_session, intruder, host):
+        for s in (robot, intruder, host):
             s.close()
 
 

@@ -46,5 +46,16 @@ def test_deploy_hostile_tls_refuses_plain_and_untrusted_clients(tmp_path, free_p
             open_client([tls_ep], Credentials("host", "h"), {"transport/link/tls": {"root_ca_certificate": str(other["ca"])}})
         with pytest.raises(zenoh.ZError):  # the right CA, the wrong password
             open_client([tls_ep], Credentials("host", "guess"), cfg.client_extra())
+        # through `vista deploy status`: each failure says which step failed, not "is the host up?"
+        import yaml
+
+        raw = cfg.model_dump(exclude_none=True)
+        for ca, password, says in ((str(other["ca"]), "h", "TLS handshake"), (raw["tls"]["ca"], "guess", "did not accept a session")):
+            conf = tmp_path / f"status-{password}.yaml"
+            conf.write_text(yaml.safe_dump({**raw, "tls": {"ca": ca}, "security": {"users": {**raw["security"]["users"],
+                                                                                             "host": {"password": password}}}}))
+            p = subprocess.run([vista, "deploy", "status", "--config", str(conf), "--user", "host", "--timeout", "3"],
+                               capture_output=True, text=True, timeout=60)
+            assert p.returncode == 2 and says in p.stderr and p.stderr.count("\n") == 1, p.stderr
     finally:
         host.stop()

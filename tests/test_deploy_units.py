@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pickle
+from pathlib import Path
 
 import msgpack
 import numpy as np
@@ -148,3 +149,91 @@ def test_safety_clamp_known_values():
     assert p3[0, 2] == pytest.approx(0.14)  # step-limited first, then inside the box
     p4, _, ch4 = clamp_target(np.array([[0.5, 0.0, 0.09, 0, 0, 0, 1.0]]), np.array([0.05]), np.array([[0.5, 0, 0.1, 0, 0, 0, 1.0]]), lim)
     assert ch4 and p4[0, 2] == 0.1  # clipped onto the workspace floor
+
+
+# --- the router's rules, admission, typed health -------------------------------------------------
+
+
+def test_hostile_deploy_rules_deny_by_default_and_name_each_nodes_own_keys():
+    from vista_core.deploy.session import GRANTS, Security, grants_table
+
+    sec = Security(users={"host": "h", "robot-a": "x", "robot-b": "y", "satellite-s": "z", "operator": "o"}, host_user="host",
+                   robots={"a": "robot-a", "b": "robot-b"}, satellites={"s": "satellite-s"}, operators={"operator"})
+    acl = sec.acl()
+    assert acl["default_permission"] == "deny" and all(r["permission"] == "allow" for r in acl["rules"])
+    rules = {r["id"]: r for r in acl["rules"]}
+    by_user: dict[str, list] = {}
+    for pol in acl["policies"]:
+        users = [u for s in acl["subjects"] if s["id"] in pol["subjects"] for u in s["usernames"]]
+        for u in users:
+            by_user.setdefault(u, []).extend(rules[r] for r in pol["rules"])
+    robot_keys = {k for r in by_user["robot-a"] for k in r["key_exprs"]}
+    assert robot_keys == {"vista/robots/a/obs", "vista/health/robots/a", "vista/robots/a/cmd", "vista/alive/robots/a"}
+    assert not any("*" in k for k in robot_keys)  # a robot's rules are exact keys: a wildcard includes nothing of them
+    assert {k for r in by_user["operator"] for k in r["key_exprs"]} == {"vista/host/status"}
+    sent = {(m, k) for r in by_user["satellite-s"] if r["flows"] == ["ingress"] for m in r["messages"] for k in r["key_exprs"]}
+    assert ("query", "vista/robots/*/cmd") not in sent and ("put", "vista/models/published") not in sent
+    assert not any(m == "query" for m, _ in sent)  # a satellite never queries anything: no command, no configuration
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    assert grants_table() in readme  # the README's table is the rules the router gets
+    assert len(GRANTS) == grants_table().count("\n") - 1
+
+
+def test_hostile_deploy_admission_bounds():
+    from vista_core.deploy.admission import RateLimiter, seq_problem, timestamp_problem
+
+    clock = [0.0]
+    gate = RateLimiter(10.0, 3, clock=lambda: clock[0])
+    assert [gate.allow("r") for _ in range(5)] == [True, True, True, False, False]  # the burst, then nothing
+    clock[0] += 0.1
+    assert gate.allow("r") and not gate.allow("r") and gate.allow("other")  # 10/s refills one in 0.1 s; per sender
+    now = 10**18
+    assert timestamp_problem(now + 10**8, now, 0.25, 1.0) is None
+    assert "future timestamp" in timestamp_problem(now + 3600 * 10**9, now, 0.25, 1.0)
+    assert "stale timestamp" in timestamp_problem(now - 2 * 10**9, now, 0.25, 1.0)
+    epoch = now - 10 * 10**9  # a stream 10 s old at 20 Hz has counted at most 16 + 200
+    assert seq_problem(216, epoch, now, 20.0, 0.25) is None
+    assert "seq jump" in seq_problem(217, epoch, now, 20.0, 0.25)
+    assert "future epoch" in seq_problem(1, now + 10**9, now, 20.0, 0.25)
+    assert seq_problem(0, epoch, now, 20.0, 0.25) is not None
+
+
+@pytest.mark.parametrize("status, reason", [
+    ({"rejected_by_robot": {"r1": "many"}}, "rejected_by_robot must be counts_by_id"),
+    ({"robots": [["nested"]]}, "robots must be ids"),
+    ({"chunks_sent": float("nan")}, "chunks_sent must be int"),
+    ({"mean_batch": True}, "mean_batch must be float"),
+    ({"evil": 1}, "unknown fields"),
+])
+def test_hostile_deploy_health_is_typed(status, reason):
+    msg = msgpack.unpackb(P.encode(P.Health("s1", "satellite", 1, {})), raw=False)
+    msg["status"] = status
+    with pytest.raises(P.ProtocolError, match=reason):
+        P.decode(msgpack.packb(msg, use_bin_type=True), P.Health)
+
+
+def test_hostile_deploy_an_array_shape_that_overflows_is_a_protocol_error():
+    body = msgpack.unpackb(P.encode(command()), raw=False)
+    for shape in ([1 << 23] * 4, [1 << 22] * 9, [2, -1], [True, 7]):
+        body["poses"] = {"nd": "float64", "shape": shape, "data": b"\x00" * 8}
+        with pytest.raises(P.ProtocolError):
+            P.decode(msgpack.packb(body, use_bin_type=True))
+
+
+def test_hostile_deploy_secret_files_and_tokens(tmp_path):
+    from vista_core.deploy.config import check_secret, private_dir
+
+    key = tmp_path / "k.key"
+    key.write_text("tok\n")
+    key.chmod(0o640)
+    from vista_core.deploy.config import check_private_file
+
+    with pytest.raises(ValueError, match="mode 0640"):
+        check_private_file(key, "key file")
+    for bad in ("abc\nmallory:pw", "a:b", "two words", ""):
+        with pytest.raises(ValueError, match="one token"):
+            check_secret(bad, "u", "its password")
+    assert check_secret("Zx-_.~+/=9", "u", "x") == "Zx-_.~+/=9"
+    with pytest.raises(ValueError, match="inside the git work tree"):
+        private_dir(Path(__file__).resolve().parents[1] / ".vista-deploy", "workdir")
+    assert private_dir(tmp_path / "state", "x").stat().st_mode & 0o777 == 0o700

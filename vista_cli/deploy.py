@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -58,7 +59,11 @@ def run_host(config: str, verbose: bool = True) -> int:
     _logging(verbose)
     cfg = load_deploy_config(config)
     stop = _stop_on_signals()
-    host = Host(cfg, arms={r.id: _n_arms(r.embodiment) for r in cfg.robots})
+    try:
+        host = Host(cfg, arms={r.id: _n_arms(r.embodiment) for r in cfg.robots})
+    except Exception as exc:  # zenoh.ZError: the router cannot listen there (in use, no such address)
+        raise Unreachable(f"the host cannot listen on {', '.join(cfg.listen)}: "
+                          f"{str(exc).splitlines()[0].split(' at /')[0] if str(exc) else type(exc).__name__}") from None
     host.start()
     print(f"vista deploy: host up on {', '.join(cfg.listen)}: {len(cfg.robots)} robots, {len(cfg.satellites)} satellites", flush=True)
     stop.wait()
@@ -86,10 +91,24 @@ def _cpu_threads(n: int) -> None:
     torch.set_num_threads(n)
 
 
+class Unreachable(ConnectionError):
+    """A node could not open its session to the router (the text says which step failed)."""
+
+
+def connect_as(cfg, user: str, timeout_s: float | None = None):
+    """A client session as ``user``, or :class:`Unreachable` saying why not (nothing listens, the
+    TLS handshake failed, or the router refused the identity)."""
+    from vista_core.deploy.session import open_client, why_unreachable
+
+    try:
+        return open_client(cfg.connect, cfg.credentials(user), cfg.client_extra(), timeout_s=timeout_s)
+    except Exception:  # zenoh.ZError says only "Unable to connect"
+        raise Unreachable(why_unreachable(cfg.connect, cfg.tls.ca if cfg.tls else None, user)) from None
+
+
 def run_satellite(config: str, sid: str, verbose: bool = True) -> int:
     from vista_core.deploy.config import load_deploy_config
     from vista_core.deploy.satellite import Satellite
-    from vista_core.deploy.session import open_client
 
     _logging(verbose)
     cfg = load_deploy_config(config)
@@ -97,7 +116,7 @@ def run_satellite(config: str, sid: str, verbose: bool = True) -> int:
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)  # a container's share
     _cpu_threads(entry.threads or max(1, cores // max(1, len(cfg.satellites))))
     stop = _stop_on_signals()
-    session = open_client(cfg.connect, cfg.credentials(cfg.satellite_user(entry)), cfg.client_extra())
+    session = connect_as(cfg, cfg.satellite_user(entry))
     sat = Satellite(session, sid, cfg.timing.health_period_s)
     print(f"vista deploy: satellite {sid} idle, waiting for its configuration", flush=True)
     sat.run(stop)
@@ -109,7 +128,6 @@ def run_satellite(config: str, sid: str, verbose: bool = True) -> int:
 def run_robot_sim(config: str, rid: str, verbose: bool = True) -> int:
     from vista_core.deploy.config import load_deploy_config
     from vista_core.deploy.robot_node import EchoRobot, RobotNode
-    from vista_core.deploy.session import open_client
 
     _logging(verbose)
     cfg = load_deploy_config(config)
@@ -121,7 +139,7 @@ def run_robot_sim(config: str, rid: str, verbose: bool = True) -> int:
         from robots.sim_robot import MujocoSimRobot
 
         robot = MujocoSimRobot(r.embodiment, r.control_hz, r.image_size)
-    session = open_client(cfg.connect, cfg.credentials(cfg.robot_user(r)), cfg.client_extra())
+    session = connect_as(cfg, cfg.robot_user(r))
     node = RobotNode(session, robot, rid, control_hz=r.control_hz, obs_hz=r.obs_hz, safety=r.safety or cfg.safety,
                      stale_s=cfg.timing.stale_s, queue_max=r.queue_max, task=r.task, embodiment=r.embodiment,
                      health_period_s=cfg.timing.health_period_s)
@@ -133,18 +151,18 @@ def run_robot_sim(config: str, rid: str, verbose: bool = True) -> int:
 
 
 def fetch_status(config: str, timeout: float = 3.0, user: str | None = None) -> dict[str, Any]:
+    """The host's status as ``user`` (default :meth:`DeployConfig.status_user`), within about
+    ``timeout`` seconds in all (the connection's handshake included); TimeoutError says why not."""
     from vista_core.deploy.config import load_deploy_config
     from vista_core.deploy.host import query_status
-    from vista_core.deploy.session import open_client
-
     cfg = load_deploy_config(config)
+    deadline = time.monotonic() + timeout
     try:
-        session = open_client(cfg.connect, cfg.credentials(user or cfg.security.host_user), cfg.client_extra())
-    except Exception as exc:  # zenoh.ZError: nothing listens there, or the router refused us
-        raise TimeoutError(f"cannot reach the host at {', '.join(cfg.connect)} (is `vista deploy up` running?): "
-                           f"{str(exc).splitlines()[0].split(' at /')[0] if str(exc) else type(exc).__name__}") from None
+        session = connect_as(cfg, user or cfg.status_user(), timeout_s=timeout)
+    except Unreachable as exc:
+        raise TimeoutError(str(exc)) from None
     try:
-        return query_status(session, timeout)
+        return query_status(session, max(0.1, deadline - time.monotonic()))
     finally:
         session.close()
 
@@ -186,12 +204,12 @@ def status_table(st: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def watch_status(config: str, interval: float = 1.0, timeout: float = 3.0, out=sys.stdout) -> int:
+def watch_status(config: str, interval: float = 1.0, timeout: float = 3.0, out=sys.stdout, user: str | None = None) -> int:
     """Refresh :func:`status_table` every ``interval`` seconds until Ctrl-C (a terminal is
     redrawn in place; a pipe gets one table per refresh)."""
     stop = _stop_on_signals()
     while not stop.is_set():
-        text = status_table(fetch_status(config, timeout))
+        text = status_table(fetch_status(config, timeout, user))
         if out.isatty():
             out.write("\x1b[H\x1b[2J")
         out.write(f"{time.strftime('%H:%M:%S')}  (Ctrl-C to stop)\n{text}\n")
@@ -312,8 +330,10 @@ def with_fresh_keys(config: str | Path, workdir: Path) -> Path:
 
 
 def run_demo(seconds: float, config: str | None = None, logdir: str | None = None) -> dict[str, Any]:
-    work = Path(logdir or Path(os.environ.get("TMPDIR", "/tmp")) / f"vista-deploy-demo-{os.getpid()}")
-    work.mkdir(parents=True, exist_ok=True)
+    from vista_core.deploy.config import private_dir, state_dir
+
+    # fresh keys for every run, in the state folder (0700), never in a work tree
+    work = private_dir(logdir or state_dir() / f"deploy-demo-{os.getpid()}", "the demo's folder")
     svc = Service(with_fresh_keys(config or DEMO_CONFIG, work), work)
     svc.start()
     try:
@@ -324,6 +344,7 @@ def run_demo(seconds: float, config: str | None = None, logdir: str | None = Non
         window = time.time() - t0
     finally:
         codes = svc.stop()
+        shutil.rmtree(work / "keys", ignore_errors=True)  # this run's secrets go with it
     robots = robot_summary(after)
     for rid, r in robots.items():
         r["control_hz"] = round((after["robots"][rid]["commands_sent"] - before["robots"][rid]["commands_sent"]) / window, 2)

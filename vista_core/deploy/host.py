@@ -36,12 +36,16 @@ from typing import Any
 
 
 from vista_core.deploy import protocol as P
+from vista_core.deploy.admission import RateLimiter, admit, timestamp_problem
 from vista_core.deploy.config import DeployConfig
 from vista_core.deploy.ensemble import Chunk, TemporalEnsembler
 from vista_core.deploy.session import open_client, open_router, payload_bytes
 
 log = logging.getLogger("vista.deploy.host")
 CONFIG_RETRY_S = 5.0  # a satellite that refused its configuration is asked again after this
+STATUS_RATE_HZ, STATUS_BURST = 20.0, 40  # status queries answered per second (more get an error at once)
+STATUS_CACHE_S = 0.1  # a status snapshot is rebuilt at most this often
+HEALTH_RATE_FACTOR = 4.0  # a node's health key may deliver this many times its health rate
 
 
 class RobotLink:
@@ -54,6 +58,8 @@ class RobotLink:
         self.satellite: str | None = None
         self.counters: dict[str, int] = collections.Counter()
         self.reject_reasons: collections.Counter = collections.Counter()
+        self.chunk_reject_reasons: collections.Counter = collections.Counter()
+        self.chunk_gate = RateLimiter(2.0 * cfg.obs_hz, 5)  # per sending satellite
         self.model_version = ""
         self.send_times: collections.deque[float] = collections.deque(maxlen=200)
         self.health: dict[str, Any] = {}
@@ -77,8 +83,8 @@ class Host:
         per arm; default 2, every shipped robot's)."""
         self.cfg = cfg
         security = cfg.security_model()
-        self.workdir = Path(workdir or cfg.workdir)
-        self.router = open_router(cfg.listen, security, self.workdir, cfg.router_extra()) if router else None
+        self.router = open_router(cfg.listen, security, Path(workdir) if workdir else cfg.runtime_dir(),
+                                  cfg.router_extra()) if router else None
         self.session = open_client(cfg.connect, security.credentials(security.host_user), cfg.client_extra())
         self.model = cfg.policy_config()
         self.lock = threading.RLock()
@@ -93,13 +99,24 @@ class Host:
         self.reassignments: list[dict[str, Any]] = []
         self.config_errors: list[str] = []
         self._retry_at: dict[str, float] = {}
+        self.health_gate = RateLimiter(HEALTH_RATE_FACTOR / cfg.timing.health_period_s, 5)  # per node
+        self.status_gate = RateLimiter(STATUS_RATE_HZ, STATUS_BURST)
+        self.status_refused = 0
+        self.malformed: collections.Counter = collections.Counter()  # what -> messages refused
+        self._status_cache: tuple[float, bytes] = (0.0, b"")
         self._stop = threading.Event()
         self._dispatch = threading.Event()
+        # exact keys of the configured nodes: the router tells each node's publishers about these
+        # subscriptions only where the node's own rules include them (see session.GRANTS)
+        chunks = _guarded(self._on_chunk, self.malformed, "chunk")
+        health = _guarded(self._on_health, self.malformed, "health")
         self._subs = [
-            self.session.declare_subscriber(P.KEY_CHUNKS, self._on_chunk),
-            self.session.declare_subscriber("vista/health/**", self._on_health),
-            self.session.liveliness().declare_subscriber("vista/alive/satellites/*", self._on_alive, history=True),
-            self.session.declare_queryable(P.KEY_STATUS, self._on_status),
+            *(self.session.declare_subscriber(P.key_chunk(s.id, "*"), chunks) for s in cfg.satellites),
+            *(self.session.declare_subscriber(P.key_health("satellites", s.id), health) for s in cfg.satellites),
+            *(self.session.declare_subscriber(P.key_health("robots", r.id), health) for r in cfg.robots),
+            self.session.liveliness().declare_subscriber(P.KEY_ALIVE_SATELLITES, _guarded(self._on_alive, self.malformed, "alive"),
+                                                         history=True),
+            self.session.declare_queryable(P.KEY_STATUS, _guarded(self._on_status, self.malformed, "status query")),
         ]
         self.started = time.time()
         self._t0 = time.monotonic()
@@ -118,11 +135,18 @@ class Host:
         self._dispatch.set()
 
     def _on_health(self, sample: Any) -> None:
-        h = P.decode_or_log(payload_bytes(sample.payload), P.Health, log, "host: health message")
-        if h is None:
-            return
         kind, _, node = str(sample.key_expr).removeprefix("vista/health/").partition("/")
+        if not self.health_gate.allow(f"{kind}/{node}"):
+            self.malformed["health: rate limit"] += 1
+            return
+        try:
+            h = P.decode(payload_bytes(sample.payload), P.Health)
+        except P.ProtocolError as exc:
+            self._refuse("health", str(exc))
+            return
+        assert isinstance(h, P.Health)
         if node != h.node_id:
+            self._refuse("health", f"for {h.node_id!r} on {node!r}'s key")
             return  # a health message speaks for the node whose key it is on, no other
         with self.lock:
             if h.kind == "satellite" and kind == "satellites":
@@ -201,9 +225,11 @@ class Host:
             self.generation += 1
             gen = self.generation
         robots = [{"robot_id": r, "embodiment": self.links[r].cfg.embodiment, "control_hz": self.links[r].cfg.control_hz,
-                   "task": self.links[r].cfg.task, "state_dim": self.state_dims[r], "image_size": self.links[r].cfg.image_size}
+                   "obs_hz": self.links[r].cfg.obs_hz, "task": self.links[r].cfg.task, "state_dim": self.state_dims[r],
+                   "image_size": self.links[r].cfg.image_size}
                   for r in rids]
-        cfg = P.SatelliteConfig(sid, gen, robots, self.model, self.cfg.max_batch)
+        t = self.cfg.timing
+        cfg = P.SatelliteConfig(sid, gen, robots, self.model, self.cfg.max_batch, t.max_clock_skew_s, t.max_chunk_age_s)
         ack = None
         for reply in self.session.get(P.key_config(sid), payload=cfg.to_json(), timeout=60.0):
             if reply.ok is not None:
@@ -231,16 +257,37 @@ class Host:
         log.info("host: %s serves %s (generation %d, %s)", sid, ", ".join(rids) or "nothing", gen, ack.get("model_version"))
 
     # --- chunks and commands -------------------------------------------------------------------
+    def _reject_chunk(self, link: RobotLink, reason: str) -> None:
+        with link.lock:
+            link.counters["chunks_rejected"] += 1
+            link.chunk_reject_reasons[reason.split(":")[0]] += 1
+            first = link.chunk_reject_reasons[reason.split(":")[0]] == 1
+        (log.warning if first else log.debug)("host: chunk for %s rejected: %s", link.cfg.id, reason)
+
     def _on_chunk(self, sample: Any) -> None:
         ids = P.chunk_key_ids(sample.key_expr)
         link = self.links.get(ids[1]) if ids else None
         if link is None:
             return
         sender = ids[0]  # authenticated: only that satellite's user may put on its keys
-        ch = P.decode_or_log(payload_bytes(sample.payload), P.ActionChunk, log, "host: chunk")
+        if sender != link.satellite:
+            self._reject_chunk(link, f"not its satellite: from {sender!r}")
+            return
+        ch, why = admit(link.chunk_gate, sender, sample.payload, P.ActionChunk, "chunks")
+        if why:
+            self._reject_chunk(link, why)
+            return
+        assert isinstance(ch, P.ActionChunk)
+        t = self.cfg.timing
+        problem = timestamp_problem(ch.t_start_ns, time.time_ns(), t.max_clock_skew_s, t.max_chunk_age_s)
+        if ch.robot_id != ids[1]:
+            problem = f"robot_id: {ch.robot_id!r} on {ids[1]}'s key"
+        if problem:
+            self._reject_chunk(link, problem)
+            return
         with link.lock:
-            if ch is None or ch.robot_id != ids[1] or sender != link.satellite:
-                link.counters["chunks_rejected"] += 1  # malformed, for another robot, or not from its satellite
+            if sender != link.satellite:
+                link.counters["chunks_rejected"] += 1
                 return
             link.ensembler.add(Chunk(ch.t_start_ns, ch.dt_s, ch.poses, ch.gripper, ch.model_version))
             link.counters["chunks"] += 1
@@ -346,7 +393,7 @@ class Host:
                                "commands_accepted": c["accepted"], "commands_rejected": c["rejected"], "commands_late": c["late"],
                                "command_timeouts": c["timeouts"], "ticks_without_chunk": c["no_chunk"],
                                "ticks_skipped_full_queue": c["skipped_full_queue"], "chunks": c["chunks"],
-                               "chunks_rejected": c["chunks_rejected"],
+                               "chunks_rejected": c["chunks_rejected"], "chunk_reject_reasons": dict(link.chunk_reject_reasons),
                                "reject_reasons": dict(link.reject_reasons), "control_hz": round(hz, 2),
                                "control_hz_target": link.cfg.control_hz, "model_version": link.model_version,
                                "queue_len": link.queue_len, "queue_len_max": link.queue_len_max, "robot": link.health,
@@ -356,12 +403,29 @@ class Host:
                     for s in sorted(set(self.sat_status) | set(self.alive) | set(self.assignment))}
             every = [row for link in self.links.values() for row in list(link.breakdown)]
             return {"uptime_s": round(time.time() - self.started, 2), "robots": robots, "satellites": sats,
+                    "refused": {**dict(self.malformed), "status: rate limit": self.status_refused},
                     "latency_breakdown_ms": self._percentiles(every),
                     "reassignments": list(self.reassignments), "config_errors": list(self.config_errors),
                     "generation": self.generation}
 
+    def _refuse(self, what: str, reason: str) -> None:
+        key = f"{what}: {reason.split(':')[0]}"
+        self.malformed[key] += 1
+        (log.warning if self.malformed[key] == 1 else log.debug)("host: %s refused: %s", what, reason)
+
     def _on_status(self, query: Any) -> None:
-        query.reply(query.key_expr, json.dumps(self.status(), default=str).encode())
+        """Zenoh thread: the status snapshot (rebuilt at most every ``STATUS_CACHE_S``); beyond
+        ``STATUS_RATE_HZ`` a query gets an error at once, so a flood of them costs the routing loops nothing."""
+        if not self.status_gate.allow("status"):
+            self.status_refused += 1
+            query.reply_err(b"rate limited: too many status queries")
+            return
+        now = time.monotonic()
+        at, body = self._status_cache
+        if now - at > STATUS_CACHE_S or not body:
+            body = json.dumps(self.status(), default=str).encode()
+            self._status_cache = (now, body)
+        query.reply(query.key_expr, body)
 
     # --- life cycle ----------------------------------------------------------------------------
     def start(self) -> list[threading.Thread]:
@@ -386,9 +450,27 @@ class Host:
             self.router.close()
 
 
+def _guarded(callback, counts: collections.Counter, what: str):
+    """``callback`` for a Zenoh thread: an exception it raises is counted and logged in one line,
+    never raised into Zenoh (whose handler would print a traceback)."""
+    def run(arg: Any) -> None:
+        try:
+            callback(arg)
+        except Exception as exc:  # noqa: BLE001
+            counts[f"{what}: internal error"] += 1
+            log.warning("host: %s failed: %s: %s", what, type(exc).__name__, exc)
+    return run
+
+
 def query_status(session: Any, timeout: float = 3.0) -> dict[str, Any]:
+    refused = None
     for reply in session.get(P.KEY_STATUS, timeout=timeout):
         if reply.ok is not None:
             return json.loads(payload_bytes(reply.ok.payload))  # returning drops the rest
-    raise TimeoutError("no host answered vista/host/status (is `vista deploy up` running?)")
+        if reply.err is not None:
+            refused = payload_bytes(reply.err.payload).decode("utf-8", "replace")[:200]
+    if refused:
+        raise TimeoutError(f"the host refused the status query: {refused}")
+    raise TimeoutError("no host answered vista/host/status within {:g} s (is `vista deploy up` running, and may this "
+                       "identity read the status?)".format(timeout))
 

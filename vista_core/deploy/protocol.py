@@ -27,10 +27,10 @@ Poses are in the robot's task frame (the frame its Cartesian interface takes).
 from __future__ import annotations
 
 import json
-import logging
+import math
 import re
 from dataclasses import MISSING, asdict, dataclass, field, fields
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar
 
 import msgpack
 import numpy as np
@@ -38,6 +38,7 @@ import numpy as np
 PROTOCOL_VERSION = 1
 DTYPES = {"uint8", "float32", "float64", "int64"}
 _ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+MAX_NDIM = 8
 
 
 class ProtocolError(ValueError):
@@ -83,6 +84,7 @@ def key_alive(kind: str, node: str) -> str:
 
 KEY_MODELS = "vista/models/published"
 KEY_STATUS = "vista/host/status"
+KEY_ALIVE_SATELLITES = "vista/alive/satellites/*"
 
 
 def check_id(value: str, what: str = "id") -> str:
@@ -105,12 +107,13 @@ def _unpack_array(d: Any, name: str) -> np.ndarray:
     dtype, shape, data = d["nd"], d["shape"], d["data"]
     if dtype not in DTYPES:
         raise ProtocolError(f"{name}: dtype {dtype!r} is not allowed")
-    if not isinstance(shape, list) or not all(isinstance(s, int) and 0 <= s < 1 << 24 for s in shape):
-        raise ProtocolError(f"{name}: bad shape {shape!r}")
+    if not isinstance(shape, list) or len(shape) > MAX_NDIM \
+            or not all(isinstance(s, int) and not isinstance(s, bool) and 0 <= s < 1 << 24 for s in shape):
+        raise ProtocolError(f"{name}: bad shape {str(shape)[:80]} (at most {MAX_NDIM} dimensions of 0..2^24)")
     if not isinstance(data, bytes):
         raise ProtocolError(f"{name}: array data must be bytes")
     dt = np.dtype(dtype).newbyteorder("<")
-    n = int(np.prod(shape)) if shape else 1
+    n = math.prod(shape)  # Python integers: a declared shape cannot overflow into a match
     if len(data) != n * dt.itemsize:
         raise ProtocolError(f"{name}: {len(data)} bytes for shape {shape} of {dtype}")
     arr = np.frombuffer(data, dtype=dt).reshape(shape).astype(np.dtype(dtype), copy=True)
@@ -213,11 +216,27 @@ class CommandReply(Message):
 
 @dataclass
 class Health(Message):
+    """A node's counters, published every ``health_period_s``. ``status`` holds only the fields
+    :data:`HEALTH_FIELDS` names for the node's kind, each of its declared type (checked on receipt)."""
+
     SCHEMA: ClassVar[str] = "vista.health"
     node_id: str
     kind: str                  # "robot" | "satellite"
     t_ns: int
     status: dict[str, Any] = field(default_factory=dict)
+
+    def validate(self) -> None:
+        check_id(self.node_id, "node_id")
+        spec = HEALTH_FIELDS.get(self.kind)
+        if spec is None:
+            raise ProtocolError(f"health kind {self.kind!r} (robot or satellite)")
+        unknown = sorted(set(self.status) - set(spec))
+        if unknown:
+            raise ProtocolError(f"health of a {self.kind}: unknown fields {unknown[:5]}")
+        for name, value in self.status.items():
+            problem = _health_value(spec[name], value)
+            if problem:
+                raise ProtocolError(f"health of a {self.kind}: {name} {problem}")
 
 
 @dataclass
@@ -228,6 +247,47 @@ class ModelPublished(Message):
     path: str
     weights_sha256: str = ""
     stage: str = ""
+
+
+#: each health field's type: int, float, str (``?`` allows null), ids (a list of identifiers),
+#: counts (reason -> count), counts_by_id (identifier -> reason -> count)
+_COUNTERS = ("received", "accepted", "rejected", "malformed", "clamped", "executed", "stale_dropped", "underruns",
+             "queue_max", "observations", "queue_len")
+HEALTH_FIELDS: dict[str, dict[str, str]] = {
+    "robot": {**{k: "int" for k in _COUNTERS}, "max_executed_lateness_ms": "float", "reject_reasons": "counts",
+              "control_hz": "float", "latency_ms_p50": "?float", "latency_ms_p99": "?float", "model_version": "str",
+              "embodiment": "str"},
+    "satellite": {"robots": "ids", "generation": "?int", "model_version": "?str", "batch_sizes": "counts",
+                  "mean_batch": "float", "inference_ms_p50": "?float", "inference_ms_p99": "?float", "chunks_sent": "int",
+                  "rejected_observations": "int", "rejected_by_robot": "counts_by_id", "infer_errors": "int", "reloads": "int",
+                  "announcements": "int"},
+}
+_MAX_ENTRIES, _MAX_STR = 256, 256
+
+
+def _health_value(kind: str, v: Any) -> str | None:
+    """Why ``v`` is not of health type ``kind`` (None when it is)."""
+    if kind.startswith("?"):
+        if v is None:
+            return None
+        kind = kind[1:]
+    if kind == "int":
+        ok = isinstance(v, int) and not isinstance(v, bool) and -(1 << 62) < v < 1 << 62
+    elif kind == "float":
+        ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+    elif kind == "str":
+        ok = isinstance(v, str) and len(v) <= _MAX_STR
+    elif kind == "ids":
+        ok = isinstance(v, list) and len(v) <= _MAX_ENTRIES and all(isinstance(x, str) and _ID.match(x) for x in v)
+    elif kind == "counts":
+        ok = isinstance(v, dict) and len(v) <= _MAX_ENTRIES and all(
+            isinstance(k, str) and len(k) <= _MAX_STR and _health_value("int", n) is None for k, n in v.items())
+    elif kind == "counts_by_id":
+        ok = isinstance(v, dict) and len(v) <= _MAX_ENTRIES and all(
+            isinstance(k, str) and _ID.match(k) and _health_value("counts", c) is None for k, c in v.items())
+    else:
+        raise AssertionError(kind)
+    return None if ok else f"must be {kind}, got {str(v)[:60]!r}"
 
 
 SCHEMAS: dict[str, type[Message]] = {c.SCHEMA: c for c in (Observation, ActionChunk, Command, CommandReply, Health, ModelPublished)}
@@ -250,7 +310,17 @@ def encode(msg: Message) -> bytes:
 
 
 def decode(data: bytes, expect: type[Message] | None = None, max_bytes: int = 64 << 20) -> Message:
-    """msgpack bytes -> a validated message; :class:`ProtocolError` says what is wrong."""
+    """msgpack bytes -> a validated message; :class:`ProtocolError` says what is wrong (any other
+    failure while taking the message apart is reported as one too, never raised as such)."""
+    try:
+        return _decode(data, expect, max_bytes)
+    except ProtocolError:
+        raise
+    except (ValueError, TypeError, OverflowError, KeyError, IndexError, MemoryError) as exc:
+        raise ProtocolError(f"malformed: {type(exc).__name__}: {str(exc)[:120]}") from None
+
+
+def _decode(data: bytes, expect: type[Message] | None, max_bytes: int) -> Message:
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise ProtocolError("payload is not bytes")
     if len(data) > max_bytes:
@@ -303,20 +373,6 @@ def decode(data: bytes, expect: type[Message] | None = None, max_bytes: int = 64
     return msg
 
 
-M = TypeVar("M", bound=Message)
-
-
-def decode_or_log(data: bytes, expect: type[M], logger: logging.Logger, what: str) -> M | None:
-    """:func:`decode` for subscriber callbacks: the message, or None after logging why it was rejected."""
-    try:
-        msg = decode(data, expect)
-    except ProtocolError as exc:
-        logger.warning("%s rejected: %s", what, exc)
-        return None
-    assert isinstance(msg, expect)
-    return msg
-
-
 # --- satellite configuration (JSON, as the host sends it) --------------------------------------
 @dataclass
 class SatelliteConfig:
@@ -327,6 +383,8 @@ class SatelliteConfig:
     robots: list[dict[str, Any]]           # [{"robot_id", "embodiment", "arms", "control_hz", "task"}]
     model: dict[str, Any]                  # the YAML model config (see :mod:`vista_core.deploy.policies`)
     max_batch: int = 8
+    max_skew_s: float = 0.25               # observations dated further ahead of the satellite's clock are refused
+    max_age_s: float = 1.0                 # ... and older ones
 
     def to_json(self) -> bytes:
         return json.dumps(asdict(self)).encode()
@@ -341,9 +399,12 @@ class SatelliteConfig:
             raise ProtocolError("configuration is not a JSON object")
         try:
             cfg = SatelliteConfig(satellite_id=check_id(d["satellite_id"], "satellite_id"), generation=int(d["generation"]),
-                                  robots=list(d["robots"]), model=dict(d["model"]), max_batch=int(d.get("max_batch", 8)))
-        except (KeyError, TypeError, ValueError) as exc:
+                                  robots=list(d["robots"]), model=dict(d["model"]), max_batch=int(d.get("max_batch", 8)),
+                                  max_skew_s=float(d.get("max_skew_s", 0.25)), max_age_s=float(d.get("max_age_s", 1.0)))
+        except (KeyError, TypeError, ValueError, OverflowError) as exc:
             raise ProtocolError(f"configuration: {type(exc).__name__}: {exc}") from None
+        if not (0 < cfg.max_skew_s < 60 and 0 < cfg.max_age_s < 600 and 1 <= cfg.max_batch <= 1024):
+            raise ProtocolError("configuration: max_skew_s, max_age_s or max_batch out of range")
         for r in cfg.robots:
             if not isinstance(r, dict):
                 raise ProtocolError("configuration: each robot is an object")

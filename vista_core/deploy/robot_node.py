@@ -114,10 +114,18 @@ class RobotNode:
             self.counters["malformed"] += int(malformed)
             self.reject_reasons[reason.split(":")[0]] += 1
             qlen = len(self.queue)
-        log.warning("robot %s rejected a command: %s", self.id, reason)
+        (log.warning if self.reject_reasons[reason.split(":")[0]] == 1 else log.debug)(
+            "robot %s rejected a command: %s", self.id, reason)
         query.reply(query.key_expr, P.encode(P.CommandReply(accepted=False, reason=reason, queue_len=qlen)))
 
     def _on_command(self, query: Any) -> None:
+        """Zenoh thread: one command query (only the host's identity may send one: the router's rules)."""
+        try:
+            self._take_command(query)
+        except Exception as exc:  # noqa: BLE001 - never raise into Zenoh's thread
+            log.warning("robot %s: command handling failed: %s: %s", self.id, type(exc).__name__, exc)
+
+    def _take_command(self, query: Any) -> None:
         with self.lock:
             self.counters["received"] += 1
         try:

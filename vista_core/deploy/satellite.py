@@ -5,13 +5,16 @@ Idle until the host queries ``vista/satellites/<id>/config`` with a JSON
 config (:mod:`vista_core.deploy.policies`) in a worker thread, subscribes to its robots'
 observations and acks (``{"ok": true, "generation": g, "model_version": v}``) once ready.
 
-Observations are checked before any policy sees them: the robot id must be the key's, the state
-must have the robot's ``state_dim`` values and every image be ``(image_size, image_size, 3)``
-uint8 (both sent by the host with the assignment), and ``seq`` must move forward by at most
-:data:`SEQ_WINDOW` within the robot's ``epoch`` (a new epoch -- a restarted robot -- starts
-over), so one huge ``seq`` cannot make the robot's real observations look old. A rejected
-observation is counted per robot and reason; a policy that raises on a batch loses that batch,
-never the satellite. Its loop takes the newest
+Observations are checked before any policy sees them (:mod:`vista_core.deploy.admission`):
+each robot's key has a token bucket (twice its ``obs_hz``, checked before decoding, so a flood from
+one key costs a look-up per message and never another robot's inference); the robot id must be the
+key's, the state must have the robot's ``state_dim`` values and every image be
+``(image_size, image_size, 3)`` uint8 (both sent by the host with the assignment); the timestamp
+must be within the clock-skew bound of now and no older than ``max_age_s``; ``seq`` must be
+possible for the robot's ``epoch`` (its process start) at that rate. The newest *received* valid
+observation is the one answered, so no forged seq or date can make the real ones after it look
+old: a bad message costs only itself. A rejected observation is counted per robot and reason; a
+policy that raises on a batch loses that batch, never the satellite. Its loop takes the newest
 observation of every assigned robot that has one it has not answered, runs them as one batch
 (at most ``max_batch``), and publishes one :class:`ActionChunk` per robot on
 ``vista/robots/<id>/chunk``. A ``vista.model_published`` message for the model it follows makes
@@ -23,6 +26,7 @@ publishes :class:`Health` (assigned robots, batch sizes, inference latency, mode
 from __future__ import annotations
 
 import collections
+import dataclasses
 import json
 import logging
 import queue
@@ -33,12 +37,14 @@ from typing import Any
 import numpy as np
 
 from vista_core.deploy import protocol as P
+from vista_core.deploy.admission import RateLimiter, admit, seq_problem, timestamp_problem
 from vista_core.deploy.policies import DeployPolicy, build_policy
 from vista_core.deploy.session import payload_bytes
 
 log = logging.getLogger("vista.deploy.satellite")
-SEQ_WINDOW = 10_000  # an observation's seq may jump at most this far ahead of the robot's last one
 MAX_CAMERAS = 8
+OBS_RATE_FACTOR = 2.0  # a robot's key may deliver at most this many times its obs_hz (token bucket)
+OBS_BURST = 5
 
 
 class Satellite:
@@ -50,23 +56,24 @@ class Satellite:
         self.policy: DeployPolicy | None = None
         self.robots: dict[str, dict[str, Any]] = {}
         self.latest: dict[str, P.Observation] = {}
-        self.answered: dict[str, int] = {}
+        self.pending: set[str] = set()  # robots whose latest observation is not answered yet
+        self.gates: dict[str, RateLimiter] = {}
         self.subs: dict[str, Any] = {}
         self.batch_sizes: collections.Counter = collections.Counter()
         self.latency_ms: collections.deque[float] = collections.deque(maxlen=500)
         self.chunks_sent = 0
         self.rejected_obs = 0
         self.rejected_by_robot: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
-        self.seq_state: dict[str, tuple[int, int]] = {}  # robot -> (epoch, last accepted seq)
         self.received_ns: dict[str, int] = {}  # robot -> when its latest observation arrived
         self.infer_errors = 0
         self.reloads = 0
+        self.announcements = 0
         self._pub_health = session.declare_publisher(P.key_health("satellites", self.id))
         self._pubs: dict[str, Any] = {}
         self._config_queue: queue.Queue = queue.Queue()
         threading.Thread(target=self._config_worker, name=f"config-{self.id}", daemon=True).start()
         self._cfg_q = session.declare_queryable(P.key_config(self.id), self._on_config)
-        self._models = session.declare_subscriber(P.KEY_MODELS, self._on_published)
+        self._models = session.declare_subscriber(P.KEY_MODELS, self._guard(self._on_published))
         self._token = session.liveliness().declare_token(P.key_alive("satellites", self.id))
 
     # --- configuration -------------------------------------------------------------------------
@@ -106,12 +113,14 @@ class Satellite:
                 self.subs.pop(rid).undeclare()
                 self._pubs.pop(rid).undeclare()
                 self.latest.pop(rid, None)
-                self.answered.pop(rid, None)
-                self.seq_state.pop(rid, None)
-            for rid in wanted:
+                self.pending.discard(rid)
+                self.gates.pop(rid, None)
+            for rid, spec in wanted.items():
+                hz = float(spec.get("obs_hz", 10.0))
+                self.gates[rid] = RateLimiter(OBS_RATE_FACTOR * hz, OBS_BURST)
                 if rid not in self.subs:
                     self._pubs[rid] = self.session.declare_publisher(P.key_chunk(self.id, rid))
-                    self.subs[rid] = self.session.declare_subscriber(P.key_obs(rid), self._on_obs)
+                    self.subs[rid] = self.session.declare_subscriber(P.key_obs(rid), lambda s, rid=rid: self._on_obs(rid, s))
             self.robots, self.config, self.policy = wanted, cfg, policy
 
     def _reject(self, rid: str, reason: str) -> None:
@@ -122,40 +131,60 @@ class Satellite:
             first = sum(counts.values()) == 1
         (log.warning if first else log.debug)("satellite %s: observation of %s rejected: %s", self.id, rid, reason)
 
-    def _on_obs(self, sample: Any) -> None:
-        rid = str(sample.key_expr).split("/")[2]
+    def _guard(self, callback):
+        """``callback`` for a Zenoh thread: what it raises is counted (``internal``), never raised into Zenoh."""
+        def run(sample: Any) -> None:
+            try:
+                callback(sample)
+            except Exception as exc:  # noqa: BLE001
+                self._reject("internal", f"internal: {type(exc).__name__}: {exc}")
+        return run
+
+    def _on_obs(self, rid: str, sample: Any) -> None:
+        """Zenoh thread: one sample on ``rid``'s observation key (the subscription says whose)."""
         try:
-            obs = P.decode(payload_bytes(sample.payload), P.Observation)
-        except P.ProtocolError as exc:
-            self._reject(rid, f"malformed: {exc}")
+            self._admit(rid, sample)
+        except Exception as exc:  # noqa: BLE001 - a message never raises into Zenoh's thread
+            self._reject(rid, f"internal: {type(exc).__name__}: {exc}")
+
+    def _admit(self, rid: str, sample: Any) -> None:
+        gate = self.gates.get(rid)
+        if gate is None:
+            return  # no longer this satellite's robot
+        obs, why = admit(gate, rid, sample.payload, P.Observation, "observations")
+        if why:
+            self._reject(rid, why)
             return
         assert isinstance(obs, P.Observation)
+        now = time.time_ns()
         with self.lock:
-            spec = self.robots.get(rid)
-            if spec is None:
+            spec, cfg = self.robots.get(rid), self.config
+            if spec is None or cfg is None:
                 return
-            problem = _check_observation(obs, rid, spec)
+            problem = _check_observation(obs, rid, spec) \
+                or timestamp_problem(obs.t_ns, now, cfg.max_skew_s, cfg.max_age_s) \
+                or seq_problem(obs.seq, obs.epoch, obs.t_ns, OBS_RATE_FACTOR * float(spec.get("obs_hz", 10.0)), cfg.max_skew_s)
+            last = self.latest.get(rid)
+            if problem is None and last is not None and (last.epoch, last.seq) == (obs.epoch, obs.seq):
+                problem = f"duplicate: seq {obs.seq} again"
             if problem is None:
-                epoch, last = self.seq_state.get(rid, (None, 0))
-                if obs.epoch != epoch:  # the robot (re)started: its count starts over
-                    self.answered.pop(rid, None)
-                    last = 0
-                elif obs.seq <= last:
-                    problem = f"old seq: {obs.seq} after {last}"
-                elif obs.seq > last + SEQ_WINDOW:
-                    problem = f"seq jump: {obs.seq} after {last} (more than {SEQ_WINDOW} ahead)"
-            if problem is None:
-                self.seq_state[rid] = (obs.epoch, obs.seq)
-                self.received_ns[rid] = time.time_ns()
+                self.received_ns[rid] = now
                 self.latest[rid] = obs
+                self.pending.add(rid)
                 self._fresh.set()
         if problem is not None:
             self._reject(rid, problem)
 
     def _on_published(self, sample: Any) -> None:
-        msg = P.decode_or_log(payload_bytes(sample.payload), P.ModelPublished, log, f"satellite {self.id}: model announcement")
-        if msg is None:
+        """Zenoh thread: a model announcement (only the host's identity may put one: the router's rules)."""
+        with self.lock:
+            self.announcements += 1
+        try:
+            msg = P.decode(payload_bytes(sample.payload), P.ModelPublished)
+        except P.ProtocolError as exc:
+            self._reject("models", f"malformed announcement: {exc}")
             return
+        assert isinstance(msg, P.ModelPublished)
         cfg = self.config
         if cfg is None or cfg.model.get("kind") != "vista" or not cfg.model.get("follow_published", True):
             return
@@ -174,7 +203,7 @@ class Satellite:
             return
         with self.lock:
             self.policy = policy
-            self.config = P.SatelliteConfig(cfg.satellite_id, cfg.generation, cfg.robots, model, cfg.max_batch)
+            self.config = dataclasses.replace(cfg, model=model)
             self.reloads += 1
         log.info("satellite %s: now serving %s", self.id, policy.version)
 
@@ -190,16 +219,16 @@ class Satellite:
                     "inference_ms_p99": float(np.percentile(lat, 99)) if lat is not None else None,
                     "chunks_sent": self.chunks_sent, "rejected_observations": self.rejected_obs,
                     "rejected_by_robot": {r: dict(c) for r, c in self.rejected_by_robot.items()},
-                    "infer_errors": self.infer_errors, "reloads": self.reloads}
+                    "infer_errors": self.infer_errors, "reloads": self.reloads, "announcements": self.announcements}
 
     def step(self) -> int:
         """One batch (0 when nothing new arrived); returns its size."""
         with self.lock:
             policy, cfg = self.policy, self.config
-            fresh = [o for rid, o in self.latest.items() if self.answered.get(rid, -1) < o.seq]
+            fresh = [self.latest[rid] for rid in self.pending if rid in self.latest]
             fresh = sorted(fresh, key=lambda o: o.t_ns)[: cfg.max_batch if cfg else 1]
             for o in fresh:
-                self.answered[o.robot_id] = o.seq
+                self.pending.discard(o.robot_id)
             received = {o.robot_id: self.received_ns.get(o.robot_id, 0) for o in fresh}
             rates = {rid: float(r.get("control_hz", 20.0)) for rid, r in self.robots.items()}
         if not fresh or policy is None:

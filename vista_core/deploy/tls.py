@@ -16,8 +16,10 @@ import os
 from pathlib import Path
 
 
-def make_certificates(out: str | Path, names: list[str] | None = None, days: int = 365) -> dict[str, Path]:
-    """A new CA and a router certificate signed by it in ``out``; returns {"ca", "cert", "key"}."""
+def make_certificates(out: str | Path, names: list[str] | None = None, days: int = 365,
+                      valid_from: datetime.datetime | None = None) -> dict[str, Path]:
+    """A new CA and a router certificate signed by it in ``out``, valid from ``valid_from`` (default
+    five minutes ago) for ``days``; returns {"ca", "cert", "key"}."""
     from cryptography import x509
     from cryptography.hazmat.primitives import hashes, serialization
     from cryptography.hazmat.primitives.asymmetric import ec
@@ -25,8 +27,8 @@ def make_certificates(out: str | Path, names: list[str] | None = None, days: int
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    now = datetime.datetime.now(datetime.timezone.utc)
-    valid = dict(not_valid_before=now - datetime.timedelta(minutes=5), not_valid_after=now + datetime.timedelta(days=days))
+    start = valid_from or datetime.datetime.now(datetime.timezone.utc) - datetime.timedelta(minutes=5)
+    valid = dict(not_valid_before=start, not_valid_after=start + datetime.timedelta(days=days))
 
     ca_key = ec.generate_private_key(ec.SECP256R1())
     ca_name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "VISTA deployment CA")])
@@ -61,3 +63,52 @@ def make_certificates(out: str | Path, names: list[str] | None = None, days: int
     with os.fdopen(fd, "wb") as fh:
         fh.write(key.private_bytes(pem, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()))
     return paths
+
+
+def check_router_tls(cert: str | Path, key: str | Path, ca: str | Path, now: datetime.datetime | None = None) -> None:
+    """Refuse, with the reason, a router certificate that is expired or not yet valid (its dates
+    named), that does not match its private key or was not signed by ``ca``, or a private key that
+    group or others may read. Raises ``ValueError``."""
+    from cryptography import x509
+    from cryptography.exceptions import InvalidSignature
+    from cryptography.hazmat.primitives import serialization
+    from cryptography.hazmat.primitives.asymmetric import ec, padding, rsa
+
+    from vista_core.deploy.config import check_private_file
+
+    cert, key, ca = Path(cert), Path(key), Path(ca)
+    for p, what in ((cert, "tls.cert"), (key, "tls.key"), (ca, "tls.ca")):
+        if not p.is_file():
+            raise ValueError(f"{what} {p} does not exist")
+    check_private_file(key, "tls.key")
+    try:
+        c = x509.load_pem_x509_certificate(cert.read_bytes())
+        authority = x509.load_pem_x509_certificate(ca.read_bytes())
+    except ValueError as exc:
+        raise ValueError(f"tls: {cert} or {ca} is not a PEM certificate ({exc})") from None
+    try:
+        k = serialization.load_pem_private_key(key.read_bytes(), password=None)
+    except (ValueError, TypeError) as exc:
+        raise ValueError(f"tls.key {key} is not an unencrypted PEM private key ({exc})") from None
+    now = now or datetime.datetime.now(datetime.timezone.utc)
+    for crt, p in ((c, cert), (authority, ca)):
+        start, end = crt.not_valid_before_utc, crt.not_valid_after_utc
+        if now > end:
+            raise ValueError(f"the certificate {p} expired on {end:%Y-%m-%d %H:%M} UTC (valid {start:%Y-%m-%d} to {end:%Y-%m-%d}; "
+                             "make new ones: `vista deploy certs --out DIR`)")
+        if now < start:
+            raise ValueError(f"the certificate {p} is not valid before {start:%Y-%m-%d %H:%M} UTC (is this clock right?)")
+    pub = serialization.PublicFormat.SubjectPublicKeyInfo
+    enc = serialization.Encoding.DER
+    if c.public_key().public_bytes(enc, pub) != k.public_key().public_bytes(enc, pub):
+        raise ValueError(f"tls.cert {cert} does not belong to tls.key {key} (their public keys differ)")
+    issuer_key = authority.public_key()
+    try:
+        if isinstance(issuer_key, ec.EllipticCurvePublicKey):
+            issuer_key.verify(c.signature, c.tbs_certificate_bytes, ec.ECDSA(c.signature_hash_algorithm))
+        elif isinstance(issuer_key, rsa.RSAPublicKey):
+            issuer_key.verify(c.signature, c.tbs_certificate_bytes, padding.PKCS1v15(), c.signature_hash_algorithm)
+        else:
+            c.verify_directly_issued_by(authority)
+    except (InvalidSignature, ValueError, TypeError):
+        raise ValueError(f"tls.cert {cert} was not signed by tls.ca {ca}: clients would refuse the router") from None
