@@ -93,6 +93,14 @@ def hostile_folder(root: Path) -> tuple[set[str], dict[str, str]]:
     bad["hostile/noise.hdf5"] = "unreadable_file"
     nl = write_episodes([synth_episode(s := s + 1, CFG)], "fastumi_hdf5", root / "good", "line\nbreak", fps=30)
     good.add(nl.relative_to(root).as_posix())
+    # a name that is not UTF-8 (a Linux name is bytes): recorded under a printable id, and still exported
+    raw = write_episodes([synth_episode(s := s + 1, CFG)], "fastumi_hdf5", root / "good", "tmp-bytes", fps=30)
+    os.rename(raw, os.fsdecode(os.fsencode(raw.parent) + b"/ep\xff-latin1.hdf5"))
+    good.add("good/ep\\xff-latin1.hdf5")
+    # a FIFO and a device named like episodes: reported, never opened
+    os.mkfifo(hostile / "fifo.hdf5")
+    (hostile / "zero.hdf5").symlink_to("/dev/zero")
+    bad["hostile/fifo.hdf5"] = bad["hostile/zero.hdf5"] = "unreadable_file"
     (hostile / "README.txt").write_text("not an episode")
     return good, bad
 
@@ -111,24 +119,30 @@ def test_hostile_folder_through_ingest_and_export(tmp_path):
     assert stats["replays"] == len(good)
     scores = Catalog(cat).read("scores").to_pylist()
     assert all(r["error"] is None and r["S"] is not None for r in scores)
-    # one good episode disappears between ingest and export: skipped with its reason, the rest exported
+    # one good episode disappears between ingest and export, another is replaced by a different
+    # recording: each is skipped with its reason (never exported under the old score), the rest exported
     gone = root / "good/fastumi_hdf5/ep.hdf5"
     gone.unlink()
+    changed = root / "good/fastumi_hdf5_hands/ep.hdf5"
+    write_episodes([synth_episode(999, SynthConfig(**{**CFG.__dict__, "arms": arms_for("fastumi_hdf5_hands", True)}))],
+                   "fastumi_hdf5_hands", tmp_path / "other", "ep", fps=30).replace(changed)
     out = vista("export", cat, "--out", tmp_path / "export", "--threshold", "0", "--json")
-    assert out["selected"] == len(good) and out["exported"] == len(good) - 1, out
-    assert list(out["skipped"]) == ["good/fastumi_hdf5/ep.hdf5"] and "unreadable_file" in out["skipped"]["good/fastumi_hdf5/ep.hdf5"]
+    assert out["selected"] == len(good) and out["exported"] == len(good) - 2, out
+    assert sorted(out["skipped"]) == ["good/fastumi_hdf5/ep.hdf5", "good/fastumi_hdf5_hands/ep.hdf5"], out["skipped"]
+    assert "unreadable_file" in out["skipped"]["good/fastumi_hdf5/ep.hdf5"]
+    assert "source_changed" in out["skipped"]["good/fastumi_hdf5_hands/ep.hdf5"], out["skipped"]
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     # one LeRobot dataset per arm layout: the dual-arm majority, and the single-arm SLAM episode beside it
     # (SLAM csv carries no gripper: a pose-only dataset)
     assert set(out["datasets"]) == {"left+right", "right+pose-only"} and out["dataset"] == out["datasets"]["left+right"]
     n = {arms: LeRobotDataset("vista/export", root=p).num_episodes for arms, p in out["datasets"].items()}
-    assert n == {"left+right": len(good) - 2, "right+pose-only": 1}
+    assert n == {"left+right": len(good) - 3, "right+pose-only": 1}
     assert Path(out["datasets"]["right+pose-only"]).name == "export-right-pose-only"
     sel = json.loads((Path(out["dataset"]) / "meta/vista_selection.json").read_text())
     single = json.loads((Path(out["datasets"]["right+pose-only"]) / "meta/vista_selection.json").read_text())
-    assert set(sel["exported"]) | set(single["exported"]) == good - {"good/fastumi_hdf5/ep.hdf5"}
-    assert sel["skipped"][0]["episode_id"] == "good/fastumi_hdf5/ep.hdf5"
+    assert set(sel["exported"]) | set(single["exported"]) == good - {"good/fastumi_hdf5/ep.hdf5", "good/fastumi_hdf5_hands/ep.hdf5"}
+    assert {s["episode_id"] for s in sel["skipped"]} == {"good/fastumi_hdf5/ep.hdf5", "good/fastumi_hdf5_hands/ep.hdf5"}
     text = vista("catalog", "query", cat, "SELECT episode_id FROM episodes WHERE episode_id LIKE 'good/line%'").stdout
     assert text.splitlines() == ["episode_id", "good/line\\nbreak.hdf5"]  # one record, one line
 
@@ -186,10 +200,25 @@ def test_sigkill_of_the_cli_leaves_no_process_of_its_run(tmp_path):
         assert proc.poll() is None, "the ingest ended before it could be killed"
         time.sleep(0.5)
     assert token, "no watcher found for the CLI"
+    deadline = time.monotonic() + 60  # Ray's agents (whose environment reads as zeros: no token) are up
+    while time.monotonic() < deadline and not any(b"Agent" in _cmdline(p) for p in reaper.descendants(proc.pid)):
+        time.sleep(0.5)
+    time.sleep(2 * reaper.POLL_S)  # recorded by the watcher
     before = reaper.marked(token, {proc.pid})
     assert len(before) >= 3, before
+    tree = reaper.descendants(proc.pid)  # every process the run started, token or not
+    assert any(b"Agent" in _cmdline(p) for p in tree), [_cmdline(p) for p in tree]
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     time.sleep(5)
     left = reaper.marked(token, set())
-    assert left == [], [Path(f"/proc/{p}/cmdline").read_bytes()[:200] for p in left]
+    assert left == [], [_cmdline(p) for p in left]
+    survivors = [p for p in reaper.alive(tree) if b"vista_cli.reaper" not in _cmdline(p)]
+    assert survivors == [], [_cmdline(p) for p in survivors]
+
+
+def _cmdline(pid: int) -> bytes:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes()[:200]
+    except OSError:
+        return b""

@@ -97,8 +97,93 @@ def test_zarr_with_decreasing_episode_ends_is_unreadable(tmp_path):
     assert "[300, 153, 347]" in items[0].detail and "ReplayBuffer" in items[0].detail
 
 
-@pytest.mark.parametrize("fps", [0, -30, "abc", None, float("nan")])
-def test_lerobot_non_positive_or_non_numeric_fps(tmp_path, fps):
+@pytest.mark.filterwarnings("ignore:Duplicate name")  # these tests rewrite an entry of the zip in place
+@pytest.mark.parametrize("ends, reason", [
+    (lambda n: [n // 4, n // 2], "belong to no episode"),   # a short index: the tail would vanish without a word
+    (lambda n: [n / 2 + 0.5, float(n)], "dtype float64"),    # a float index is no ReplayBuffer's
+    (lambda n: [n // 2, n + 7], "past the data"),
+    (lambda n: [], "declares no episode"),                    # was "division by zero"
+])
+def test_hostile_zarr_episode_ends_that_do_not_cover_the_data_are_refused(tmp_path, ends, reason):
+    import zarr
+
+    path = write_episodes([synth_episode(k, CFG) for k in range(3)], "umi_zarr", tmp_path, "d", fps=30)
+    mem = zarr.MemoryStore()
+    with zarr.ZipStore(str(path), mode="r") as src:
+        zarr.copy_store(src, mem)
+    root = zarr.open_group(mem)
+    ends = ends(root["data/robot0_eef_pos"].shape[0])
+    del root["meta/episode_ends"]
+    dtype = np.float64 if any(isinstance(e, float) for e in ends) else np.int64
+    root.create_dataset("meta/episode_ends", data=np.asarray(ends, dtype=dtype), chunks=(max(1, len(ends)),))
+    path.unlink()
+    with zarr.ZipStore(str(path), mode="w") as dst:
+        zarr.copy_store(mem, dst)
+    items = list(read_source(path))
+    assert len(items) == 1 and items[0].code == "unreadable_file", items
+    assert reason in items[0].detail, items[0].detail
+    assert precheck(items[0]).reasons == ["unreadable_file"]
+
+
+def test_hostile_slam_csv_with_a_byte_order_mark_is_read(tmp_path):
+    ep = synth_episode(2, SynthConfig(image_size=16, n_waypoints=1, fps=30.0, arms=("right",)))
+    plain = write_episodes([ep], "slam_csv", tmp_path / "plain", "s", fps=30)
+    bom = write_episodes([ep], "slam_csv", tmp_path / "bom", "s", fps=30)
+    csvs = [bom] if bom.suffix == ".csv" else sorted(bom.rglob("*.csv"))
+    for c in csvs:
+        c.write_bytes(b"\xef\xbb\xbf" + c.read_bytes())
+    (a,), (b,) = list(read_source(plain)), list(read_source(bom))
+    assert getattr(b, "code", None) is None, b
+    assert len(csvs) >= 1
+    np.testing.assert_array_equal(a.arms["right"].position, b.arms["right"].position)
+
+
+def test_hostile_hdf5_external_link_out_of_the_source_is_refused(tmp_path):
+    import h5py
+
+    path = write_episodes([synth_episode(3, CFG)], "fastumi_hdf5", tmp_path / "src", "ep", fps=30)
+    outside = tmp_path / "elsewhere" / "secret.hdf5"
+    outside.parent.mkdir()
+    with h5py.File(path, "a") as f:
+        name = next(n for n in _datasets(f) if f[n].ndim >= 1 and f[n].shape[0] > 1)
+        with h5py.File(outside, "w") as g:
+            g[name] = f[name][:]
+        del f[name]
+        f[name] = h5py.ExternalLink(str(outside), name)
+    (item,) = list(read_source(path))
+    assert item.code == "unreadable_file" and "external link" in item.detail and "secret.hdf5" in item.detail, item
+
+
+def _datasets(f) -> list[str]:
+    import h5py
+
+    out: list[str] = []
+    f.visititems(lambda n, o: out.append(n) if isinstance(o, h5py.Dataset) else None)
+    return out
+
+
+def test_hostile_special_files_named_like_episodes_are_reported_not_skipped(tmp_path):
+    src = tmp_path / "src"
+    good = write_episodes([synth_episode(4, CFG)], "fastumi_hdf5", src, "good", fps=30)
+    os.mkfifo(src / "fifo.hdf5")
+    (src / "dev.hdf5").symlink_to("/dev/zero")
+    (src / "loop.hdf5").symlink_to(src / "loop.hdf5")
+    (src / "dangling.hdf5").symlink_to(src / "gone.hdf5")
+    items = {Path(getattr(i, "source", "")).name or i.episode_id: i for i in read_source(src)}
+    assert items[good.name].__class__.__name__ == "Episode"
+    expect = {"fifo.hdf5": "a FIFO", "dev.hdf5": "a character device", "loop.hdf5": "a symlink loop",
+              "dangling.hdf5": "a dangling symlink"}
+    for name, what in expect.items():
+        item = next(i for i in read_source(src) if i.episode_id == name)
+        assert item.code == "unreadable_file" and what in item.detail, (name, item)
+    from vista_core.formats.refs import list_refs
+
+    assert len(list_refs(src)) == 5  # listing never opens the FIFO (it would block)
+
+
+@pytest.mark.parametrize("fps", [0, -30, "abc", None, float("nan"), "30", True, 1e-300, 1e300])
+def test_hostile_lerobot_fps_that_is_no_frame_rate_is_refused(tmp_path, fps):
+    """A string ("30") or a boolean is not read as a number, and 1e-300 / 1e300 Hz are no recording's rate."""
     path = write_episodes([synth_episode(1, CFG)], "lerobot_v21", tmp_path, "ds", fps=30)
     info = json.loads((path / "meta/info.json").read_text())
     info["fps"] = fps
@@ -108,9 +193,10 @@ def test_lerobot_non_positive_or_non_numeric_fps(tmp_path, fps):
 
 
 def test_read_options_refuse_bad_numbers():
-    for bad in (0, -1, float("nan"), float("inf")):
-        with pytest.raises(ValueError, match="positive number"):
+    for bad in (0, -1, float("nan"), float("inf"), 1e-300, 1e300, True):
+        with pytest.raises(ValueError, match="fps must be"):
             ReadOptions(fps=bad)
+    assert ReadOptions(fps=30).fps == 30 and ReadOptions(fps=0.5).fps == 0.5
 
 
 def test_every_other_quaternion_negated_gives_the_same_scores(tmp_path):
@@ -164,6 +250,82 @@ def test_numbers_that_are_not_numbers_are_usage_errors(tmp_path):
     one_line_usage_error(run("export", tmp_path / "cat", "--out", tmp_path / "o", "--threshold", "inf"), "--threshold")
     assert not list((tmp_path / "cat").glob("scores/*"))  # nothing written
     one_line_usage_error(run("scoer", src), "invalid choice")
+
+
+@pytest.fixture(scope="module")
+def scored_catalog(tmp_path_factory):
+    """One synthetic episode scored on rm75 (no Prefect, no Ray), shared by the tests below."""
+    from conftest import score_into_catalog
+
+    root = tmp_path_factory.mktemp("scored")
+    src = write_episodes([synth_episode(7, CFG)], "fastumi_hdf5", root / "raw", "ep", fps=30)
+    cat, _ = score_into_catalog(src, root / "cat", ["rm75"])
+    return cat
+
+
+def test_hostile_export_usage_errors_are_one_line_with_what_is_valid(scored_catalog, tmp_path):
+    cat = scored_catalog.root
+    one_line_usage_error(run("export", cat, "--out", tmp_path / "o1", "--policy", "finetune"), "needs --embodiment")
+    one_line_usage_error(run("export", cat, "--out", tmp_path / "o2", "--policy", "finetune", "--embodiment", "rm57"),
+                         "'rm57'", "scored: rm75")
+    one_line_usage_error(run("export", cat, "--out", tmp_path / "o3", "--score-version", "deadbeef"), "'deadbeef'", "versions:")
+    assert not any((tmp_path / f"o{k}").exists() for k in (1, 2, 3))
+
+
+def _immutable(path: Path, on: bool) -> bool:
+    """chattr +i / -i on every file and folder under ``path`` (root ignores permission bits, not this)."""
+    flag = "+i" if on else "-i"
+    return subprocess.run(["chattr", "-R", flag, str(path)], capture_output=True).returncode == 0
+
+
+def test_hostile_read_only_catalog_is_one_line_before_any_work(scored_catalog, tmp_path):
+    import shutil
+
+    cat = tmp_path / "ro"
+    shutil.copytree(scored_catalog.root, cat)
+    src = tmp_path / "raw"
+    write_episodes([synth_episode(8, CFG)], "fastumi_hdf5", src, "ep", fps=30)
+    if os.geteuid() == 0:
+        if not _immutable(cat, True):
+            pytest.skip("chattr +i is not supported on this file system")
+    else:
+        for p in [cat, *cat.rglob("*")]:
+            p.chmod(0o555 if p.is_dir() else 0o444)
+    before = sorted(p.relative_to(cat).as_posix() for p in cat.rglob("*"))
+    try:
+        for args in (("ingest", src, "--catalog", cat, "--embodiment", "rm75", "--runner", "local"),
+                     ("rescore", cat, "--weights", "1,1,1"),
+                     ("export", cat, "--out", tmp_path / "out", "--threshold", "0")):
+            proc = run(*args)
+            one_line_usage_error(proc, "is not writable")
+            assert "ERROR" not in proc.stdout + proc.stderr
+        assert not (tmp_path / "out").exists()  # export wrote no dataset
+    finally:
+        if os.geteuid() == 0:
+            _immutable(cat, False)
+    assert sorted(p.relative_to(cat).as_posix() for p in cat.rglob("*")) == before  # nothing half-written
+
+
+def test_hostile_full_catalog_disk_is_one_line_before_any_work(scored_catalog, tmp_path):
+    """A catalog on a disk with 4 MiB free (a tmpfs as root): refused before anything is written."""
+    import shutil
+
+    cat = tmp_path / "full"
+    cat.mkdir()
+    if os.geteuid() != 0 or subprocess.run(["mount", "-t", "tmpfs", "-o", "size=4m", "tmpfs", str(cat)],
+                                           capture_output=True).returncode != 0:
+        pytest.skip("needs root and tmpfs to make a small disk")
+    try:
+        shutil.copytree(scored_catalog.root, cat, dirs_exist_ok=True)
+        before = sorted(p.relative_to(cat).as_posix() for p in cat.rglob("*"))
+        src = tmp_path / "raw"
+        write_episodes([synth_episode(9, CFG)], "fastumi_hdf5", src, "ep", fps=30)
+        for args in (("ingest", src, "--catalog", cat, "--embodiment", "rm75", "--runner", "local"),
+                     ("rescore", cat, "--weights", "1,1,1")):
+            one_line_usage_error(run(*args), "MiB free")
+        assert sorted(p.relative_to(cat).as_posix() for p in cat.rglob("*")) == before
+    finally:
+        subprocess.run(["umount", str(cat)], capture_output=True)
 
 
 def test_score_json_is_standard_json(tmp_path):
@@ -244,6 +406,41 @@ def test_query_reads_the_catalog_and_nothing_else(tmp_path):
     assert ok.returncode == 0 and ok.stdout.split() == ["episode_id", "e0", "e1"]
 
 
+def test_hostile_catalog_query_is_bounded_in_time_memory_and_rows(tmp_path):
+    """A billion-element list, an endless count, a recursive CTE and 30 million rows: each stops
+    at its limit with a one-line reason; nothing reaches gigabytes."""
+    import resource
+    import time
+
+    from vista_core.catalog.query import QueryLimits, QueryStopped, run_query
+
+    cat = Catalog(tmp_path / "cat")
+    cat.append("episodes", _rows(), "r")
+    small = QueryLimits(timeout_s=3.0, memory_bytes=256 << 20, max_rows=1000)
+    for sql, limit in (("SELECT len(list(range)) FROM range(1000000000)", "memory limit"),
+                       ("SELECT count(*) FROM range(100000000000000)", "time limit"),
+                       ("SELECT count(*) FROM range(200000) a, range(200000) b", "time limit"),
+                       ("WITH RECURSIVE t(n) AS (SELECT 1 UNION ALL SELECT n + 1 FROM t) SELECT count(*) FROM t", "limit")):
+        t0 = time.monotonic()
+        with pytest.raises(QueryStopped, match=limit):
+            run_query(cat, sql, small)
+        assert time.monotonic() - t0 < 30, sql
+    table, truncated = run_query(cat, "SELECT * FROM range(30000000)", small)
+    assert truncated and table.num_rows == 1000
+    with pytest.raises(QueryStopped, match="row limit"):
+        query(cat, "SELECT * FROM range(30000000)", small)
+    # the CLI: one line and exit 2 at a limit; a note on stderr when rows were left out
+    proc = run("catalog", "query", tmp_path / "cat", "SELECT count(*) FROM range(100000000000000)", "--timeout", "2")
+    one_line_usage_error(proc, "stopped after 2 s", "--timeout")
+    proc = run("catalog", "query", tmp_path / "cat", "SELECT len(list(range)) FROM range(1000000000)", "--memory", "128")
+    one_line_usage_error(proc, "memory limit", "--memory")
+    proc = run("catalog", "query", tmp_path / "cat", "SELECT * FROM range(30000000)")
+    assert proc.returncode == 0 and len(proc.stdout.splitlines()) == 1 + 10_000 and "--max-rows" in proc.stderr
+    for bad in (("--timeout", "nan"), ("--memory", "1"), ("--max-rows", "0")):
+        one_line_usage_error(run("catalog", "query", tmp_path / "cat", "SELECT 1", *bad), bad[0])
+    assert resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss < 3 << 20  # KiB: every CLI run stayed under 3 GiB
+
+
 def test_truncated_part_is_quarantined_and_the_rest_reads(tmp_path):
     cat = Catalog(tmp_path / "cat")
     good = cat.append("episodes", _rows(2), "r1")
@@ -284,3 +481,60 @@ def test_catalog_lock_serialises_and_detects_stale_locks(tmp_path):
     with Catalog(tmp_path).lock("run D", wait_s=0):
         assert json.loads((tmp_path / ".lock").read_text())["owner"] == "run D"
     assert not (tmp_path / ".lock").exists()
+
+
+def test_atomic_writes_by_concurrent_writers_never_collide_or_tear(tmp_path):
+    """Eight threads and two processes replace one file 50 times each: every read sees one whole
+    version, no write fails on another's temporary file, and no temporary file is left."""
+    import threading
+
+    from vista_core import atomic
+
+    target = tmp_path / "shared.json"
+    atomic.write_json(target, {"writer": "init", "pad": "x" * 20_000})
+    errors: list[BaseException] = []
+    torn: list[str] = []
+
+    def write(name: str) -> None:
+        try:
+            for k in range(50):
+                atomic.write_json(target, {"writer": name, "k": k, "pad": "x" * 20_000})
+        except BaseException as exc:  # noqa: BLE001
+            errors.append(exc)
+
+    def read(stop: threading.Event) -> None:
+        while not stop.is_set():
+            try:
+                json.loads(target.read_text())
+            except ValueError as exc:
+                torn.append(str(exc))
+
+    code = ("import sys; from vista_core import atomic\n"
+            "for k in range(50): atomic.write_json(sys.argv[1], {'writer': 'proc', 'k': k, 'pad': 'x' * 20000})")
+    procs = [subprocess.Popen([sys.executable, "-c", code, str(target)]) for _ in range(2)]
+    stop = threading.Event()
+    reader = threading.Thread(target=read, args=(stop,))
+    reader.start()
+    threads = [threading.Thread(target=write, args=(f"t{i}",)) for i in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert [p.wait(60) for p in procs] == [0, 0]
+    stop.set()
+    reader.join()
+    assert errors == [] and torn == []
+    assert json.loads(target.read_text())["k"] == 49
+    assert [p.name for p in tmp_path.iterdir()] == ["shared.json"]  # no temporary file left behind
+    # a failed write removes its temporary file and keeps the old content
+    with pytest.raises(ZeroDivisionError):
+        with atomic.replacing(target) as tmp:
+            tmp.write_text("half")
+            1 / 0
+    assert [p.name for p in tmp_path.iterdir()] == ["shared.json"] and json.loads(target.read_text())["k"] == 49
+    with atomic.new_folder(tmp_path / "folder") as d:
+        (d / "a").write_text("1")
+    assert (tmp_path / "folder" / "a").read_text() == "1"
+    with pytest.raises(FileExistsError):
+        with atomic.new_folder(tmp_path / "folder"):
+            pass

@@ -1,55 +1,94 @@
-"""Write-then-rename file writes: a reader sees the old file or the new one, never half of one.
+"""Write-then-rename: a reader sees the old file (or folder) or the new one, never half of one.
 
-Each writes ``.<name>.tmp`` beside the target, optionally ``fsync`` s it, and ``os.replace`` s it
-into place (atomic on POSIX within one filesystem).
+Every write goes to a temporary name of its own beside the target -- ``.<name>.<random>.tmp``,
+created exclusively, so two writers of the same target never share one -- is optionally
+``fsync`` ed, and is renamed into place (atomic on POSIX within one filesystem). A write that
+fails removes its temporary file. Files get the mode an ordinary ``open`` would give (0666 less
+the umask), folders 0777 less the umask.
+
+:func:`replacing` and :func:`new_folder` are the two primitives; the ``write_*`` helpers are
+built on them.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import shutil
+import uuid
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Iterator
 
-import pyarrow as pa
-import pyarrow.parquet as pq
+if TYPE_CHECKING:
+    import pyarrow as pa
 
 
-def _tmp(path: Path) -> Path:
+def _temporary(path: Path) -> Path:
+    return path.with_name(f".{path.name}.{uuid.uuid4().hex[:12]}.tmp")
+
+
+@contextmanager
+def replacing(path: str | Path, fsync: bool = False) -> Iterator[Path]:
+    """A new, empty temporary file beside ``path`` to write; when the block ends without an error
+    it replaces ``path``, else it is removed."""
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    return path.with_name(f".{path.name}.tmp")
+    tmp = _temporary(path)
+    os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+    try:
+        yield tmp
+        if fsync:
+            with open(tmp, "rb") as fh:
+                os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
-def _finish(tmp: Path, path: Path, fsync: bool) -> Path:
-    if fsync:
-        with open(tmp, "rb") as fh:
-            os.fsync(fh.fileno())
-    os.replace(tmp, path)
-    return path
+@contextmanager
+def new_folder(path: str | Path) -> Iterator[Path]:
+    """A new temporary folder beside ``path`` to fill; when the block ends without an error it is
+    renamed to ``path`` (which must not exist: FileExistsError), else it is removed."""
+    path = Path(path)
+    if path.exists():
+        raise FileExistsError(f"{path} exists")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _temporary(path)
+    os.mkdir(tmp, 0o777)
+    try:
+        yield tmp
+        if path.exists():
+            raise FileExistsError(f"{path} exists")
+        os.rename(tmp, path)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
 
 
 def write_bytes(path: str | Path, data: bytes, fsync: bool = False) -> Path:
-    path = Path(path)
-    tmp = _tmp(path)
-    tmp.write_bytes(data)
-    return _finish(tmp, path, fsync)
+    with replacing(path, fsync) as tmp:
+        tmp.write_bytes(data)
+    return Path(path)
 
 
 def write_text(path: str | Path, text: str, fsync: bool = False) -> Path:
     return write_bytes(path, text.encode("utf-8"), fsync)
 
 
-def write_json(path: str | Path, obj: Any, fsync: bool = False) -> Path:
-    return write_text(path, json.dumps(obj, indent=1, sort_keys=True, default=str), fsync)
+def write_json(path: str | Path, obj: Any, fsync: bool = False, **dumps: Any) -> Path:
+    """``obj`` as JSON (default: indent 1, sorted keys, ``str`` for what JSON lacks)."""
+    return write_text(path, json.dumps(obj, **{"indent": 1, "sort_keys": True, "default": str, **dumps}), fsync)
 
 
-def write_parquet(path: str | Path, table: pa.Table, compression: str | None = "zstd", fsync: bool = False,
+def write_parquet(path: str | Path, table: "pa.Table", compression: str | None = "zstd", fsync: bool = False,
                   row_group_size: int | None = None) -> Path:
-    path = Path(path)
-    tmp = _tmp(path)
-    kw = {"row_group_size": row_group_size} if row_group_size else {}
-    if compression is None:
+    import pyarrow.parquet as pq
+
+    kw: dict[str, Any] = {"row_group_size": row_group_size} if row_group_size else {}
+    if compression is not None:
+        kw["compression"] = compression
+    with replacing(path, fsync) as tmp:
         pq.write_table(table, tmp, **kw)
-    else:
-        pq.write_table(table, tmp, compression=compression, **kw)
-    return _finish(tmp, path, fsync)
+    return Path(path)

@@ -24,6 +24,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 from urllib.parse import urlparse
 
+from vista_core import atomic
+
 if TYPE_CHECKING:
     import pyarrow.fs as pafs
 
@@ -159,13 +161,10 @@ def mirror(src: Location, dest: Path, *, skip_suffixes: tuple[str, ...] = ()) ->
         if local.exists() and stamp.exists() and stamp.read_text() == want:
             continue
         local.parent.mkdir(parents=True, exist_ok=True)
-        tmp = local.with_name(f".{local.name}.part")
-        if stub:
-            tmp.write_bytes(b"")
-        else:
-            _call(src, lambda: _download(obj.path, tmp))
-        os.replace(tmp, local)
-        stamp.write_text(want)
+        with atomic.replacing(local) as tmp:
+            if not stub:
+                _call(src, lambda: _download(obj.path, tmp))
+        atomic.write_text(stamp, want)
     for p in ([] if single else sorted(dest.rglob("*"), reverse=True)):  # what the prefix no longer holds
         if p.is_file() and not p.name.startswith(".") and p not in keep:
             p.unlink()

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import socket
 import threading
 import time
@@ -44,6 +45,9 @@ from vista_core import atomic, objectstore
 from vista_core.clock import utcnow
 from vista_core.objectstore import Location
 from vista_core.catalog.schema import KEYS, READABLE_VERSIONS, SCHEMA_VERSION, TABLES
+
+#: a local catalog's disk must have this much free before a command writes to it
+MIN_FREE_BYTES = 16 << 20
 
 
 class CatalogError(RuntimeError):
@@ -103,6 +107,37 @@ class Catalog:
             self.loc.child(*rel.split("/")).write_bytes(data)
         else:
             atomic.write_bytes(self.root / rel, data)
+
+    def check_writable(self, tables: Iterable[str] = ()) -> None:
+        """Refuse, before any work, a catalog this process cannot write: a file is created and
+        removed in the catalog's folder and in each of ``tables``' (a real write: permission bits
+        say nothing for root, a read-only mount or an immutable folder). Raises CatalogError."""
+        import tempfile
+
+        for rel in ["", *tables]:
+            if self.loc:
+                probe = self.loc.child(*[p for p in rel.split("/") if p], f".write-probe-{os.getpid()}")
+                try:
+                    probe.write_bytes(b"")
+                    probe.delete()
+                except Exception as exc:  # noqa: BLE001 - the store's errors vary by backend
+                    raise CatalogError(f"catalog {self.uri} is not writable ({type(exc).__name__}: {exc})") from None
+                continue
+            folder = self.root / rel
+            try:
+                folder.mkdir(parents=True, exist_ok=True)
+                fd, name = tempfile.mkstemp(prefix=".write-probe-", dir=folder)
+                os.close(fd)
+                os.unlink(name)
+            except OSError as exc:
+                raise CatalogError(f"catalog {self.uri} is not writable ({folder}: {exc.strerror or exc})") from None
+            try:
+                free = shutil.disk_usage(folder).free
+            except OSError:
+                continue
+            if free < MIN_FREE_BYTES:
+                raise CatalogError(f"catalog {self.uri}: only {free / 2**20:.1f} MiB free on its disk "
+                                   f"(at least {MIN_FREE_BYTES / 2**20:.0f} MiB needed)")
 
     def put_file(self, local: Path, rel: str) -> str:
         """Copy a file written on this machine into the catalog (``reports/x.html``); its URI.
@@ -209,6 +244,7 @@ class Catalog:
                 keys = set(r)
                 if keys != want:
                     raise CatalogError(f"{table} row {i}: missing keys {sorted(want - keys)}, unknown keys {sorted(keys - want)}")
+            rows = [{k: _utf8(v) for k, v in r.items()} for r in rows]
             try:
                 data = pa.Table.from_pylist(rows, schema=schema)
             except (pa.ArrowException, TypeError, ValueError) as exc:
@@ -498,6 +534,29 @@ def _failing_part(exc: Exception, root: Path) -> Path | None:
                 if p.exists():
                     return p
     return None
+
+
+def _utf8(v: Any) -> Any:
+    """A string value that Parquet can store: a lone surrogate (a file name's undecodable byte
+    carried into a message or a task) becomes ``\\xNN``; other values as they are."""
+    if isinstance(v, str):
+        try:
+            v.encode("utf-8")
+        except UnicodeEncodeError:
+            return v.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace") if _escapable(v) \
+                else v.encode("utf-8", "backslashreplace").decode("utf-8")
+        return v
+    if isinstance(v, list):
+        return [_utf8(x) for x in v]
+    return v
+
+
+def _escapable(v: str) -> bool:
+    try:
+        v.encode("utf-8", "surrogateescape")
+        return True
+    except UnicodeEncodeError:
+        return False
 
 
 def _refuse_non_finite(table: str, data: pa.Table) -> None:

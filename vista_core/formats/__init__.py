@@ -8,12 +8,14 @@ and a broken file never stops the walk.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from pathlib import Path
 from typing import Iterator
 
 from vista_core.formats import fastumi_hdf5, fastumi_session, lerobot, slam_csv, umi_zarr
-from vista_core.formats.base import FormatSpec, LoadResult, NotRepresentable, ReadOptions, guarded
+from vista_core.episode import LoadFailure
+from vista_core.formats.base import FormatSpec, LoadResult, NotRepresentable, ReadOptions, guarded, printable, source_of, special_file_problem
 
 # detection order matters for directories: a LeRobot dataset or a session folder is a leaf
 FORMATS: dict[str, FormatSpec] = {
@@ -110,7 +112,10 @@ def discover(root: Path, format: str | None = None) -> Iterator[tuple[Path, str]
         dirnames[:] = keep
         for name in sorted(filenames):
             p = here / name
-            fmt = detect_format(p)
+            if special_file_problem(p):  # named like an episode file but none (a FIFO, a device, a broken link): reported
+                fmt = next((f for f, spec in FORMATS.items() if (format is None or f == format) and _matches_extension(spec, p)), None)
+            else:
+                fmt = detect_format(p)
             if format is not None and fmt != format:
                 fmt = format if (fmt is None and _matches_extension(FORMATS[format], p)) else None
             if fmt:
@@ -123,10 +128,14 @@ def discover(root: Path, format: str | None = None) -> Iterator[tuple[Path, str]
 def episode_id_for(path: Path, root: Path) -> str:
     """Stable id: the container's path relative to the scanned root (its name when it is the root)."""
     try:
-        rel = Path(path).resolve().relative_to(Path(root).resolve())
+        if special_file_problem(Path(path)):  # a loop or a dangling link: its own name in its (resolved) folder
+            full = Path(path).parent.resolve() / Path(path).name
+        else:
+            full = Path(path).resolve()
+        rel = full.relative_to(Path(root).resolve())
     except ValueError:
         rel = Path(Path(path).name)
-    return rel.as_posix() if str(rel) != "." else Path(path).resolve().name
+    return printable(rel.as_posix() if str(rel) != "." else Path(path).resolve().name)
 
 
 def read_source(source: str | Path, format: str | None = None, options: ReadOptions | None = None) -> Iterator[LoadResult]:
@@ -138,4 +147,13 @@ def read_source(source: str | Path, format: str | None = None, options: ReadOpti
     base = source if source.is_dir() else source.parent
     for path, fmt in discover(source, format):
         eid = episode_id_for(path, base)
-        yield from guarded(fmt, path, eid, FORMATS[fmt].read(path, eid, opts))
+        stored = source_of(path)
+        for item in guarded(fmt, path, eid, FORMATS[fmt].read(path, eid, opts)):
+            if stored != str(path) and item.source == str(path):  # a name that is not UTF-8: its reversible form
+                item = dataclasses.replace(item, source=stored) if isinstance(item, LoadFailure) else _with_source(item, stored)
+            yield item
+
+
+def _with_source(ep, source: str):
+    ep.source = source
+    return ep

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterator
+
+import numpy as np
 
 from vista_core.episode import Episode, LoadFailure
 
@@ -53,14 +56,21 @@ class ReadOptions:
             raise ValueError(f"max_samples must be a positive integer, got {self.max_samples!r}")
 
 
+#: the frame rates an episode may declare (Hz): a rate outside is a broken file, not a recording
+FPS_RANGE = (0.1, 10_000.0)
+
+
 def check_fps(value: object, what: str) -> float:
-    """``value`` as a finite, positive rate (Hz), else ValueError naming ``what``."""
-    try:
-        fps = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        raise ValueError(f"{what} must be a positive number of frames per second, got {value!r}") from None
-    if not math.isfinite(fps) or fps <= 0:
-        raise ValueError(f"{what} must be a positive number of frames per second, got {value!r}")
+    """``value`` as a rate in :data:`FPS_RANGE` (Hz), else ValueError naming ``what``. Only a number
+    is a rate: a string (``"30"``) or a boolean (``true``) in a file is refused, not read as one."""
+    import numbers
+
+    lo, hi = FPS_RANGE
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{what} must be a number of frames per second, got {type(value).__name__} {value!r}")
+    fps = float(value)
+    if not math.isfinite(fps) or not lo <= fps <= hi:
+        raise ValueError(f"{what} must be between {lo:g} and {hi:g} frames per second, got {value!r}")
     return fps
 
 
@@ -87,11 +97,76 @@ class FormatSpec:
 
 
 def failure(episode_id: str, path: Path, fmt: str, code: str, detail: str) -> LoadFailure:
-    return LoadFailure(episode_id=episode_id, source=str(path), format=fmt, code=code, detail=detail)
+    return LoadFailure(episode_id=episode_id, source=source_of(path), format=fmt, code=code, detail=printable(detail))
+
+
+#: a source path whose name is not UTF-8 is stored as this prefix + its bytes percent-encoded
+FS_BYTES = "fsbytes:"
+
+
+def source_of(path: Path | str) -> str:
+    """A source path as the catalog stores it: the path itself, or -- when its name is not valid
+    UTF-8 (Linux names are bytes) -- ``fsbytes:`` and the name's bytes percent-encoded, which
+    :func:`path_of` turns back into the same file."""
+    text = str(path)
+    try:
+        text.encode("utf-8")
+        return text
+    except UnicodeEncodeError:
+        from urllib.parse import quote_from_bytes
+
+        return FS_BYTES + quote_from_bytes(os.fsencode(text), safe="/")
+
+
+def path_of(source: str) -> Path:
+    """The file a :func:`source_of` string names."""
+    if source.startswith(FS_BYTES):
+        from urllib.parse import unquote_to_bytes
+
+        return Path(os.fsdecode(unquote_to_bytes(source[len(FS_BYTES):])))
+    return Path(source)
+
+
+def printable(name: str) -> str:
+    """A name for ids and messages: itself when valid UTF-8, else its undecodable bytes as ``\\xNN``."""
+    try:
+        name.encode("utf-8")
+        return name
+    except UnicodeEncodeError:
+        return os.fsencode(name).decode("utf-8", "backslashreplace")
+
+
+def special_file_problem(path: Path) -> str | None:
+    """Why ``path`` cannot be read as an episode file without opening it (a FIFO would block, a
+    device never ends): a dangling symlink, a symlink loop, a FIFO, a device, a socket. None for a
+    regular file or a folder."""
+    import errno
+    import os
+    import stat
+
+    try:
+        st = os.stat(path)
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            return "a symlink loop"
+        if os.path.islink(path):
+            return f"a dangling symlink (to {os.readlink(path)})"
+        return f"cannot stat it: {exc.strerror}"
+    if stat.S_ISREG(st.st_mode) or stat.S_ISDIR(st.st_mode):
+        return None
+    kind = ("a FIFO" if stat.S_ISFIFO(st.st_mode) else "a character device" if stat.S_ISCHR(st.st_mode)
+            else "a block device" if stat.S_ISBLK(st.st_mode) else "a socket" if stat.S_ISSOCK(st.st_mode) else "a special file")
+    return kind + (f" (through the symlink to {os.readlink(path)})" if os.path.islink(path) else "")
 
 
 def guarded(fmt: str, path: Path, episode_id: str, gen: Iterator[LoadResult]) -> Iterator[LoadResult]:
-    """Turn any exception escaping a reader into one ``unreadable_file`` failure (never crash a batch)."""
+    """Turn any exception escaping a reader into one ``unreadable_file`` failure (never crash a
+    batch); a path that is no regular file or folder is refused before the reader opens it."""
+    problem = special_file_problem(path)
+    if problem:
+        gen.close()
+        yield failure(episode_id, path, fmt, "unreadable_file", f"{path.name} is not a regular file: it is {problem}")
+        return
     try:
         yield from gen
     except Exception as exc:  # noqa: BLE001 - the point is to contain everything

@@ -223,6 +223,25 @@ def _read_arm(f, prefix: str, path: Path, opts: ReadOptions, fps_default: float,
     return arm, cams, int(qpos.shape[1]), key
 
 
+def _outside_references(f) -> list[str]:
+    """Links and storage of ``f`` that reach outside the file: external links, virtual datasets,
+    external raw storage (h5py would follow each)."""
+    import h5py
+
+    found: list[str] = []
+
+    def visit(name: str, link) -> None:
+        if isinstance(link, h5py.ExternalLink):
+            found.append(f"/{name} is an external link to {link.filename}:{link.path}")
+        elif isinstance(link, h5py.HardLink):
+            obj = f.get(name)
+            if isinstance(obj, h5py.Dataset) and (obj.is_virtual or obj.external):
+                found.append(f"/{name} is a {'virtual dataset' if obj.is_virtual else 'dataset with external storage'}")
+
+    f.visititems_links(visit)
+    return found
+
+
 def read(path: Path, episode_id: str, opts: ReadOptions) -> Iterator[LoadResult]:
     import h5py
 
@@ -232,6 +251,11 @@ def read(path: Path, episode_id: str, opts: ReadOptions) -> Iterator[LoadResult]
         yield failure(episode_id, path, NAME, "unreadable_file", f"{path.name} is not a readable HDF5 file: {exc}")
         return
     with f:
+        outside = _outside_references(f)
+        if outside:
+            yield failure(episode_id, path, NAME, "unreadable_file",
+                          f"{path.name}: {outside[0]}: data outside the file is not read (refused)")
+            return
         groups = _arm_groups(f)
         layout = "robot_groups" if groups and groups[0][0] in _ROBOT_GROUPS else ("hand_groups" if groups else "root")
         if not groups:

@@ -257,7 +257,7 @@ def _episodes_v3(root: Path) -> list[dict[str, Any]]:
 
 
 def _episodes_v21(root: Path) -> list[dict[str, Any]]:
-    with open(root / "meta" / "episodes.jsonl") as fh:
+    with open(root / "meta" / "episodes.jsonl", encoding="utf-8-sig") as fh:
         return sorted((json.loads(line) for line in fh if line.strip()), key=lambda r: r["episode_index"])
 
 
@@ -270,7 +270,7 @@ class _Bad(Exception):
 def _metadata(path: Path, opts: ReadOptions) -> tuple[dict[str, Any], str, float, dict[str, Any], bool, list, "StateLayout", int]:
     """(info, version, fps, features, is_v3, episodes, layout, state width); raises :class:`_Bad`."""
     try:
-        info = json.loads((path / "meta" / "info.json").read_text())
+        info = json.loads((path / "meta" / "info.json").read_text(encoding="utf-8-sig"))
         version = str(info.get("codebase_version", ""))
         if "fps" not in info:
             raise ValueError("meta/info.json has no fps")

@@ -25,7 +25,7 @@ from typing import Iterable, Iterator
 from vista_core import objectstore
 from vista_core.episode import Episode, LoadFailure
 from vista_core.formats import FORMATS, discover, episode_id_for, staging
-from vista_core.formats.base import ReadOptions, guarded
+from vista_core.formats.base import FS_BYTES, ReadOptions, guarded, path_of, source_of, special_file_problem
 
 
 @dataclass(frozen=True)
@@ -51,10 +51,10 @@ def iter_refs(source: str | Path, format: str | None = None, options: ReadOption
     opts = options or ReadOptions()
     for path, fmt in discover(source, format):
         eid = episode_id_for(path, base)
-        container = staging.remote_container(path, base, remote, single) if remote else str(path)
+        container = staging.remote_container(path, base, remote, single) if remote else source_of(path)
         spec = FORMATS[fmt]
         try:
-            ids = list(spec.list_ids(path, eid, opts)) if spec.list_ids else [eid]
+            ids = list(spec.list_ids(path, eid, opts)) if spec.list_ids and not special_file_problem(path) else [eid]
         except Exception:  # noqa: BLE001 - the read will say what is wrong, under the container's id
             ids = [eid]
         for i in ids or [eid]:
@@ -79,13 +79,13 @@ def load_refs(refs: Iterable[EpisodeRef], options: ReadOptions | None = None, *,
         whole: LoadFailure | None = None
         remote = objectstore.is_remote(container)
         try:
-            path = staging.stage(container, fmt) if remote else Path(container)
+            path = staging.stage(container, fmt) if remote else path_of(container)
         except (OSError, objectstore.ObjectStoreError) as exc:
             path, whole = None, LoadFailure(first, container, fmt, "unreadable_file", f"cannot fetch: {exc}")
         items = guarded(fmt, path, first, FORMATS[fmt].read(path, first, options or ReadOptions())) if path else ()
         for item in items:
-            if remote:  # provenance names the object store, not this machine's staged copy
-                if isinstance(item, LoadFailure):
+            if remote or container.startswith(FS_BYTES):  # provenance: the object store, not this machine's staged
+                if isinstance(item, LoadFailure):          # copy; a name that is not UTF-8: its reversible form
                     item = replace(item, source=container)
                 else:
                     item.source = container

@@ -76,7 +76,7 @@ def _float(text: str) -> float:
 
 def _parse(path: Path, max_rows: int) -> np.ndarray:
     """Rows as an (N, 12) float array in :data:`COLUMNS` order (booleans as 0/1)."""
-    with open(path, newline="", encoding="utf-8") as fh:
+    with open(path, newline="", encoding="utf-8-sig") as fh:  # a byte-order mark (Excel, Windows tools) is read, not a column name
         reader = csv.reader(fh)
         header = next(reader, None)
         if header is None or not any(h.strip() for h in header):

@@ -70,9 +70,12 @@ def _open(path: Path, mode: str = "r"):
 def read(path: Path, episode_id: str, opts: ReadOptions) -> Iterator[LoadResult]:
     try:
         store, root = _open(path)
-        ends = np.asarray(root["meta/episode_ends"][:], dtype=np.int64)
+        ends = _ends(root)
         data = root["data"]
         keys = set(data.array_keys())
+    except _Layout as exc:
+        yield failure(episode_id, path, NAME, "unreadable_file", f"{path.name}: {exc}")
+        return
     except Exception as exc:
         yield failure(episode_id, path, NAME, "unreadable_file", f"{path.name} is not a readable UMI zarr ReplayBuffer: {exc}")
         return
@@ -111,7 +114,10 @@ def list_ids(path: Path, episode_id: str, opts: ReadOptions) -> Iterator[str]:
     is not one the reader accepts (the read then says why)."""
     store, root = _open(path)
     try:
-        ends = np.asarray(root["meta/episode_ends"][:], dtype=np.int64)
+        try:
+            ends = _ends(root)
+        except _Layout:
+            return iter([episode_id])  # the read says why
         data = root["data"]
         if _check_layout(ends, data, set(data.array_keys()), opts) or not ends.size:
             return iter([episode_id])
@@ -122,6 +128,23 @@ def list_ids(path: Path, episode_id: str, opts: ReadOptions) -> Iterator[str]:
 
 class _Missing(Exception):
     pass
+
+
+class _Layout(Exception):
+    """``meta/episode_ends`` is not what a ReplayBuffer writes (the text says how)."""
+
+
+def _ends(root) -> np.ndarray:
+    """``meta/episode_ends`` as int64 cumulative ends; :class:`_Layout` when it cannot be one."""
+    arr = root["meta/episode_ends"]
+    if arr.chunks and 0 in arr.chunks:
+        raise _Layout(f"meta/episode_ends declares chunks {arr.chunks} (a chunk size of 0)")
+    raw = np.asarray(arr[:])
+    if raw.dtype.kind not in "iu":
+        raise _Layout(f"meta/episode_ends has dtype {raw.dtype}: a ReplayBuffer stores integer sample counts")
+    if raw.size == 0:
+        raise _Layout("meta/episode_ends is empty: the file declares no episode")
+    return raw.astype(np.int64)
 
 
 def _check_layout(ends: np.ndarray, data, keys: set[str], opts: ReadOptions) -> str | None:
@@ -147,6 +170,11 @@ def _check_layout(ends: np.ndarray, data, keys: set[str], opts: ReadOptions) -> 
         arr = data[k]
         if arr.nchunks_initialized < arr.nchunks:
             return f"data/{k} declares shape {arr.shape} but stores {arr.nchunks_initialized} of its {arr.nchunks} chunks"
+        if ends.size and arr.shape and int(ends[-1]) != arr.shape[0]:  # a ReplayBuffer's arrays end where its last episode does
+            last = int(ends[-1])
+            return (f"meta/episode_ends ends at sample {last} but data/{k} holds {arr.shape[0]}: "
+                    + (f"samples {last}-{arr.shape[0]} belong to no episode" if last < arr.shape[0]
+                       else f"episodes run {last - arr.shape[0]} samples past the data"))
     return None
 
 

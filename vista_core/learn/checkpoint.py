@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import shutil
 import time
 from pathlib import Path
@@ -58,25 +57,21 @@ def save_checkpoint(folder: str | Path, model: VistaModel, pre: Preprocessor, *,
     folder = Path(folder)
     if folder.exists():
         raise FileExistsError(f"checkpoint {folder} exists")
-    tmp = folder.with_name(f".{folder.name}.tmp-{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    save_model(model, str(tmp / WEIGHTS))
-    (tmp / "model_config.json").write_text(model.cfg.model_dump_json(indent=1))
-    (tmp / "preprocess.json").write_text(json.dumps({**pre.to_json(), "text_tokenizer": model.cfg.text_tokenizer}, indent=1))
-    pre.fast.save(tmp / "fast")
-    if model.cfg.text_tokenizer == "pretrained" and text_tokenizer_src is not None:
-        from transformers import AutoTokenizer
+    with atomic.new_folder(folder) as tmp:
+        save_model(model, str(tmp / WEIGHTS))
+        (tmp / "model_config.json").write_text(model.cfg.model_dump_json(indent=1))
+        (tmp / "preprocess.json").write_text(json.dumps({**pre.to_json(), "text_tokenizer": model.cfg.text_tokenizer}, indent=1))
+        pre.fast.save(tmp / "fast")
+        if model.cfg.text_tokenizer == "pretrained" and text_tokenizer_src is not None:
+            from transformers import AutoTokenizer
 
-        AutoTokenizer.from_pretrained(str(text_tokenizer_src), local_files_only=True).save_pretrained(str(tmp / "text_tokenizer"))
-    (tmp / "train_config.json").write_text(json.dumps(train_config or {}, indent=1, default=str))
-    (tmp / "selection.json").write_text(json.dumps(selection, indent=1, default=str))
-    if optimizer is not None:
-        _save_optimizer(optimizer, tmp)
-    meta = {**meta, "weights_sha256": _sha256(tmp / WEIGHTS), "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
-    (tmp / "checkpoint.json").write_text(json.dumps(meta, indent=1, default=str))
-    folder.parent.mkdir(parents=True, exist_ok=True)
-    os.replace(tmp, folder)
+            AutoTokenizer.from_pretrained(str(text_tokenizer_src), local_files_only=True).save_pretrained(str(tmp / "text_tokenizer"))
+        (tmp / "train_config.json").write_text(json.dumps(train_config or {}, indent=1, default=str))
+        (tmp / "selection.json").write_text(json.dumps(selection, indent=1, default=str))
+        if optimizer is not None:
+            _save_optimizer(optimizer, tmp)
+        meta = {**meta, "weights_sha256": _sha256(tmp / WEIGHTS), "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+        (tmp / "checkpoint.json").write_text(json.dumps(meta, indent=1, default=str))
     return folder
 
 
@@ -157,10 +152,8 @@ class Registry:
         idx = self.index(name)
         version = 1 + max((v["version"] for v in idx["versions"]), default=0)
         dest = self.root / name / f"v{version:04d}"
-        tmp = dest.with_name(f".{dest.name}.tmp-{os.getpid()}")
-        shutil.rmtree(tmp, ignore_errors=True)
-        shutil.copytree(src, tmp, ignore=shutil.ignore_patterns("optimizer.*"))
-        os.replace(tmp, dest)
+        with atomic.new_folder(dest) as tmp:
+            shutil.copytree(src, tmp, ignore=shutil.ignore_patterns("optimizer.*"), dirs_exist_ok=True)
         sha = json.loads((dest / "checkpoint.json").read_text()).get("weights_sha256", "")
         entry = {"version": version, "path": str(dest.resolve()), "weights_sha256": sha, **meta, "published": False,
                  "registered": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}

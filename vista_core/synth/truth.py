@@ -19,6 +19,7 @@ from typing import Any, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+from vista_core import atomic
 from vista_core.episode import Episode, IndexedFrames
 from vista_core.synth.scene import FisheyeCamera, RenderedFrames, Scene, SceneObject
 
@@ -80,9 +81,7 @@ def write_sidecar(container: str | Path, episodes: Sequence[Episode]) -> Path | 
     if all(t is None for t in truths):
         return None
     path = sidecar_path(container)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps({"version": SIDECAR_VERSION, "episodes": truths}))
-    tmp.replace(path)
+    atomic.write_text(path, json.dumps({"version": SIDECAR_VERSION, "episodes": truths}))
     return path
 
 

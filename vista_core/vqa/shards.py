@@ -15,7 +15,6 @@ mix of two builds.
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any, Iterable
 
@@ -80,9 +79,7 @@ def write_manifest(out: str | Path, manifest: dict[str, Any]) -> Path:
     """Write ``manifest.json`` atomically, then delete shards it does not list."""
     out = Path(out)
     path = out / "manifest.json"
-    tmp = out / ".manifest.json.tmp"
-    tmp.write_text(json.dumps(manifest, indent=2, sort_keys=True))
-    os.replace(tmp, path)
+    atomic.write_text(path, json.dumps(manifest, indent=2, sort_keys=True))
     keep = {s["path"] for s in manifest.get("shard_details", [])}
     for old in out.glob("shard-*.parquet"):
         if old.name not in keep:
