@@ -4,44 +4,45 @@ selection recorded in the dataset (``meta/vista_selection.json``) and in the cat
 from __future__ import annotations
 
 import uuid
-from typing import Annotated, Any
+from typing import Any
 
 from prefect import flow, get_run_logger
 from prefect.runtime import flow_run
 from pydantic import BaseModel, Field
 
+from flows.params import arguments, takes
 from tasks.validation import export_lerobot, select_episodes, write_part
 from vista_core.catalog.select import SelectionPolicy
+from vista_core.catalog.store import Catalog
 from vista_core.clock import utcnow
 
 
 class ExportParameters(BaseModel):
-    catalog: str = Field("vista-out/catalog")
-    out: str = Field(description="new folder for the LeRobot dataset")
-    selection: SelectionPolicy = Field(default_factory=SelectionPolicy)
-    fps: int = Field(30, gt=0, description="frame rate of the exported dataset")
-    retime: bool = Field(False, description="write each episode slowed by its retime factor (from an ingest with retiming)")
+    """Every setting of one export: the flow's form, what the CLI builds, what the body reads."""
+
+    out: str = Field(description="new folder for the LeRobot v3 dataset")
+    catalog: str = Field("vista-out/catalog", description="catalog folder or s3:// URI")
+    selection: SelectionPolicy = Field(default_factory=SelectionPolicy, description=(
+        "threshold policy: pretrain S >= 40 on every robot, finetune S >= 80 on one"))
+    fps: int = Field(30, gt=0, description="frame rate of the exported dataset (Hz)")
+    retime: bool = Field(False, description="write each episode slowed by its retime factor (needs an ingest with retime)")
 
 
 @flow(name="select_and_export")
-def select_and_export(
-    out: Annotated[str, Field(description="new folder for the LeRobot v3 dataset")],
-    catalog: Annotated[str, Field(description="catalog folder or s3:// URI")] = "vista-out/catalog",
-    selection: Annotated[SelectionPolicy, Field(description="threshold policy: pretrain S >= 40 on every robot, finetune S >= 80 on one")] = SelectionPolicy(),
-    fps: Annotated[int, Field(gt=0, description="frame rate of the exported dataset (Hz)")] = 30,
-    retime: Annotated[bool, Field(description="write each episode slowed by its retime factor (needs an ingest with retime)")] = False,
-) -> dict[str, Any]:
+@takes(ExportParameters)
+def select_and_export(params: ExportParameters) -> dict[str, Any]:
     """Select episodes by a threshold policy and export them as a LeRobot v3 dataset."""
-    return _export(ExportParameters(catalog=catalog, out=out, selection=selection, fps=fps, retime=retime))
+    return _export(params)
 
 
 def run_export(params: ExportParameters) -> dict[str, Any]:
-    """Run :func:`select_and_export` with the settings of ``params``."""
-    return select_and_export(**{k: getattr(params, k) for k in ExportParameters.model_fields})
+    """Run :func:`select_and_export` with ``params``."""
+    return select_and_export(**arguments(params))
 
 
 def _export(params: ExportParameters) -> dict[str, Any]:
     run_id = str(flow_run.get_id() or uuid.uuid4())
+    Catalog(params.catalog, create=False).check_writable(("selections",))  # before the dataset is written
     selected, sv = select_episodes(params.catalog, params.selection)
     pol = params.selection
     record = {"selection_id": run_id, "policy": pol.policy, "threshold": pol.effective_threshold,

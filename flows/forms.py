@@ -49,10 +49,8 @@ class Weights(BaseModel):
     fidelity: float = Field(1.0, ge=0, title="w3: execution fidelity (s_ef)", description="weight of tracking fidelity")
 
     @model_validator(mode="after")
-    def _sum(self) -> "Weights":
-        total = self.continuity + self.self_collision + self.fidelity
-        if abs(total - 3.0) > 1e-9:
-            raise ValueError(f"the three weights must sum to 3, got {total:g}")
+    def _rule(self) -> "Weights":
+        ScoreParams(weights=self.as_tuple())  # the scores' own rule on the weights (ValueError)
         return self
 
     def as_tuple(self) -> tuple[float, float, float]:
@@ -83,9 +81,6 @@ class ComputeSettings(BaseModel):
         "ones so the workers finish together"))
     ray_address: str = Field("", title="Ray cluster address", description="empty: start a local Ray")
     ray_num_cpus: int | None = Field(None, ge=1, title="local Ray CPUs", description="default: all")
-    warm_workers_min: float = Field(5.0, ge=0, le=1440, allow_inf_nan=False, title="warm workers (idle minutes)", description=(
-        "with a Ray address: the run's workers stay on the cluster, imports done and robots loaded, for the "
-        "next run, until this many minutes pass without a task (0: fresh workers every run)"))
     lock_wait_s: float = Field(3600.0, ge=0, title="catalog lock wait (s)",
                                description="how long to wait for another run writing the same catalog")
 
@@ -118,10 +113,6 @@ class AdvancedSettings(BaseModel):
 def score_params(weights: Weights, curves: ScoringCurves) -> ScoreParams:
     return ScoreParams(weights=weights.as_tuple(), pos_curve=curves.pos_curve, rot_curve=curves.rot_curve,
                        collision=curves.collision)
-
-
-def curves_of(scoring: ScoreParams) -> ScoringCurves:
-    return ScoringCurves(pos_curve=scoring.pos_curve, rot_curve=scoring.rot_curve, collision=scoring.collision)
 
 
 def verdict_params(placement: str, retime: bool, adv: AdvancedSettings) -> VerdictParams:

@@ -16,23 +16,22 @@ import sys
 import uuid
 from collections import Counter
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Any, Literal
 
 from prefect import flow, get_run_logger
 from prefect.context import FlowRunContext
 from prefect.runtime import flow_run
 from pydantic import BaseModel, Field
 
-from flows.forms import (AdvancedSettings, ComputeSettings, ReaderSettings, Weights, curves_of, robot_list,
-                         score_params, verdict_params)
+from flows.forms import (AdvancedSettings, ComputeSettings, ReaderSettings, Weights, robot_list, score_params,
+                         verdict_params)
+from flows.params import arguments, takes
 from flows.runners import task_runner
 from tasks.validation import list_episodes, validate_batch, write_report
 from vista_core.catalog.query import known_state
 from vista_core.catalog.store import Catalog
 from vista_core.formats import ReadOptions
-from vista_core.precheck import PrecheckConfig
 from vista_core.progress import progress
-from vista_core.replay.engine import ReplayParams
 from vista_core.replay.verdict import VerdictParams
 from vista_core.scoring.aggregate import ScoreParams
 
@@ -41,45 +40,38 @@ DEFAULT_ROBOTS = ["rm75", "acone", "r1pro"]
 
 
 class IngestParameters(BaseModel):
-    """Every setting of one ingest run, flat (the CLI and code build this; the flow's form groups
-    the same settings: :func:`ingest_and_validate`)."""
+    """Every setting of one ingest run, grouped as the flow's form shows them (a few key settings on
+    top; reader, compute and expert settings folded): the form, what the CLI and code build, and
+    what the flow's body reads."""
 
     source: str = Field(description="folder or file of raw episodes, or an s3:// URI")
     catalog: str = Field("vista-out/catalog", description="catalog folder or s3:// URI (created if missing)")
-    embodiments: list[str] = Field(default_factory=lambda: list(DEFAULT_ROBOTS))
-    format: str | None = Field(None, description="force a reader (default: auto-detect)")
-    fps: float | None = Field(None, gt=0, description="sample rate (Hz) for files that store no timestamps")
-    state_layout: str | None = Field(None, description="LeRobot observation.state layout (default: from names, else width)")
-    lock_wait_s: float = Field(3600.0, ge=0, description="how long to wait for another run writing the same catalog (s)")
-    scoring: ScoreParams = Field(default_factory=ScoreParams, description="weights, g curves, collision thresholds")
-    precheck: PrecheckConfig = Field(default_factory=PrecheckConfig)
-    replay: ReplayParams = Field(default_factory=ReplayParams)
-    verdict: VerdictParams = Field(default_factory=VerdictParams, description="placement (home / search / fixed) and retiming")
-    batch_size: int | None = Field(None, ge=1, description=(
-        "episodes per Ray task; default: large tasks first (about 4 per worker CPU, at most 200 episodes "
-        "each: each task costs ~0.3 CPU-s of orchestration), then ever smaller ones so the workers finish together"))
-    runner: Literal["auto", "ray", "local"] = Field("auto", description=(
-        "auto: in this process for at most 8 episodes when no Ray address or CPU count is given, else Ray"))
-    ray_address: str = Field("", description="Ray cluster address; empty = a local Ray")
-    ray_num_cpus: int | None = Field(None, description="CPUs for a local Ray (default: all)")
-    warm_workers_min: float = Field(5.0, ge=0, le=1440, allow_inf_nan=False, description=(
-        "with a Ray address: minutes the warm workers wait for the next run's tasks (0: fresh workers every run)"))
-    diagnostics: bool = Field(False, description="write per-tick Parquet diagnostics next to the catalog")
+    embodiments: robot_list(DEFAULT_ROBOTS) = Field(default_factory=lambda: list(DEFAULT_ROBOTS))  # type: ignore[valid-type]
+    weights: Weights = Field(default_factory=Weights, description="S = 100 (s_tc/100)^w1 (s_sr/100)^w2 (s_ef/100)^w3")
+    placement: Literal["home", "search", "fixed"] = Field("home", description=(
+        "where the demonstration sits relative to each robot: home (the paper's rule), search (the best rigid "
+        "placement), fixed (advanced: fixed offset and yaw)"))
+    retime: bool = Field(False, description="also find the slow-down that makes each demonstration executable")
+    keep_diagnostics: bool = Field(False, description=(
+        "write per-tick Parquet diagnostics beside the catalog (for `vista view`, `plot-replay` and the report's plots)"))
+    reader: ReaderSettings = Field(default_factory=ReaderSettings)
+    compute: ComputeSettings = Field(default_factory=ComputeSettings)
+    advanced: AdvancedSettings = Field(default_factory=AdvancedSettings)
 
-    def flow_kwargs(self) -> dict[str, Any]:
-        """The same settings as :func:`ingest_and_validate`'s parameters."""
-        v = self.verdict
-        return {"source": self.source, "catalog": self.catalog, "embodiments": list(self.embodiments),
-                "weights": Weights.of(self.scoring.weights), "placement": v.placement, "retime": v.retime is not None,
-                "keep_diagnostics": self.diagnostics,
-                "reader": ReaderSettings(format=self.format, fps=self.fps, state_layout=self.state_layout),
-                "compute": ComputeSettings(runner=self.runner, batch_size=self.batch_size, ray_address=self.ray_address,
-                                           ray_num_cpus=self.ray_num_cpus, lock_wait_s=self.lock_wait_s,
-                                           warm_workers_min=self.warm_workers_min),
-                "advanced": AdvancedSettings(scoring=curves_of(self.scoring), precheck=self.precheck, replay=self.replay,
-                                             placement_search=v.search, fixed_offset_m=v.fixed_offset_m,
-                                             fixed_yaw_deg=v.fixed_yaw_deg,
-                                             **({"retime_search": v.retime} if v.retime is not None else {}))}
+    @property
+    def scoring(self) -> ScoreParams:
+        """What maps the raw measures to scores (weights and the advanced curves)."""
+        return score_params(self.weights, self.advanced.scoring)
+
+    @property
+    def verdict(self) -> VerdictParams:
+        """Placement and retiming as the replay takes them."""
+        return verdict_params(self.placement, self.retime, self.advanced)
+
+    @property
+    def read_options(self) -> ReadOptions:
+        """The reader settings (``reader.fps`` Hz, ``reader.state_layout``) as the readers take them."""
+        return ReadOptions(fps=self.reader.fps, state_layout=self.reader.state_layout)
 
 
 MAX_AUTO_BATCH = 200
@@ -133,8 +125,7 @@ def _split(items: list, sizes: list[int]) -> list[list]:
 
 def _ingest(params: IngestParameters, run_id: str, runner: Any) -> dict[str, Any]:
     """The run's work, its batches submitted to ``runner`` (started, and this flow run's context
-    switched to it, for as long as the run lasts): no subflow, whose flow run cost ~0.23 s of every
-    run's start while both CPUs sat idle (a warm one-episode run: 1.61 -> 1.38 s, median of 6 pairs)."""
+    switched to it, for as long as the run lasts)."""
     with runner, FlowRunContext.get().model_copy(update={"task_runner": runner}):
         return _ingest_on_runner(params, run_id)
 
@@ -142,40 +133,47 @@ def _ingest(params: IngestParameters, run_id: str, runner: Any) -> dict[str, Any
 def _ingest_on_runner(params: IngestParameters, run_id: str) -> dict[str, Any]:
     log = get_run_logger()
     catalog = Catalog(params.catalog)
-    opts = ReadOptions(fps=params.fps, state_layout=params.state_layout)
+    catalog.check_writable(("episodes", "scores", "reports"))  # before any work: a read-only catalog is one line
+    opts = params.read_options
 
     def waiting(holder: dict[str, Any]) -> None:
         msg = (f"catalog {catalog.uri} is being written by {holder.get('owner')} (pid {holder.get('pid')} on "
-               f"{holder.get('host')}); waiting up to {params.lock_wait_s:.0f} s")
+               f"{holder.get('host')}); waiting up to {params.compute.lock_wait_s:.0f} s")
         log.warning(msg)
         if sys.stderr.isatty():
             print(msg, file=sys.stderr)
 
-    with catalog.lock(f"ingest run {run_id}", wait_s=params.lock_wait_s, on_wait=waiting):
+    with catalog.lock(f"ingest run {run_id}", wait_s=params.compute.lock_wait_s, on_wait=waiting):
         return _ingest_locked(params, run_id, catalog, opts, log)
 
 
 def _ingest_locked(params: IngestParameters, run_id: str, catalog: Catalog, opts: ReadOptions, log) -> dict[str, Any]:
     import robots
 
-    refs = list_episodes(params.source, params.format, opts)
+    refs = list_episodes(params.source, params.reader.format, opts)
     known = known_state(catalog)
     folders = [str(Path(robots.resolve(e)).resolve()) for e in params.embodiments]  # absolute: workers run elsewhere
-    if params.diagnostics and catalog.remote:
+    if params.keep_diagnostics and catalog.remote:
         raise ValueError("diagnostics are written as local files beside the catalog: use a local catalog folder "
                          "for --diagnostics (an s3:// catalog keeps scores only)")
-    diag = str(catalog.root / "diagnostics") if params.diagnostics else None
-    futures = [validate_batch.submit(b, folders, params.precheck, params.replay, params.scoring, run_id,
+    diag = str(catalog.root / "diagnostics") if params.keep_diagnostics else None
+    futures = [validate_batch.submit(b, folders, params.advanced.precheck, params.advanced.replay, params.scoring, run_id,
                                      {r.episode_id: known[r.episode_id] for r in b if r.episode_id in known},
                                      opts, params.verdict, diag, params.catalog)
-               for b in _split(refs, batch_plan(len(refs), params.batch_size, _worker_cpus()))]
+               for b in _split(refs, batch_plan(len(refs), params.compute.batch_size, _worker_cpus()))]
     futures = progress(futures, total=len(futures), desc="ingest", unit="batch")  # at a terminal
     totals: dict[str, int] = {"listed": 0, "passed": 0, "episode_rows": 0, "replays": 0, "skipped": 0}
     nodes: set[str] = set()
     work_cpu_s = 0.0
     reasons: Counter[str] = Counter()  # a few codes at most: the driver's memory does not grow with the corpus
+    failed: list[str] = []
     for f in futures:  # each batch wrote its own catalog parts when it finished; the driver keeps counts
-        c = f.result()
+        try:
+            c = f.result()
+        except Exception as exc:  # noqa: BLE001 - one batch's failure never costs the others theirs
+            failed.append(f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"[:300])
+            log.error("ingest: a batch failed (the other batches are kept): %s", failed[-1])
+            continue
         for k in totals:
             totals[k] += c[k]
         reasons.update(c.get("failed_reasons", {}))
@@ -187,44 +185,19 @@ def _ingest_locked(params: IngestParameters, run_id: str, catalog: Catalog, opts
              "precheck_failed": totals["listed"] - totals["passed"],
              "precheck_failed_by_reason": dict(sorted(reasons.items(), key=lambda kv: (-kv[1], kv[0]))), "replays": totals["replays"],
              "skipped_already_scored": totals["skipped"], "tasks": len(futures), "nodes_used": len(nodes),
-             "work_cpu_s": round(work_cpu_s, 3)}
-    runner = getattr(FlowRunContext.get(), "task_runner", None)
-    if hasattr(runner, "summary"):  # the warm workers of a running cluster (flows.warm_pool)
-        stats["warm_workers"] = runner.summary()
+             "work_cpu_s": round(work_cpu_s, 3), "failed_batches": len(failed), "batch_errors": failed[:5]}
     return stats
 
 
-Robots = robot_list(DEFAULT_ROBOTS)
-
-
 @flow(name="ingest_and_validate")
-def ingest_and_validate(
-    source: Annotated[str, Field(description="folder or file of raw episodes, or an s3:// URI")],
-    catalog: Annotated[str, Field(description="catalog folder or s3:// URI (created if missing)")] = "vista-out/catalog",
-    embodiments: Robots = DEFAULT_ROBOTS,
-    weights: Annotated[Weights, Field(description="S = 100 (s_tc/100)^w1 (s_sr/100)^w2 (s_ef/100)^w3")] = Weights(),
-    placement: Annotated[Literal["home", "search", "fixed"], Field(description=(
-        "where the demonstration sits relative to each robot: home (the paper's rule), search (the best rigid "
-        "placement), fixed (advanced: fixed offset and yaw)"))] = "home",
-    retime: Annotated[bool, Field(description="also find the slow-down that makes each demonstration executable")] = False,
-    keep_diagnostics: Annotated[bool, Field(description=(
-        "write per-tick Parquet diagnostics beside the catalog (for `vista view`, `plot-replay` and the report's plots)"))] = False,
-    reader: ReaderSettings = ReaderSettings(),
-    compute: ComputeSettings = ComputeSettings(),
-    advanced: AdvancedSettings = AdvancedSettings(),
-) -> dict[str, Any]:
+@takes(IngestParameters)
+def ingest_and_validate(params: IngestParameters) -> dict[str, Any]:
     """Validate raw episodes into the scored catalog: pre-check, replay on every robot, scores (heavy
     work as Ray tasks). Incremental: a re-run scores only what is new or changed."""
-    params = IngestParameters(
-        source=source, catalog=catalog, embodiments=embodiments, format=reader.format, fps=reader.fps,
-        state_layout=reader.state_layout, lock_wait_s=compute.lock_wait_s, scoring=score_params(weights, advanced.scoring),
-        precheck=advanced.precheck, replay=advanced.replay, verdict=verdict_params(placement, retime, advanced),
-        runner=compute.runner, batch_size=compute.batch_size, ray_address=compute.ray_address,
-        ray_num_cpus=compute.ray_num_cpus, warm_workers_min=compute.warm_workers_min, diagnostics=keep_diagnostics)
     run_id = str(flow_run.get_id() or uuid.uuid4())
-    kind, runner = task_runner(params.runner, params.ray_address, params.ray_num_cpus, params.source, params.format,
-                               ReadOptions(fps=params.fps, state_layout=params.state_layout),
-                               warm_idle_s=60.0 * params.warm_workers_min)
+    c = params.compute
+    kind, runner = task_runner(c.runner, c.ray_address, c.ray_num_cpus, params.source, params.reader.format,
+                               params.read_options)
     stats = {**_ingest(params, run_id, runner), "runner": kind}
     stats["report"] = write_report(params.catalog, params.model_dump(mode="json"), run_id)
     get_run_logger().info("ingest: %s", stats)
@@ -233,4 +206,4 @@ def ingest_and_validate(
 
 def run_ingest(params: IngestParameters) -> dict[str, Any]:
     """Run :func:`ingest_and_validate` with the settings of ``params``."""
-    return ingest_and_validate(**params.flow_kwargs())
+    return ingest_and_validate(**arguments(params))

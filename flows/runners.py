@@ -22,16 +22,15 @@ def runner_kind(asked: str, address: str, num_cpus: int | None, count_upto: Call
 
 
 def task_runner(asked: str, address: str, num_cpus: int | None, source: str, format: str | None = None,
-                options=None, warm_idle_s: float = 0.0) -> tuple[str, Any]:
+                options=None) -> tuple[str, Any]:
     """(kind, Prefect task runner) for a flow over ``source``: :func:`runner_kind` with the source's
-    episodes counted lazily (listing stops one past :data:`LOCAL_MAX_EPISODES`); ``warm_idle_s``:
-    see :func:`ray_runner`."""
+    episodes counted lazily (listing stops one past :data:`LOCAL_MAX_EPISODES`)."""
     from itertools import islice
 
     from vista_core.formats.refs import iter_refs
 
     kind = runner_kind(asked, address, num_cpus, lambda n: sum(1 for _ in islice(iter_refs(source, format, options), n + 1)))
-    return kind, (ray_runner(address, num_cpus, warm_idle_s) if kind == "ray" else local_runner())
+    return kind, (ray_runner(address, num_cpus) if kind == "ray" else local_runner())
 
 
 def local_runner():
@@ -62,13 +61,11 @@ def _local(address: str) -> bool:
     return host in ("", "auto", "local", "127.0.0.1", "localhost")
 
 
-def ray_runner(address: str = "", num_cpus: int | None = None, warm_idle_s: float = 0.0):
-    """RayTaskRunner for ``address`` ("" = start a local Ray). Workers get this process's Prefect API
-    URL (so they report to the same server instead of starting their own) and its cache settings.
-    With an address, a Prefect API server that outlives the run (``PREFECT_API_URL``: a temporary
-    one's URL is new every run, and so would be every pool keyed on it) and ``warm_idle_s`` > 0,
-    the tasks run on the cluster's warm workers, which outlive the run by that many idle seconds
-    (:mod:`flows.warm_pool`)."""
+def ray_runner(address: str = "", num_cpus: int | None = None):
+    """Prefect-ray's ``RayTaskRunner`` for ``address`` ("" = start a local Ray). Workers get this
+    process's Prefect API URL (so they report to the same server instead of starting their own) and
+    its cache settings. A cluster that is kept running (``ray start --head``) is how a deployment
+    keeps its nodes warm between runs; every run's tasks are fresh Ray tasks on it."""
     from prefect.settings import get_current_settings
     from prefect_ray import RayTaskRunner
 
@@ -81,10 +78,6 @@ def ray_runner(address: str = "", num_cpus: int | None = None, warm_idle_s: floa
     env.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
     init = {"include_dashboard": False, "runtime_env": {"env_vars": env}, "log_to_driver": False,
             "logging_level": os.environ.get("VISTA_RAY_LOGGING_LEVEL", "INFO")}
-    if address and server and warm_idle_s > 0:
-        from flows.warm_pool import WarmPoolTaskRunner
-
-        return WarmPoolTaskRunner(address=address, init_kwargs=init, idle_s=warm_idle_s)
     if address:
         return RayTaskRunner(address=address, init_kwargs=init)
     if num_cpus:

@@ -11,11 +11,12 @@ request ledger covers half-finished annotation).
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Any, Literal
 
 from prefect import flow, get_run_logger
 from pydantic import BaseModel, Field
 
+from flows.params import arguments, takes
 from flows.runners import task_runner
 from tasks.validation import list_episodes
 from tasks.vqa import annotate, finalize, prepare_frames, prepare_supplement
@@ -24,24 +25,25 @@ from vista_core.vqa.build import VQAConfig, frames_key, load_supplement
 
 
 class VQAParameters(BaseModel):
-    """What a user sets in the Prefect UI (rendered as a form)."""
+    """Every setting of one UMI-VQA build: the flow's form, what the CLI builds, what the body reads."""
 
     source: str = Field(description="folder or file of raw episodes")
     out: str = Field("vista-out/umi-vqa", description="output folder: shards + manifest.json")
-    work: str | None = Field(None, description="work folder for resumable stages (default OUT/_work)")
-    format: str | None = Field(None, description="force a reader (default: auto-detect)")
+    vqa: VQAConfig = Field(default_factory=VQAConfig, description="frames, de-dup, fisheye, annotator and cleaning")
     supplement: str | None = Field(None, description="JSONL of perspective images with QA to convert to fisheye")
-    vqa: VQAConfig = Field(default_factory=VQAConfig)
+    format: str | None = Field(None, description="force a reader (default: auto-detect)")
+    work: str | None = Field(None, description="work folder for resumable stages (default OUT/_work)")
     batch_size: int = Field(25, ge=1, description="episodes per Ray task")
     runner: Literal["auto", "ray", "local"] = Field("auto", description=(
-        "auto: in this process for at most 8 episodes when no Ray address or CPU count is given, else Ray"))
+        "auto: in this process for at most 8 episodes when no Ray address or CPU count is given (a Ray start "
+        "costs ~15 s), else Ray"))
     ray_address: str = Field("", description="Ray cluster address; empty = a local Ray")
-    ray_num_cpus: int | None = None
+    ray_num_cpus: int | None = Field(None, ge=1, description="CPUs for a local Ray (default: all)")
 
 
 def run_vqa(params: VQAParameters) -> dict[str, Any]:
-    """Run :func:`build_umi_vqa` with the settings of ``params``."""
-    return build_umi_vqa(**{k: getattr(params, k) for k in VQAParameters.model_fields})
+    """Run :func:`build_umi_vqa` with ``params``."""
+    return build_umi_vqa(**arguments(params))
 
 
 def _chunks(items: list, n: int) -> list[list]:
@@ -78,22 +80,8 @@ def _build(params: VQAParameters) -> dict[str, Any]:
 
 
 @flow(name="build_umi_vqa")
-def build_umi_vqa(
-    source: Annotated[str, Field(description="folder or file of raw episodes")],
-    out: Annotated[str, Field(description="output folder: shards + manifest.json")] = "vista-out/umi-vqa",
-    vqa: Annotated[VQAConfig, Field(description="frames, de-dup, fisheye, annotator and cleaning")] = VQAConfig(),
-    supplement: Annotated[str | None, Field(description="JSONL of perspective images with QA to convert to fisheye")] = None,
-    format: Annotated[str | None, Field(description="force a reader (default: auto-detect)")] = None,
-    work: Annotated[str | None, Field(description="work folder for resumable stages (default OUT/_work)")] = None,
-    batch_size: Annotated[int, Field(ge=1, description="episodes per Ray task")] = 25,
-    runner: Annotated[Literal["auto", "ray", "local"], Field(description=(
-        "auto: in this process for at most 8 episodes when no Ray address or CPU count is given (a Ray start "
-        "costs ~15 s), else Ray"))] = "auto",
-    ray_address: Annotated[str, Field(description="Ray cluster address; empty = a local Ray")] = "",
-    ray_num_cpus: Annotated[int | None, Field(ge=1, description="CPUs for a local Ray (default: all)")] = None,
-) -> dict[str, Any]:
+@takes(VQAParameters)
+def build_umi_vqa(params: VQAParameters) -> dict[str, Any]:
     """Build UMI-VQA shards from raw episodes (decode/de-dup/fisheye as Ray tasks)."""
-    params = VQAParameters(source=source, out=out, work=work, format=format, supplement=supplement, vqa=vqa,
-                           batch_size=batch_size, runner=runner, ray_address=ray_address, ray_num_cpus=ray_num_cpus)
     _, prefect_runner = task_runner(params.runner, params.ray_address, params.ray_num_cpus, params.source, params.format)
     return _build.with_options(task_runner=prefect_runner)(params)

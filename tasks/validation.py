@@ -16,6 +16,7 @@ from prefect import task
 from prefect.cache_policies import NO_CACHE
 
 from vista_core import ingest
+from vista_core.catalog.query import Known
 from vista_core.catalog.store import Catalog
 from vista_core.formats import ReadOptions
 from vista_core.precheck import PrecheckConfig
@@ -29,9 +30,21 @@ def list_episodes(source: str, format: str | None = None, options: ReadOptions |
     return ingest.list_refs(source, format, options)
 
 
-@task(name="validate-batch", cache_policy=NO_CACHE, retries=2, retry_delay_seconds=2)
+def _transient(task, task_run, state) -> bool:
+    """Retry a batch only for what a retry can mend (a worker lost, a network error), not for a
+    catalog that refuses its rows: that answer would be the same three times over."""
+    from vista_core.catalog.store import CatalogError
+
+    try:
+        exc = state.result(raise_on_failure=False)
+    except Exception:  # noqa: BLE001 - a result that cannot be read: retry as before
+        return True
+    return not isinstance(exc, (CatalogError, ValueError, TypeError))
+
+
+@task(name="validate-batch", cache_policy=NO_CACHE, retries=2, retry_delay_seconds=2, retry_condition_fn=_transient)
 def validate_batch(refs: list[ingest.EpisodeRef], robot_folders: list[str], config: PrecheckConfig, replay: ReplayParams,
-                   score_params: ScoreParams, run_id: str, known: dict[str, ingest.Known], options: ReadOptions | None,
+                   score_params: ScoreParams, run_id: str, known: dict[str, Known], options: ReadOptions | None,
                    verdict_params: VerdictParams | None, diagnostics_dir: str | None, catalog: str) -> dict[str, Any]:
     """Pre-check, continuity and every robot's replay for one batch, each episode read once; the
     batch's rows written as atomic catalog parts (so a finished batch survives whatever happens to
@@ -106,12 +119,22 @@ def export_lerobot(selected, out: str, fps: int, selection: dict[str, Any], reti
 
 
 def _selected_episodes(selected):
-    """The selected episodes, each read with the reader settings it was ingested with."""
+    """The selected episodes, each read with the reader settings it was ingested with; one whose
+    content is no longer what the catalog scored (its source replaced or edited since the ingest)
+    is a ``source_changed`` failure, so it is skipped with that reason, never exported under the
+    old score."""
+    from vista_core.episode import LoadFailure
+
     by_opts: dict[str | None, list] = {}
+    want = {s.episode_id: s.content_hash for s in selected}
     for s in selected:
         by_opts.setdefault(s.read_options, []).append(ingest.EpisodeRef(s.source, s.format, s.episode_id))
     for opts, refs in by_opts.items():
         for _, item in ingest.load_refs(refs, ingest.options_from_json(opts), keep_staged=True):
+            if not isinstance(item, LoadFailure) and (now := item.content_hash()) != want.get(item.episode_id, now):
+                item = LoadFailure(item.episode_id, item.source, item.format, "source_changed",
+                                   f"its content hash is {now[:12]}, the catalog scored {want[item.episode_id][:12]}: the source "
+                                   "changed since the ingest (run vista ingest again to score it as it is now)")
             yield item
 
 

@@ -106,11 +106,12 @@ def test_pydantic_validates_and_describes_them():
     props = schema["properties"]
     assert props["control_hz"]["exclusiveMinimum"] == 0 and "IK and controller ticks" in props["control_hz"]["description"]
     assert "keep_diagnostics" not in props  # set by the run, not a form field
-    p = IngestParameters(source="raw", replay=ReplayParams(control_hz=20), scoring=ScoreParams(weights=(0.5, 1.5, 1)))
+    p = IngestParameters(source="raw", advanced={"replay": ReplayParams(control_hz=20)},
+                         weights={"continuity": 0.5, "self_collision": 1.5, "fidelity": 1})
     back = IngestParameters.model_validate(p.model_dump(mode="json"))
-    assert back == p and isinstance(back.replay, ReplayParams) and back.scoring.weights == (0.5, 1.5, 1.0)
+    assert back == p and isinstance(back.advanced.replay, ReplayParams) and back.scoring.weights == (0.5, 1.5, 1.0)
     form = IngestParameters.model_json_schema()
-    assert {"ReplayParams", "IKParams", "ScoreParams", "GCurve", "PrecheckConfig", "VerdictParams"} <= set(form["$defs"])
+    assert {"ReplayParams", "IKParams", "GCurve", "PrecheckConfig", "PlacementParams", "RetimeParams"} <= set(form["$defs"])
     assert form["$defs"]["PrecheckConfig"]["properties"]["min_samples"]["minimum"] == 2
     # a form shows the record's own docstring, never the signature dataclasses write for one without
     assert form["$defs"]["PrecheckConfig"]["description"] == "Pre-check thresholds (seconds, metres, degrees)."
@@ -152,5 +153,5 @@ def test_a_cross_field_rule_is_a_validation_error_through_pydantic():
 
     with pytest.raises(ValidationError, match="d_max must exceed d_min"):
         TypeAdapter(GCurve).validate_python({"d_min": 5, "d_max": 1, "d_scale": 1})
-    with pytest.raises(ValidationError, match="greater than 0"):
+    with pytest.raises(ValidationError, match="must be > 0"):
         TypeAdapter(ScoreParams).validate_python({"pos_curve": {"d_min": 1, "d_max": 2, "d_scale": 0}})
