@@ -58,7 +58,7 @@ def test_a_misspelt_option_gets_the_option_it_most_likely_means():
             (["ingest", "x", "--catlog", "c"], "vista ingest", "unrecognized option '--catlog'; did you mean '--catalog'?"),
             (["score", "x", "--embodiment", "rm75", "--jsn"], "vista score", "unrecognized arguments: --jsn; did you mean '--json'"),
             (["score", "x", "--embodiment", "rm75", "--jsn=1"], "vista score", "did you mean '--json' (for '--jsn')?")):
-        p = subprocess.run([VISTA, *argv], capture_output=True, text=True, timeout=60, env={**os.environ, "VISTA_WARM": "0"})
+        p = subprocess.run([VISTA, *argv], capture_output=True, text=True, timeout=60)
         (line,) = p.stderr.strip().splitlines()
         assert p.returncode == 2 and line.startswith(f"{prog}: error: ") and want in line, (argv, line)
     # nothing close: no guess

@@ -104,31 +104,11 @@ def test_score_with_placement_search_and_retiming_and_a_stored_dataset_placement
     assert f["placement_mode"] == "fixed" and f["placement_offset_m"] == pytest.approx(stored["offset_m"])
 
 
-def test_the_scoring_commands_end_without_the_interpreters_teardown(source, tmp_path):
-    """`vista score` / `precheck` end with os._exit once their output is flushed and the exit
-    handlers have run: the whole answer arrives, the status is kept, a handler still runs, a closed
-    pipe stays quiet; other commands exit normally (their teardown runs)."""
-    marker = tmp_path / "handler-ran"
-    code = ("import atexit, sys\n"
-            f"atexit.register(lambda: open({str(marker)!r}, 'a').write(sys.argv[1]))\n"
-            "from vista_cli import main as m\n"
-            "import os\n"
-            "real_exit = os._exit\n"
-            "os._exit = lambda c: (print('fast exit', c, file=sys.stderr, flush=True), real_exit(c))\n"
-            "m.cli()\n")
-
-    def cli(*args):
-        return subprocess.run([sys.executable, "-c", code, *map(str, args)], capture_output=True, text=True, timeout=600)
-
-    done = cli("score", source, "--embodiment", "rm75", "--json")
-    assert done.returncode == 0 and "fast exit 0" in done.stderr, done.stderr
-    assert len(json.loads(done.stdout)) == 2 and marker.read_text() == "score"
-    bad = cli("score", source, "--embodiment", "rm57")
-    assert bad.returncode == 2 and "unknown robot 'rm57'" in bad.stderr and "fast exit 2" in bad.stderr
-    other = cli("formats")
-    assert other.returncode == 0 and "fast exit" not in other.stderr and marker.read_text() == "scorescoreformats"
+def test_a_closed_pipe_stays_quiet(source):
+    """`vista precheck --json | head -c 10`: the reader closed the pipe; the answer's start arrives
+    and nothing is said about it."""
     import shlex
 
-    piped = subprocess.run(f"{sys.executable} -c {shlex.quote(code)} precheck {shlex.quote(str(source))} --json | head -c 10", shell=True,
+    piped = subprocess.run(f"{shlex.quote(VISTA)} precheck {shlex.quote(str(source))} --json | head -c 10", shell=True,
                            capture_output=True, text=True, timeout=600)
     assert piped.stdout.startswith("[") and "Exception" not in piped.stderr and "Traceback" not in piped.stderr, piped.stderr

@@ -21,7 +21,7 @@ import math
 from dataclasses import asdict, dataclass, field
 from functools import lru_cache
 from pathlib import Path
-from typing import Any, Iterable
+from typing import TYPE_CHECKING, Any, Callable, Iterable
 
 from vista_core.clock import utcnow
 from vista_core.embodiment import Embodiment, load_embodiment
@@ -35,7 +35,10 @@ from vista_core.replay.verdict import VerdictParams, verdict
 from vista_core.scoring.aggregate import RAW_MEASURES, REPLAY_RAW, RawMeasures, ScoreParams, rescore
 from vista_core.scoring.continuity import continuity_measures, continuity_score
 
-__all__ = ["EpisodeRef", "Known", "list_refs", "load_refs", "validate_batch", "score_item", "score_row", "replay_hash",
+if TYPE_CHECKING:  # the catalog's record of an episode (vista_core.catalog sits below the ingest)
+    from vista_core.catalog.query import Known
+
+__all__ = ["EpisodeRef", "list_refs", "load_refs", "validate_batch", "score_item", "score_row", "replay_hash",
            "score_version", "rescore_table", "robot"]
 
 
@@ -90,17 +93,6 @@ def episode_row(item: Episode | LoadFailure, pre, cont, sp: ScoreParams, opts: s
         row.update(s_tc=continuity_score(cont.max_step_pos_m, cont.max_step_rot_deg, sp.pos_curve, sp.rot_curve),
                    max_step_pos_m=cont.max_step_pos_m, max_step_rot_deg=cont.max_step_rot_deg, sample_hz=cont.sample_hz)
     return row
-
-
-@dataclass
-class Known:
-    """What the catalog already holds for one episode id: its last row's key facts and the replays
-    done for that content (``(embodiment, replay_hash)``). Small, so it travels with a batch."""
-
-    content_hash: str | None
-    precheck_passed: bool
-    reasons: tuple[str, ...]
-    scored: frozenset[tuple[str, str]] = field(default_factory=frozenset)
 
 
 @dataclass
@@ -274,3 +266,39 @@ def score_refs(refs: list[EpisodeRef], robot_folders: list[str], replay: ReplayP
     for _, item in load_refs(refs, options):
         rows += score_item(item, embs, replay, score_params, verdict_params, diagnostics_dir=diagnostics_dir, config=config)
     return rows
+
+
+def ref_chunks(refs: list[EpisodeRef], jobs: int) -> list[list[EpisodeRef]]:
+    """Refs in order, in chunks of about len/(4 jobs) (at least 1): enough chunks to balance the
+    workers, each a few episodes (a container's episodes stay together where they fall)."""
+    size = max(1, len(refs) // (4 * jobs))
+    return [refs[i:i + size] for i in range(0, len(refs), size)]
+
+
+def score_refs_parallel(refs: list[EpisodeRef], robot_folders: list[str], replay: ReplayParams, score_params: ScoreParams,
+                        verdict_params: VerdictParams | None = None, options: ReadOptions | None = None,
+                        diagnostics_dir: str | None = None, jobs: int = 1,
+                        progress: Callable[[Iterable[Any], int, str], Iterable[Any]] | None = None) -> list[dict[str, Any]]:
+    """:func:`score_refs` over ``refs`` on ``jobs`` worker processes (forked from this one, so the
+    models and imports are loaded once), rows in the refs' order. ``progress(iterable, total,
+    description)`` wraps the batches as they finish (a progress bar), if given."""
+    from functools import partial
+
+    jobs = max(1, min(jobs, len(refs)))
+    chunks = ref_chunks(refs, jobs)
+    work = partial(score_refs, robot_folders=robot_folders, replay=replay, score_params=score_params,
+                   verdict_params=verdict_params, options=options, diagnostics_dir=diagnostics_dir)
+    wrap = progress or (lambda it, total, desc: it)
+    results: list[list[dict[str, Any]]] = [[] for _ in chunks]
+    if jobs == 1:
+        for i in wrap(range(len(chunks)), len(chunks), "score"):
+            results[i] = work(chunks[i])
+    else:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("fork")) as pool:
+            futures = {pool.submit(work, c): i for i, c in enumerate(chunks)}
+            for f in wrap(as_completed(futures), len(futures), f"score ({jobs} jobs)"):
+                results[futures[f]] = f.result()
+    return [r for part in results for r in part]

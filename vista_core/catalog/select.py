@@ -66,9 +66,36 @@ def latest_score_version_in(con) -> str | None:
     return row[0] if row else None
 
 
+class UnknownSelection(ValueError):
+    """A selection naming a robot or score version the catalog has no scores for."""
+
+
+def check_policy(catalog: Catalog, policy: SelectionPolicy) -> str | None:
+    """The score version ``policy`` selects from (None: the catalog has no scores yet); raises
+    :class:`UnknownSelection`, naming what the catalog has, for a robot or score version it lacks."""
+    def scored(con):
+        rows = con.execute("SELECT score_version, embodiment, max(scored_at) FROM scores GROUP BY 1, 2").fetchall()
+        return rows, latest_score_version_in(con)
+
+    rows, latest = using(catalog, scored)
+    if not rows:
+        return None
+    versions = sorted({r[0] for r in rows})
+    sv = policy.score_version or latest
+    if sv not in versions:
+        raise UnknownSelection(f"score version {policy.score_version!r} is not in this catalog (versions: {', '.join(versions)}; "
+                               f"latest {latest})")
+    robots = sorted({r[1] for r in rows if r[0] == sv})
+    if policy.embodiment is not None and policy.embodiment not in robots:
+        raise UnknownSelection(f"embodiment {policy.embodiment!r} has no scores of version {sv} in this catalog "
+                               f"(scored: {', '.join(robots)})")
+    return sv
+
+
 def select(catalog: Catalog, policy: SelectionPolicy) -> tuple[list[Selected], str | None]:
-    """Episodes passing the policy (sorted by id) and the score version used."""
-    sv = policy.score_version or latest_score_version(catalog)
+    """Episodes passing the policy (sorted by id) and the score version used; raises
+    :class:`UnknownSelection` for a robot or score version the catalog has no scores for."""
+    sv = check_policy(catalog, policy)
     if sv is None:
         return [], None
     col = f's."{policy.score}"'
