@@ -7,7 +7,7 @@ the flow's tasks run (read once, pre-check, continuity, a replay per robot) on t
 without Prefect or Ray (this machine's two cores give ~1.7x one core, not 2x).
 
 A shared machine's speed drifts by 20 % over minutes, more than the overhead measured, so the
-baseline runs between the flows, ABBA: ``B  warm  fresh  B  fresh  warm  B``, and each flow is
+baseline runs between the flows, ``B  flow  B  flow  B``, and each flow is
 held to the mean of the two baselines around it (a linear drift cancels; the spread of the two
 repetitions is printed).
 
@@ -15,17 +15,15 @@ repetitions is printed).
    server and a local Ray started by the run itself (what a first ``vista ingest`` pays);
 2. against a Prefect API server and a Ray head node that are already running (``prefect server
    start``, ``ray start --head``: the scaled-out setup of docker/compose.yaml, where they outlive
-   every run; their start-up not counted): a one-episode run (which starts the cluster's warm
-   workers, :mod:`flows.warm_pool`), then the whole corpus twice on the warm workers and twice with
-   fresh workers (``--warm-workers 0``, as Ray gives every job), interleaved with the baselines.
+   every run; their start-up not counted): a one-episode run, then the whole corpus twice, each
+   run's tasks fresh Ray tasks on the cluster (as Ray gives every job), between the baselines.
    The baselines run beside the idle services; what those use is measured and printed (a
    deployment runs them whether or not a run does);
 3. optionally (``--big N``) the flow on N more episodes against the same services (the distinct
    bases repeated with small offsets, so every episode is its own), between two baselines of the
    2,000: its cost per episode, and its driver's peak RSS against the 2,000-episode runs'.
 
-The drift on this machine can also be fast (one pair of warm runs measured 72.3 and 52.6 s within
-five minutes), so each run is measured against itself too: every task reports the CPU seconds its
+The drift on this machine can also be fast, so each run is measured against itself too: every task reports the CPU seconds its
 thread spent on the work (``work_cpu_s``: reading, pre-check, replays; not Prefect, Ray or the
 catalog write), and ``1 - work_cpu_s / (cpus x wall)`` is the share of the CPUs' wall time that
 went to anything else -- the driver's start and end, Prefect's task engine, dispatch, a worker
@@ -131,18 +129,16 @@ def child(spec: dict) -> None:
 
     t = time.perf_counter()
     stats = run_ingest(IngestParameters(source=spec["source"], catalog=spec["catalog"], embodiments=spec["robots"],
-                                                 batch_size=spec["batch"], ray_num_cpus=spec["cpus"],
-                                                 ray_address=spec.get("ray_address", ""),
-                                                 warm_workers_min=spec.get("warm_min", 5.0)))
+                                        compute={"batch_size": spec["batch"], "ray_num_cpus": spec["cpus"],
+                                                 "ray_address": spec.get("ray_address", "")}))
     wall = time.perf_counter() - t
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB -> MiB (Linux)
     print("RESULT " + json.dumps({"wall": wall, "stats": stats, "rss_mib": rss}))
 
 
 def run_flow(tmp: Path, source: Path, name: str, robots_: list[str], batch: int, cpus: int,
-             service: dict | None = None, warm_min: float = 5.0) -> dict:
-    spec = {"source": str(source), "catalog": str(tmp / f"catalog-{name}"), "robots": robots_, "batch": batch, "cpus": cpus,
-            "warm_min": warm_min}
+             service: dict | None = None) -> dict:
+    spec = {"source": str(source), "catalog": str(tmp / f"catalog-{name}"), "robots": robots_, "batch": batch, "cpus": cpus}
     # one Prefect home for every run, as a user has: its database is created by the first run only
     env = {**os.environ, "PREFECT_HOME": str(tmp / "prefect"), "RAY_TMPDIR": str(tmp / "ray")}
     if service is not None:  # a running API server and Ray cluster
@@ -290,10 +286,6 @@ def main() -> None:
                 out.update(spent=spent, work_cpu=cpu_ep * episodes, cpu_share=(spent - cpu_ep * episodes) / spent)
             return out
 
-        def warm(run: dict) -> str:
-            w = run["stats"].get("warm_workers")
-            return f"{w['reused']} of {w['actors']} warm workers reused" if w else "fresh workers"
-
         def in_run(run: dict, idle: float = 0.0) -> float:
             """The share of the CPUs' wall time that went to anything but the work, from the run alone:
             1 - (the CPU seconds the tasks' threads spent on the work) / ((cpus - idle) x wall), where
@@ -306,7 +298,7 @@ def main() -> None:
             cpu = (f"; CPU {sh['spent']:.1f} s against the work's {sh['work_cpu']:.1f} s = {100 * sh['cpu_share']:.1f} %"
                    if "spent" in sh else "")
             work = run["stats"]["work_cpu_s"]
-            return (f"  {name}: {run['wall']:.1f} s ({run['stats']['tasks']} tasks, {warm(run)}, driver peak RSS "
+            return (f"  {name}: {run['wall']:.1f} s ({run['stats']['tasks']} tasks, driver peak RSS "
                     f"{run['rss_mib']:.0f} MiB); ideal {sh['ideal']:.1f} s -> orchestration {100 * sh['share']:.1f} % of "
                     f"the wall time{cpu}\n    in the run itself: the tasks' work {work:.1f} CPU-s "
                     f"({1000 * work / run['stats']['listed']:.0f} CPU-ms per episode) of {args.cpus} x {run['wall']:.1f} s "
@@ -324,61 +316,52 @@ def main() -> None:
             generate(big_raw, args.big, args.seconds)
             print(f"generated {args.big} more episodes for the --big run in {time.perf_counter() - t:.0f} s")
         with services(tmp, args.cpus) as svc:
-            print("against the running server and cluster (ABBA: B warm fresh B fresh warm B):")
-            one = run_flow(tmp, tmp / "one", "svc-one", robots_, args.batch_size, args.cpus, svc, warm_min=10.0)
-            print(f"  one episode: {one['wall']:.1f} s ({warm(one)}: this run starts them)")
+            print("against the running server and cluster (B flow B flow B):")
+            one = run_flow(tmp, tmp / "one", "svc-one", robots_, args.batch_size, args.cpus, svc)
+            print(f"  one episode: {one['wall']:.1f} s")
             b1 = baseline("1", svc["token"])
             print(line("cold, whole corpus", full, share(full, b0, b1)))
-            runs: dict[str, list[tuple[dict, dict]]] = {"warm": [], "fresh": []}
-            plan = [("warm", "fresh"), ("fresh", "warm")]
+            runs: list[tuple[dict, dict]] = []
             bs = [b1]
-            for k, order in enumerate(plan):
-                done = []
-                for kind in order:
-                    r = run_flow(tmp, raw, f"svc-{kind}-{k}", robots_, args.batch_size, args.cpus, svc,
-                                 warm_min=10.0 if kind == "warm" else 0.0)
-                    assert r["stats"]["replays"] == replays_box[0], r["stats"]
-                    assert ("warm_workers" in r["stats"]) == (kind == "warm"), r["stats"]
-                    done.append((kind, r))
+            for k in range(2):
+                r = run_flow(tmp, raw, f"svc-{k}", robots_, args.batch_size, args.cpus, svc)
+                assert r["stats"]["replays"] == replays_box[0], r["stats"]
                 bs.append(baseline(str(k + 2), svc["token"]))
-                for kind, r in done:
-                    sh = share(r, bs[-2], bs[-1])
-                    runs[kind].append((r, sh))
-                    print(line(f"{kind} workers, {n} episodes", r, sh))
+                sh = share(r, bs[-2], bs[-1])
+                runs.append((r, sh))
+                print(line(f"{n} episodes", r, sh))
             big = None
             if args.big:
-                big = run_flow(tmp, big_raw, "svc-big", robots_, args.batch_size, args.cpus, svc, warm_min=10.0)
+                big = run_flow(tmp, big_raw, "svc-big", robots_, args.batch_size, args.cpus, svc)
                 assert big["stats"]["replays"] == args.big * len(robots_), big["stats"]
                 bs.append(baseline("after the big run", svc["token"]))
         idle = sum(b["idle_cpu"] for b in bs) / sum(b["wall"] for b in bs)
-        print(f"\nthe services idle (Prefect server, Ray daemons, the warm workers between runs): {idle:.3f} of a core "
+        print(f"\nthe services idle (Prefect server, Ray daemons): {idle:.3f} of a core "
               f"= {100 * idle / args.cpus:.1f} % of {args.cpus} CPUs, measured beside the baselines (so inside them)")
-        for kind in ("warm", "fresh"):
-            shares = [sh["share"] for _, sh in runs[kind]]
-            cpu = [sh["cpu_share"] for _, sh in runs[kind]]
-            mine = [in_run(r) for r, _ in runs[kind]]
-            net = [in_run(r, idle) for r, _ in runs[kind]]
-            mean = sum(shares) / len(shares)
-            print(f"{kind} workers, {n} episodes, in the runs themselves: orchestration {100 * sum(net) / len(net):.1f} % of "
-                  f"the CPU time the idle services leave (runs: {', '.join(f'{100 * x:.1f}' for x in net)} %)"
-                  + (" (target: under 10 %)" if kind == "warm" else "") +
-                  f", {100 * sum(mine) / len(mine):.1f} % of the CPUs' wall time with the idle services counted too "
-                  f"(runs: {', '.join(f'{100 * x:.1f}' for x in mine)} %)\n  against the baselines: {100 * mean:.1f} % of "
-                  f"the wall time (runs: {', '.join(f'{100 * x:.1f}' for x in shares)} %), "
-                  f"{100 * sum(cpu) / len(cpu):.1f} % of the CPU time; with the idle services counted too: "
-                  f"{100 * (mean + idle / args.cpus):.1f} %")
-        rss = max(r["rss_mib"] for r, _ in runs["warm"] + runs["fresh"])
-        rate = n / (sum(r["wall"] for r, _ in runs["warm"]) / len(runs["warm"]))
+        shares = [sh["share"] for _, sh in runs]
+        cpu = [sh["cpu_share"] for _, sh in runs]
+        mine = [in_run(r) for r, _ in runs]
+        net = [in_run(r, idle) for r, _ in runs]
+        mean = sum(shares) / len(shares)
+        print(f"{n} episodes, in the runs themselves: orchestration {100 * sum(net) / len(net):.1f} % of "
+              f"the CPU time the idle services leave (runs: {', '.join(f'{100 * x:.1f}' for x in net)} %; target: under 10 %)"
+              f", {100 * sum(mine) / len(mine):.1f} % of the CPUs' wall time with the idle services counted too "
+              f"(runs: {', '.join(f'{100 * x:.1f}' for x in mine)} %)\n  against the baselines: {100 * mean:.1f} % of "
+              f"the wall time (runs: {', '.join(f'{100 * x:.1f}' for x in shares)} %), "
+              f"{100 * sum(cpu) / len(cpu):.1f} % of the CPU time; with the idle services counted too: "
+              f"{100 * (mean + idle / args.cpus):.1f} %")
+        rss = max(r["rss_mib"] for r, _ in runs)
+        rate = n / (sum(r["wall"] for r, _ in runs) / len(runs))
         if big is not None:
             sh = share(big, bs[-2], bs[-1], args.big)
-            print(f"flow, {args.big} episodes, warm workers: {big['wall']:.1f} s = {1000 * big['wall'] / args.big:.1f} ms per "
-                  f"episode ({big['stats']['tasks']} tasks, {warm(big)}); orchestration in the run itself "
+            print(f"flow, {args.big} episodes: {big['wall']:.1f} s = {1000 * big['wall'] / args.big:.1f} ms per "
+                  f"episode ({big['stats']['tasks']} tasks); orchestration in the run itself "
                   f"{100 * in_run(big, idle):.1f} % ({100 * in_run(big):.1f} % with the idle services counted), "
                   f"{100 * sh['share']:.1f} % of the wall time against the baselines, "
                   f"{100 * sh['cpu_share']:.1f} % of the CPU time; driver peak RSS {big['rss_mib']:.0f} MiB = "
                   f"{big['rss_mib'] / rss:.2f}x the {n}-episode runs' largest ({rss:.0f} MiB; allowed: 1.2x)")
             rate = args.big / big["wall"]
-        # projection: the measured per-core rate (warm workers against running services; the --big
+        # projection: the measured per-core rate (fresh workers against running services; the --big
         # run's where given), scaled to 64 cores (the same orchestration share)
         hours = 100_000 / (rate * 64 / args.cpus) / 3600
         print(f"\nprojection: 100,000 trajectories of {args.seconds:.1f} s x {len(robots_)} robots on 64 cores of this "

@@ -74,11 +74,12 @@ def main() -> None:
     t5 = time.perf_counter()
     print(f"baseline row-wise re-score of the same rows: {t5 - t4:.2f} s (vectorised is {(t5 - t4) / max(t2 - t1, 1e-9):.0f}x faster)")
 
+    from flows.forms import Weights
     from flows.rescore import RescoreParameters, run_rescore
 
     for label, w in (("cold: Prefect's ephemeral API starts first", (1.5, 1.0, 0.5)), ("warm", (1.0, 1.5, 0.5))):
         t6 = time.perf_counter()
-        stats = run_rescore(RescoreParameters(catalog=str(cat.root), scoring=ScoreParams(weights=w)))
+        stats = run_rescore(RescoreParameters(catalog=str(cat.root), weights=Weights.of(w)))
         print(f"the rescore flow, {label}: {stats['rescored']} rows in {time.perf_counter() - t6:.2f} s")
     print(f"target: {args.rows} rows in < 5 s -> {'met' if t3 - t0 < 5 else 'NOT met'} ({t3 - t0:.2f} s for the work)")
 

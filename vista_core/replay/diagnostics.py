@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from vista_core import atomic
 from vista_core.scoring.aggregate import ScoreParams
 
 _POSE = ("x", "y", "z", "qw", "qx", "qy", "qz")
@@ -65,9 +66,8 @@ def write_diagnostics(result, emb, folder: Path) -> Path:
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"{safe_name(result.episode_id)}__{result.embodiment}.parquet"
-    tmp = path.with_suffix(".parquet.tmp")
-    pq.write_table(diagnostics_table(result, emb), tmp)
-    tmp.replace(path)  # atomic: never a half-written file under the final name
+    with atomic.replacing(path) as tmp:  # never a half-written file under the final name
+        pq.write_table(diagnostics_table(result, emb), tmp)
     return path
 
 

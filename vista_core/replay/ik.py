@@ -32,42 +32,17 @@ for every arm, or after ``max_iters``.
 
 from __future__ import annotations
 
-import importlib.machinery
-import importlib.util
 import math
 from dataclasses import dataclass
-from pathlib import Path
-from types import ModuleType
 
 import daqp
+import mink
 import mujoco
 import numpy as np
 
 from vista_core.embodiment import COLLISION_GEOM_GROUP, Embodiment
 from vista_core.replay.collisions import PairDistances
 from vista_core.settings import Settings, setting
-
-
-def _compiled_lie_ops() -> ModuleType:
-    """mink's compiled SE(3) operations (``mink.lie._lie_ops_c``), loaded from mink's folder
-    without importing the ``mink`` package: its ``solve_ik`` imports qpsolvers and with it
-    scipy.sparse (about 0.7 s of a ``vista score`` run) for a solver path the replay does not take."""
-    spec = importlib.util.find_spec("mink")
-    if spec is not None and spec.origin:
-        folder = Path(spec.origin).parent / "lie"
-        for suffix in importlib.machinery.EXTENSION_SUFFIXES:
-            path = folder / f"_lie_ops_c{suffix}"
-            if path.exists():
-                loader = importlib.machinery.ExtensionFileLoader("mink.lie._lie_ops_c", str(path))
-                module = importlib.util.module_from_spec(importlib.util.spec_from_loader(loader.name, loader, origin=str(path)))
-                loader.exec_module(module)
-                return module
-    from mink.lie import _lie_ops_c  # pragma: no cover - an unusual install: the ordinary import
-
-    return _lie_ops_c  # pragma: no cover
-
-
-_lie = _compiled_lie_ops()
 
 
 class IKParams(Settings):
@@ -87,14 +62,13 @@ class IKParams(Settings):
     clearance_cost: float = setting(100.0, ge=0, description="weight of the clearance term in the null space (m^-2 against rad^-2)")
 
 
-class Kinematics:
-    """The IK's configuration ``q`` (the model's qpos: rad for hinges, m for slides) with what site
-    Jacobians need: forward kinematics and the CoM frames (the calls of mink's
-    ``Configuration.update``)."""
+class Kinematics(mink.Configuration):
+    """mink's ``Configuration`` of the IK (``q``: the model's qpos, rad for hinges, m for slides):
+    forward kinematics and the CoM frames site Jacobians need, plus the equality constraints' rows
+    where the model has any (a coupled gripper)."""
 
     def __init__(self, model: mujoco.MjModel, q: np.ndarray):
-        self.model, self.data = model, mujoco.MjData(model)
-        self.update(q)
+        super().__init__(model, q)
 
     @property
     def q(self) -> np.ndarray:
@@ -131,35 +105,29 @@ def _normal_jacobian(m: mujoco.MjModel, d: mujoco.MjData, g1: int, g2: int, from
 class _FrameTask:
     """mink's ``FrameTask`` on a site (gain 1, no LM damping), evaluated over the QP's dofs only:
 
-    ``e = log(T_bt)`` (body twist from the frame to the target), ``J = -jlog(T_tb) A_fw J_site``,
-    weighted by the position / orientation costs (m^-1, rad^-1) -- mink's compiled operations, as
-    in ``FrameTask.compute_qp_residual``, without building its per-call objects."""
+    ``e = log(T_bt)`` (the body twist from the frame to the target), ``J = -jlog(T_tb) A_fw J_site``
+    (mink's ``compute_error`` and ``compute_jacobian``), weighted by the position / orientation
+    costs (m^-1, rad^-1) as in mink's ``compute_qp_objective``."""
 
     def __init__(self, model: mujoco.MjModel, site: str, position_cost: float, orientation_cost: float):
-        self.m, self.site = model, mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, site)
-        self.cost = np.array([position_cost] * 3 + [orientation_cost] * 3, float)
-        self.target = np.zeros(7)
-        self._jac = np.zeros((6, model.nv))
+        self.task = mink.FrameTask(site, "site", position_cost=position_cost, orientation_cost=orientation_cost,
+                                   gain=1.0, lm_damping=0.0)
+        self.site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, site)  # for the compiled loop
+        self.cost = self.task.cost
 
     def set_target(self, pos: np.ndarray, quat_wxyz: np.ndarray) -> None:
         """The target pose: ``pos`` (m, world) and ``quat_wxyz`` (unit quaternion, world)."""
-        self.target = np.concatenate([quat_wxyz, pos])
+        self.task.set_target(mink.SE3(np.concatenate([quat_wxyz, pos])))
 
     def residual(self, cfg: Kinematics, dofs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(weighted Jacobian over ``dofs`` (6, len(dofs)), weighted error (6,)): the QP minimises
         ``||J Δq - e||²``."""
-        d = cfg.data
-        xmat, frame = d.site_xmat[self.site], _lie.xmat_xpos_to_wxyz_xyz(d.site_xmat[self.site], d.site_xpos[self.site])
-        jac = self._jac
-        mujoco.mj_jacSite(self.m, d, jac[:3], jac[3:], self.site)
-        jb = _lie.se3_rotation_adjoint_from_xmat(xmat) @ jac[:, dofs]
-        J = -_lie.se3_jlog(_lie.se3_inverse_multiply(self.target, frame)) @ jb
-        return self.cost[:, None] * J, self.cost * -_lie.se3_rminus(self.target, frame)
+        J = self.task.compute_jacobian(cfg)[:, dofs]
+        return self.cost[:, None] * J, self.cost * -self.task.compute_error(cfg)
 
     def error(self, cfg: Kinematics) -> np.ndarray:
         """The task error (6,): translation (m) and rotation (rad) parts of ``log(T_bt)``."""
-        d = cfg.data
-        return _lie.se3_rminus(self.target, _lie.xmat_xpos_to_wxyz_xyz(d.site_xmat[self.site], d.site_xpos[self.site]))
+        return self.task.compute_error(cfg)
 
 
 @dataclass

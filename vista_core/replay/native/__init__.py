@@ -22,7 +22,6 @@ import logging
 import os
 import shutil
 import subprocess
-import tempfile
 import weakref
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -30,10 +29,10 @@ from typing import TYPE_CHECKING, Any
 import mujoco
 import numpy as np
 
+from vista_core import atomic
 from vista_core.replay.collisions import PairDistances
 
 if TYPE_CHECKING:  # pragma: no cover
-    from vista_core.replay.ik import TickIK
     from vista_core.replay.sim import JointServoSim
 
 log = logging.getLogger(__name__)
@@ -103,11 +102,8 @@ def build(force: bool = False) -> Path:
         raise RuntimeError(f"no C compiler ({wanted!r} from CC)" if wanted else "no C compiler (cc/gcc) on PATH")
     if not (include / "mujoco" / "mujoco.h").exists() or not libmujoco.exists():
         raise RuntimeError(f"the MuJoCo wheel has no headers or library at {include.parent}")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=".tickloop-", suffix=".so")
-    os.close(fd)
-    try:
-        cmd = [cc, *FLAGS, "-I", str(include), str(SOURCE), "-o", tmp, str(libmujoco),
+    with atomic.replacing(out) as tmp:  # a loader sees the old library or the new one
+        cmd = [cc, *FLAGS, "-I", str(include), str(SOURCE), "-o", str(tmp), str(libmujoco),
                f"-Wl,-rpath,{libmujoco.parent}", "-lm"]
         try:
             p = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
@@ -115,10 +111,7 @@ def build(force: bool = False) -> Path:
             raise RuntimeError(f"running the C compiler {cc} failed: {e}") from None
         if p.returncode != 0:
             raise RuntimeError(f"compiling {SOURCE.name} failed: {p.stderr.strip()[:2000]}")
-        os.chmod(tmp, 0o755)  # mkstemp made it 0600: other users (a container's) must load it too
-        os.replace(tmp, out)
-    finally:
-        Path(tmp).unlink(missing_ok=True)
+        os.chmod(tmp, 0o755)
     return out
 
 
@@ -203,7 +196,7 @@ class NativeIK:
     """The C twin of a :class:`~vista_core.replay.ik.TickIK`: the same model, data (its qpos is the
     configuration), variables, bounds, weights and tasks."""
 
-    def __init__(self, lib: ctypes.CDLL, ik: "TickIK"):
+    def __init__(self, lib: ctypes.CDLL, ik: Any):  # a vista_core.replay.ik.TickIK, which imports this module
         self.lib = lib  # (no reference back to ``ik``: it holds this twin, and a cycle would wait for the collector)
         self._data = ik.config.data  # the C side writes this data's qpos: it must live as long as this twin
         m, p = ik.emb.model, ik.p
