@@ -18,10 +18,73 @@ os.environ.setdefault("PREFECT_HOME", str(_CACHE / "prefect"))
 os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
 os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "120")  # a loaded 2-core machine
 os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
-os.environ["VISTA_WARM_DIR"] = str(_CACHE / "warm")  # a warm scorer the developer runs never serves the tests
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
+
+
+# One Prefect API server for the whole session: every flow the tests run -- in this process or in
+# a `vista` subprocess, which inherits PREFECT_API_URL -- reports to it, instead of each process
+# starting Prefect's temporary server of its own (~10 s each). It starts when pytest is configured,
+# before any test module imports Prefect, and boots while the tests are collected; the first test
+# waits for it. VISTA_TEST_PREFECT_API=ephemeral leaves every process to its temporary server.
+_PREFECT: dict = {}
+
+
+def pytest_configure(config) -> None:
+    if os.environ.get("VISTA_TEST_PREFECT_API", "") == "ephemeral" or os.environ.get("PREFECT_API_URL"):
+        return
+    import socket
+    import subprocess
+    import sys
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    home = _CACHE / "prefect-server"
+    home.mkdir(parents=True, exist_ok=True)
+    env = {**os.environ, "PREFECT_HOME": str(home), "PREFECT_UI_ENABLED": "false",
+           "PREFECT_API_DATABASE_CONNECTION_URL": f"sqlite+aiosqlite:///{home / 'prefect.db'}"}
+    prefect = Path(sys.executable).parent / "prefect"
+    _PREFECT["proc"] = subprocess.Popen([str(prefect), "server", "start", "--host", "127.0.0.1", "--port", str(port)],
+                                        env=env, stdout=open(home / "server.log", "w"), stderr=subprocess.STDOUT,
+                                        start_new_session=True)
+    _PREFECT["url"] = os.environ["PREFECT_API_URL"] = f"http://127.0.0.1:{port}/api"
+
+
+def pytest_unconfigure(config) -> None:
+    proc = _PREFECT.pop("proc", None)
+    if proc is not None and proc.poll() is None:
+        import signal
+        import subprocess
+
+        os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(30)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def prefect_api():
+    """The session's Prefect API URL (None: each process uses a temporary server), once it answers."""
+    proc = _PREFECT.get("proc")
+    if proc is None:
+        yield os.environ.get("PREFECT_API_URL")
+        return
+    import time
+    import urllib.request
+
+    deadline = time.monotonic() + 300
+    while True:
+        try:
+            urllib.request.urlopen(_PREFECT["url"] + "/health", timeout=2).read()
+            break
+        except OSError:
+            if proc.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f"the tests' Prefect server did not start (log: {_CACHE / 'prefect-server' / 'server.log'})")
+            time.sleep(0.3)
+    yield _PREFECT["url"]
 
 
 @pytest.fixture(scope="session")

@@ -76,7 +76,8 @@ def stack(tmp_path_factory, free_port):
             return names if len(names) >= SERVED else None
 
         wait_for(deployments, 180, "the served deployments", serve)
-        yield {"api": api, "root": root, "raw": raw, "catalog": root / "catalog", "env": env_client}
+        yield {"api": api, "root": root, "raw": raw, "catalog": root / "catalog", "env": env_client, "server": server,
+               "serve": serve}
     finally:
         if serve is not None:
             stop(serve)
@@ -126,10 +127,7 @@ def test_ui_triggered_runs_through_the_prefect_api(stack):
     assert len(eps) == 3 and eps["episode_bad.hdf5"]["reasons"] == ["non_finite"]
     scores = cat.read("scores").to_pylist()
     assert {(r["episode_id"], r["embodiment"]) for r in scores} == {(f"episode_{k}.hdf5", e) for k in range(2) for e in ("rm75", "acone")}
-    parts = len(cat.parts("scores"))
-
-    run_and_wait(api, "ingest_and_validate", "nightly", params)  # a re-run of the same deployment: nothing new
-    assert len(cat.parts("scores")) == parts and cat.read("scores").num_rows == 4
+    # a re-run replays nothing: checked once, end to end, in tests/test_flows_ingest.py
 
     weights = {"catalog": str(cat_dir), "weights": {"continuity": 0.5, "self_collision": 2.0, "fidelity": 0.5}}
     run_and_wait(api, "rescore", "on-demand", weights)
@@ -163,6 +161,25 @@ def test_prefect_cli_deployment_run_with_one_parameter(stack):
 
     link = re.search(r"\]\((file://[^)]+)\)", by_key["vista-validation-report"]["data"]).group(1)  # Prefect stores links as markdown
     assert Path(link[len("file://"):]).is_file() and link in by_key["vista-validation-summary"]["data"]
+
+
+def test_vista_serve_stops_within_5_s_of_sigterm_after_its_server_stopped_first(stack):
+    """The server goes first (the serve's runner then retries a server that is gone); SIGTERM still
+    ends `vista serve` within 5 s, saying so. Runs after the tests that use the stack."""
+    server, serve = stack["server"], stack["serve"]
+    os.killpg(server.pid, signal.SIGTERM)
+    server.wait(60)
+    time.sleep(5.0)  # the runner notices the server is gone and starts retrying
+    assert serve.poll() is None, "vista serve ended by itself when its server stopped"
+    t = time.monotonic()
+    os.killpg(serve.pid, signal.SIGTERM)
+    try:
+        serve.wait(10)
+    except subprocess.TimeoutExpired:
+        pass
+    took = time.monotonic() - t
+    assert serve.poll() is not None and took <= 5.0, f"still running {took:.1f} s after SIGTERM"
+    assert serve.returncode == 0 and "vista: serve stopped" in (stack["root"] / "serve.log").read_text()
 
 
 def test_vista_server_start_serves_a_ui_that_calls_its_own_api(tmp_path, free_port):

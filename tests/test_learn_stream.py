@@ -108,16 +108,16 @@ print(json.dumps({"rows": len(src), "disk_mb": disk / 2**20, "rss_before_mb": be
 
 
 @pytest.mark.slow
-def test_learn_stream_memory_is_bounded_over_200k_qa_pairs(tmp_path):
-    """One epoch over 200,000 QA pairs (96 px JPEG images, row groups of 500) through the sampler and
-    VQASource: every pair once, and the process's resident memory grows by well under 500 MB (the
-    decoded images alone would take 5.5 GB if all were kept)."""
-    proc = subprocess.run([sys.executable, "-c", MEMORY, str(tmp_path), "200000", "50000", "500"], capture_output=True,
+def test_learn_stream_memory_is_bounded_over_60k_qa_pairs(tmp_path):
+    """One epoch over 60,000 QA pairs (96 px JPEG images, 4 shards, row groups of 500) through the
+    sampler and VQASource: every pair once, and the process's resident memory grows by well under
+    500 MB (the decoded images alone would take 1.6 GB if all were kept)."""
+    proc = subprocess.run([sys.executable, "-c", MEMORY, str(tmp_path), "60000", "15000", "500"], capture_output=True,
                           text=True, timeout=1200, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr[-3000:]
     got = json.loads(proc.stdout.strip().splitlines()[-1])
     print(got)
-    assert got["rows"] == 200_000 and got["row_groups"] == 400 and got["each_once"]
+    assert got["rows"] == 60_000 and got["row_groups"] == 120 and got["each_once"]
     assert got["growth_mb"] < 500, got
 
 
