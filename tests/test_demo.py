@@ -13,6 +13,12 @@ from vista_core.catalog.store import Catalog
 
 pytestmark = pytest.mark.slow
 REFERENCE = Path(__file__).parent / "data" / "demo_catalog_d1e8cdb.json"
+# The 60 score rows as `vista demo` gives them today (written after the CLI split, the pydantic
+# settings and the grouped flow parameters, before any change of behaviour after them): a refactor
+# keeps every row to 1e-9 (two runs on one machine agree exactly). A row whose content hash moved
+# with the CPU (FastUMI's float64 sin/cos, below) is held to the older reference's tolerances only.
+PINNED = Path(__file__).parent / "data" / "demo_scores_pinned.json"
+PINNED_COLUMNS = ("S", "S_home", "s_tc", "s_sr", "s_ef", "min_collision_dist_m", "max_track_pos_err_m", "max_track_rot_err_deg")
 # The replay's arithmetic changed order (mink's frame-task residual computed over the QP's joints:
 # equal to mink's to 1e-12), which 8 IK iterations a tick and 500 Hz physics carry into the last
 # digits; measured: S within 2.8e-5 points, tracking errors within 9e-8 m and 2e-6 deg. Everything
@@ -66,6 +72,19 @@ def test_demo_runs_the_ingest_flow_and_matches_the_previous_path(tmp_path):
         assert got["min_collision_dist_m"] == pytest.approx(want["min_collision_dist_m"], abs=POS_TOL_M), key  # measured 5e-13
         assert got["max_track_pos_err_m"] == pytest.approx(want["max_track_pos_err_m"], abs=POS_TOL_M), key
         assert got["max_track_rot_err_deg"] == pytest.approx(want["max_track_rot_err_deg"], abs=ROT_TOL_DEG), key
+
+    pinned = json.loads(PINNED.read_text())["scores"]
+    assert set(pinned) == set(scores) and len(pinned) == 60
+    for key, want in pinned.items():
+        got = scores[key]
+        assert (got["replay_hash"], got["score_version"]) == (want["replay_hash"], want["score_version"]), key
+        if got["content_hash"] != want["content_hash"]:  # another CPU's float64 sin/cos (FastUMI HDF5 only)
+            assert key.startswith("fastumi_hdf5"), key
+            continue
+        for col in PINNED_COLUMNS:
+            assert (got[col] is None) == (want[col] is None), (key, col)
+            if want[col] is not None:
+                assert abs(got[col] - want[col]) <= 1e-9, (key, col, got[col], want[col])
 
     # The old path's structure on today's replay code: every robot reads each episode again and
     # computes continuity itself (the ingest now reads once, computes continuity once and batches
