@@ -48,6 +48,7 @@ import contextlib
 import json
 import os
 import resource
+import secrets
 import shutil
 import subprocess
 import sys
@@ -143,6 +144,7 @@ def run_flow(tmp: Path, source: Path, name: str, robots_: list[str], batch: int,
     env = {**os.environ, "PREFECT_HOME": str(tmp / "prefect"), "RAY_TMPDIR": str(tmp / "ray")}
     if service is not None:  # a running API server and Ray cluster
         env["PREFECT_API_URL"] = service["api_url"]
+        env["RAY_AUTH_TOKEN"] = service["ray_auth_token"]  # the cluster's: every driver needs it
         spec.update(ray_address=service["ray_address"], cpus=None)
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     with tree_cpu(service["token"]) if service is not None else contextlib.nullcontext({}) as tree:
@@ -216,6 +218,8 @@ def services(tmp: Path, cpus: int):
            "PREFECT_SERVER_ANALYTICS_ENABLED": "false", "RAY_USAGE_STATS_ENABLED": "0", "PYTHONPATH": str(ROOT),
            "RAY_prestart_worker_first_driver": "0"}  # as the README's scale-out commands and docker/compose.yaml
     env.pop("RAY_ADDRESS", None)
+    # Ray refuses `ray start` without an authentication token; the head and every run share this one
+    env.setdefault("RAY_AUTH_TOKEN", secrets.token_hex(32))
     ray_port = free_port()
     ray_tmp = Path(tempfile.mkdtemp(prefix="vfb", dir="/tmp"))  # short: Ray's socket paths
     t = time.perf_counter()
@@ -228,7 +232,8 @@ def services(tmp: Path, cpus: int):
                 raise SystemExit(f"ray start --head failed: {head.stderr[-2000:]}")
             print(f"services: a Prefect API server and a Ray head node ({cpus} CPUs) up in {time.perf_counter() - t:.0f} s "
                   "(not counted below: a deployment keeps them running)")
-            yield {"api_url": url, "ray_address": f"127.0.0.1:{ray_port}", "token": token}
+            yield {"api_url": url, "ray_address": f"127.0.0.1:{ray_port}", "token": token,
+                   "ray_auth_token": env["RAY_AUTH_TOKEN"]}
     finally:
         reaper.sweep(token, {os.getpid()}, grace_s=10.0)
         shutil.rmtree(ray_tmp, ignore_errors=True)

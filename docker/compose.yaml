@@ -32,6 +32,7 @@ services:
     environment:
       PREFECT_API_URL: http://prefect-server:4200/api
       RAY_prestart_worker_first_driver: "0"  # idle workers without the runs' runtime env: never used (README)
+      RAY_AUTH_TOKEN: ${RAY_AUTH_TOKEN:?set RAY_AUTH_TOKEN to one secret for the cluster (ray get-auth-token --generate)}
     volumes: ["${VISTA_DATA:-./data}:/data"]
 
   ray-worker:
@@ -41,6 +42,7 @@ services:
     environment:
       PREFECT_API_URL: http://prefect-server:4200/api
       RAY_prestart_worker_first_driver: "0"
+      RAY_AUTH_TOKEN: ${RAY_AUTH_TOKEN:?set RAY_AUTH_TOKEN}
     volumes: ["${VISTA_DATA:-./data}:/data"]
     depends_on: [ray-head]
 
@@ -52,6 +54,7 @@ services:
       VISTA_SOURCE: ${VISTA_SOURCE:-/data/raw}
       VISTA_CATALOG: ${VISTA_CATALOG:-/data/catalog}
       VISTA_RAY_ADDRESS: ray-head:6379
+      RAY_AUTH_TOKEN: ${RAY_AUTH_TOKEN:?set RAY_AUTH_TOKEN}  # the driver joins the cluster with it
     volumes: ["${VISTA_DATA:-./data}:/data"]
     depends_on: [prefect-server, ray-head]
 

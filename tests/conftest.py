@@ -104,6 +104,58 @@ def free_port():
 
     return pick
 
+@pytest.fixture(scope="session")
+def ray_cluster(free_port):
+    """The session's Ray cluster, "127.0.0.1:port": a head and a second node of one CPU each, started
+    at first use (``ray start``, ~10 s) and shared by every test that runs a flow on Ray
+    (``--ray-address``), instead of each run starting a local Ray of its own. Every process of the
+    cluster carries this fixture's token in its environment, so it is ended exactly at the end
+    (``vista_cli.reaper.sweep``) without ``ray stop``, which would end every Ray on the machine.
+    Tests of a run's own local Ray (its start, its kill -9) keep ``--ray-num-cpus``.
+
+    Ray (>= 2.5x) refuses ``ray start`` without an authentication token, and every node and
+    driver must hold the same one: a fresh random token goes into this process's environment
+    (``RAY_AUTH_TOKEN``) for as long as the cluster runs, so the `vista` processes the tests start
+    inherit it, as a user's shell would."""
+    import secrets
+    import shutil
+    import subprocess
+    import sys
+    import uuid
+
+    from vista_cli import reaper
+
+    token = uuid.uuid4().hex
+    # short folders: Ray's unix sockets live under the temp folder (path limit ~107 bytes)
+    tmp = [Path(tempfile.mkdtemp(prefix="vray", dir="/tmp")) for _ in range(2)]
+    saved_token = os.environ.get("RAY_AUTH_TOKEN")
+    os.environ["RAY_AUTH_TOKEN"] = secrets.token_hex(32)
+    env = {**os.environ, reaper.TOKEN_ENV: token, "PYTHONPATH": str(REPO), "RAY_USAGE_STATS_ENABLED": "0",
+           "RAY_prestart_worker_first_driver": "0"}  # as the README's commands
+    env.pop("RAY_ADDRESS", None)
+    ray = Path(sys.executable).parent / "ray"
+
+    def start(*args: str) -> None:
+        out = subprocess.run([str(ray), "start", *args, "--node-ip-address=127.0.0.1", "--num-cpus=1", "--num-gpus=0",
+                              "--disable-usage-stats"], env=env, cwd=REPO, capture_output=True, text=True, timeout=180)
+        assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+
+    port = free_port()
+    address = f"127.0.0.1:{port}"
+    try:
+        start("--head", f"--port={port}", f"--temp-dir={tmp[0]}", "--include-dashboard=false")
+        start(f"--address={address}", f"--temp-dir={tmp[1]}")
+        yield address
+    finally:
+        reaper.sweep(token, {os.getpid()}, grace_s=5.0)
+        for t in tmp:
+            shutil.rmtree(t, ignore_errors=True)
+        if saved_token is None:
+            os.environ.pop("RAY_AUTH_TOKEN", None)
+        else:
+            os.environ["RAY_AUTH_TOKEN"] = saved_token
+
+
 # property tests draw the same examples on every run (reproducible CI), many of them
 from hypothesis import settings as _hsettings
 

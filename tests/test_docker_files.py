@@ -23,6 +23,9 @@ def test_compose_services_and_env_configuration():
     # Ray's prestarted idle workers carry no runtime env, so the pipeline's tasks never use them (README)
     assert all(compose["services"][n]["environment"]["RAY_prestart_worker_first_driver"] == "0"
                for n in ("ray-head", "ray-worker"))
+    # Ray's token authentication: every node and the driver hold the one token, and none starts without it
+    assert all(compose["services"][n]["environment"]["RAY_AUTH_TOKEN"].startswith("${RAY_AUTH_TOKEN:?")
+               for n in ("ray-head", "ray-worker", "worker"))
 
 
 def test_dockerfile_installs_from_the_lock():

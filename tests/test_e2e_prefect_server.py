@@ -109,10 +109,10 @@ def run_and_wait(api: str, flow: str, name: str, parameters: dict, timeout: floa
     return fr
 
 
-def test_ui_triggered_runs_through_the_prefect_api(stack):
+def test_ui_triggered_runs_through_the_prefect_api(stack, ray_cluster):
     api, cat_dir = stack["api"], stack["catalog"]
     params = {"source": str(stack["raw"]), "catalog": str(cat_dir), "embodiments": ["rm75", "acone"],
-              "compute": {"batch_size": 2, "ray_num_cpus": 2}}
+              "compute": {"batch_size": 2, "ray_address": ray_cluster}}
     fr = run_and_wait(api, "ingest_and_validate", "nightly", params)
     # one flow run per ingest, no inner subflow: the batches are its own task runs (3 episodes, batch size
     # 2, but at least ~8 tasks asked for so few: one episode a task, 3 tasks)

@@ -32,21 +32,23 @@ def raw(tmp_path_factory):
     return root
 
 
-def ingest_cmd(raw, catalog):
+def ingest_cmd(raw, catalog, ray_address):
+    """One ``vista ingest`` on the session's Ray cluster: killing its driver or a worker leaves the
+    cluster up, as on a user's cluster."""
     return [VISTA, "ingest", str(raw), "--catalog", str(catalog), "--embodiment", EMBS, "--batch-size", "1",
-            "--ray-num-cpus", "2", "--json"]
+            "--ray-address", ray_address, "--json"]
 
 
-def run_ingest(raw, catalog):
-    proc = subprocess.run(ingest_cmd(raw, catalog), capture_output=True, text=True, timeout=900)
+def run_ingest(raw, catalog, ray_address):
+    proc = subprocess.run(ingest_cmd(raw, catalog, ray_address), capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return json.loads(proc.stdout[proc.stdout.index("{"):])
 
 
 @pytest.fixture(scope="module")
-def reference(raw, tmp_path_factory):
+def reference(raw, tmp_path_factory, ray_cluster):
     cat = tmp_path_factory.mktemp("ref") / "catalog"
-    run_ingest(raw, cat)
+    run_ingest(raw, cat, ray_cluster)
     return scores_of(Catalog(cat))
 
 
@@ -69,9 +71,9 @@ def assert_matches_reference(cat: Catalog, reference: dict) -> None:
     assert not [p for p in (cat.root / "scores").iterdir() if p.name.startswith(".")]  # no half-written part visible
 
 
-def test_killed_ray_worker_loses_nothing(raw, reference, tmp_path):
+def test_killed_ray_worker_loses_nothing(raw, reference, tmp_path, ray_cluster):
     cat_dir = tmp_path / "catalog"
-    proc = subprocess.Popen(ingest_cmd(raw, cat_dir), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    proc = subprocess.Popen(ingest_cmd(raw, cat_dir, ray_cluster), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
     killed = None
     deadline = time.time() + 300
@@ -89,9 +91,9 @@ def test_killed_ray_worker_loses_nothing(raw, reference, tmp_path):
     assert_matches_reference(Catalog(cat_dir), reference)
 
 
-def test_killed_run_resumes_to_the_same_catalog(raw, reference, tmp_path):
+def test_killed_run_resumes_to_the_same_catalog(raw, reference, tmp_path, ray_cluster):
     cat_dir = tmp_path / "catalog"
-    proc = subprocess.Popen(ingest_cmd(raw, cat_dir), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    proc = subprocess.Popen(ingest_cmd(raw, cat_dir, ray_cluster), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     deadline = time.time() + 300
     while time.time() < deadline and proc.poll() is None:
         if (cat_dir / "scores").exists() and len(list((cat_dir / "scores").glob("part-*.parquet"))) >= 2:
@@ -109,6 +111,6 @@ def test_killed_run_resumes_to_the_same_catalog(raw, reference, tmp_path):
         time.sleep(0.2)
     done_before = len(scores_of(Catalog(cat_dir)))
     assert 0 < done_before < N * 2, done_before
-    again = run_ingest(raw, cat_dir)
+    again = run_ingest(raw, cat_dir, ray_cluster)
     assert again["replays"] == N * 2 - done_before  # only what the killed run had not finished
     assert_matches_reference(Catalog(cat_dir), reference)

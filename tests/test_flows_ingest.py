@@ -29,12 +29,13 @@ def raw(tmp_path_factory):
     return root
 
 
-def ingest(raw, catalog, *extra):
+def ingest(raw, catalog, ray_address, *extra):
+    """One ``vista ingest`` on the session's Ray cluster (``ray_cluster``)."""
     import os
 
     env = {k: v for k, v in os.environ.items() if k != "PREFECT_LOGGING_LEVEL"}  # the CLI's own defaults, as a user gets them
     proc = subprocess.run([VISTA, "ingest", raw, "--catalog", catalog, "--embodiment", "rm75,acone", "--batch-size", "2",
-                           "--ray-num-cpus", "2", "--json", *map(str, extra)], capture_output=True, text=True, timeout=900, env=env)
+                           "--ray-address", ray_address, "--json", *map(str, extra)], capture_output=True, text=True, timeout=900, env=env)
     assert proc.returncode == 0, proc.stderr[-3000:]
     # a normal run is quiet: no Prefect/Ray INFO banners, no telemetry ERROR, no traceback
     noise = [line for line in proc.stderr.splitlines() if any(w in line for w in (" INFO ", "| INFO", "ERROR", "Traceback"))]
@@ -42,9 +43,9 @@ def ingest(raw, catalog, *extra):
     return json.loads(proc.stdout[proc.stdout.index("{"):])
 
 
-def test_ingest_is_incremental_and_rescore_needs_no_replay(raw, tmp_path):
+def test_ingest_is_incremental_and_rescore_needs_no_replay(raw, tmp_path, ray_cluster):
     cat_dir = tmp_path / "catalog"
-    first = ingest(raw, cat_dir)
+    first = ingest(raw, cat_dir, ray_cluster)
     assert first["listed"] == 5 and first["precheck_failed"] == 2 and first["replays"] == 6
     assert first["precheck_failed_by_reason"]["unreadable_file"] == 1 and "pose_gap" in first["precheck_failed_by_reason"]
     cat = Catalog(cat_dir)
@@ -54,7 +55,7 @@ def test_ingest_is_incremental_and_rescore_needs_no_replay(raw, tmp_path):
     scores = cat.read("scores").to_pylist()
     assert {(r["episode_id"], r["embodiment"]) for r in scores} == {(f"episode_{k}.hdf5", e) for k in range(3) for e in ("rm75", "acone")}
 
-    again = ingest(raw, cat_dir)  # same data, same parameters: nothing to do
+    again = ingest(raw, cat_dir, ray_cluster)  # same data, same parameters: nothing to do
     assert again["replays"] == 0 and again["episode_rows_written"] == 0 and again["skipped_already_scored"] == 6
     assert Path(first["report"]).is_file() and "Score distributions" in Path(again["report"]).read_text()
     assert len(cat.parts("scores")) == len(list((cat_dir / "scores").glob("part-*.parquet")))
@@ -65,7 +66,7 @@ def test_ingest_is_incremental_and_rescore_needs_no_replay(raw, tmp_path):
     res = json.loads(proc.stdout[proc.stdout.index("{"):])
     assert res["rescored"] == 6 and res["replays"] == 0
     # the re-scored S equals a full re-score (replay) with the new weights into a fresh catalog
-    full = ingest(raw, tmp_path / "full", "--weights", "0.5,2,0.5")
+    full = ingest(raw, tmp_path / "full", ray_cluster, "--weights", "0.5,2,0.5")
     assert full["replays"] == 6
     new = {(r["content_hash"], r["embodiment"]): r["S"] for r in
            query(cat, f"SELECT * FROM scores WHERE score_version = '{res['score_version']}'").to_pylist()}
@@ -77,7 +78,7 @@ def test_ingest_is_incremental_and_rescore_needs_no_replay(raw, tmp_path):
     assert old == 6  # the earlier score version is kept
 
 
-def test_a_few_episodes_run_in_the_flows_own_process_with_the_same_scores(raw, tmp_path):
+def test_a_few_episodes_run_in_the_flows_own_process_with_the_same_scores(raw, tmp_path, ray_cluster):
     """The default runner (auto) does not start Ray for 5 episodes (a local Ray costs ~15 s here),
     and the catalog it writes equals the one a run on Ray writes."""
     import os
@@ -105,8 +106,9 @@ def test_a_few_episodes_run_in_the_flows_own_process_with_the_same_scores(raw, t
     # the tasks' own CPU on the work: within what the whole `vista` process spent (imports, Prefect too)
     spent = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
     assert 0.0 < local["work_cpu_s"] < spent, (local["work_cpu_s"], spent)
-    on_ray, ray_started = run(tmp_path / "ray", "--runner", "ray")
-    assert on_ray["runner"] == "ray" and ray_started and on_ray["replays"] == 6 and on_ray["work_cpu_s"] > 0.0
+    on_ray, ray_started = run(tmp_path / "ray", "--runner", "ray", "--ray-address", ray_cluster)
+    assert on_ray["runner"] == "ray" and not ray_started and on_ray["replays"] == 6 and on_ray["work_cpu_s"] > 0.0
+    assert on_ray["nodes_used"] == 2  # the session's two-node cluster, no local Ray of its own
 
     def rows(cat, table, key):
         return {key(r): r for r in Catalog(cat).read(table).to_pylist()}

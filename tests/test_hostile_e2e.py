@@ -105,11 +105,11 @@ def hostile_folder(root: Path) -> tuple[set[str], dict[str, str]]:
     return good, bad
 
 
-def test_hostile_folder_through_ingest_and_export(tmp_path):
+def test_hostile_folder_through_ingest_and_export(tmp_path, ray_cluster):
     root = tmp_path / "raw"
     good, bad = hostile_folder(root)
     cat = tmp_path / "cat"
-    stats = vista("ingest", root, "--catalog", cat, "--embodiment", "rm75", "--batch-size", "4", "--ray-num-cpus", "2", "--json")
+    stats = vista("ingest", root, "--catalog", cat, "--embodiment", "rm75", "--batch-size", "4", "--ray-address", ray_cluster, "--json")
     eps = {r["episode_id"]: r for r in Catalog(cat).read("episodes").to_pylist()}
     assert set(eps) == good | set(bad), set(eps) ^ (good | set(bad))
     for eid, code in bad.items():
@@ -147,13 +147,13 @@ def test_hostile_folder_through_ingest_and_export(tmp_path):
     assert text.splitlines() == ["episode_id", "good/line\\nbreak.hdf5"]  # one record, one line
 
 
-def test_two_ingests_at_once_write_each_replay_once_and_a_bad_part_heals(tmp_path):
+def test_two_ingests_at_once_write_each_replay_once_and_a_bad_part_heals(tmp_path, ray_cluster):
     root = tmp_path / "raw"
     for k in range(3):
         write_episodes([synth_episode(700 + k, CFG)], "fastumi_hdf5", root, f"ep{k}", fps=30)
     cat = tmp_path / "cat"
     env = {**os.environ}
-    cmd = [VISTA, "ingest", str(root), "--catalog", str(cat), "--embodiment", "rm75,acone", "--ray-num-cpus", "1", "--json"]
+    cmd = [VISTA, "ingest", str(root), "--catalog", str(cat), "--embodiment", "rm75,acone", "--ray-address", ray_cluster, "--json"]
     procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env) for _ in range(2)]
     outs = [p.communicate(timeout=900) for p in procs]
     assert all(p.returncode == 0 for p in procs), [o[1][-2000:] for o in outs]

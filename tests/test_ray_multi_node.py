@@ -1,60 +1,23 @@
-"""A real two-node Ray cluster on this machine: ``ray start --head`` and ``ray start --address``,
-each node with its own CPU and temp folder, and ``vista ingest --ray-address`` scoring on both
-(slow: it starts a cluster, a Prefect server and replays)."""
+"""A real two-node Ray cluster on this machine (the session's: ``ray start --head`` and ``ray start
+--address``, each node with its own CPU and temp folder) and ``vista ingest --ray-address`` scoring
+on both (slow: replays on Ray)."""
 
 from __future__ import annotations
 
 import json
-import os
-import shutil
 import subprocess
 import sys
-import tempfile
 import time
-import uuid
 from pathlib import Path
 
 import pytest
 
-from vista_cli import reaper
 from vista_core.catalog.store import Catalog
 from vista_core.synth.generate import SynthConfig, synth_episode, write_episodes
 
 pytestmark = pytest.mark.slow
 BIN = Path(sys.executable).parent
 REPO = Path(__file__).resolve().parents[1]
-
-
-def _ray(env: dict, *args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([str(BIN / "ray"), "start", *args, "--disable-usage-stats"], env=env, cwd=REPO,
-                          capture_output=True, text=True, timeout=180)
-
-
-@pytest.fixture(scope="module")
-def cluster(free_port):
-    """Two nodes of one CPU each. Every process of the cluster carries this fixture's token in its
-    environment, so it is ended exactly (``vista_cli.reaper.sweep``) without ``ray stop``, which
-    would end every Ray on the machine."""
-    token = uuid.uuid4().hex
-    # short folders: Ray's unix sockets live under the temp folder (path limit ~107 bytes)
-    tmp = [Path(tempfile.mkdtemp(prefix="vray", dir="/tmp")) for _ in range(2)]
-    env = {**os.environ, reaper.TOKEN_ENV: token, "PYTHONPATH": str(REPO), "RAY_USAGE_STATS_ENABLED": "0",
-           "RAY_prestart_worker_first_driver": "0"}  # as the README's commands
-    env.pop("RAY_ADDRESS", None)
-    port = free_port()
-    try:
-        head = _ray(env, "--head", f"--port={port}", "--node-ip-address=127.0.0.1", "--num-cpus=1", "--num-gpus=0",
-                    f"--temp-dir={tmp[0]}", "--include-dashboard=false")
-        assert head.returncode == 0, head.stdout[-2000:] + head.stderr[-2000:]
-        address = f"127.0.0.1:{port}"
-        worker = _ray(env, f"--address={address}", "--node-ip-address=127.0.0.1", "--num-cpus=1", "--num-gpus=0",
-                      f"--temp-dir={tmp[1]}")
-        assert worker.returncode == 0, worker.stdout[-2000:] + worker.stderr[-2000:]
-        yield address
-    finally:
-        reaper.sweep(token, {os.getpid()}, grace_s=5.0)
-        for t in tmp:
-            shutil.rmtree(t, ignore_errors=True)
 
 
 def _alive_nodes(address: str) -> list[dict]:
@@ -66,7 +29,8 @@ def _alive_nodes(address: str) -> list[dict]:
     return json.loads(line[6:])
 
 
-def test_multi_node_ingest_runs_scoring_tasks_on_both_nodes(cluster, tmp_path):
+def test_multi_node_ingest_runs_scoring_tasks_on_both_nodes(ray_cluster, tmp_path):
+    cluster = ray_cluster  # the session's two nodes of one CPU each (tests/conftest.py)
     deadline = time.time() + 60
     while len(nodes := _alive_nodes(cluster)) < 2 and time.time() < deadline:
         time.sleep(1.0)

@@ -39,12 +39,12 @@ def _check_manifest_adds_up(m):
 
 
 @pytest.mark.slow
-def test_cli_build_with_ground_truth(tmp_path):
+def test_cli_build_with_ground_truth(tmp_path, ray_cluster):
     src = tmp_path / "src"
     make_mixed_dataset(src, config=SynthConfig(image_size=96, n_waypoints=2))
     out = tmp_path / "vqa"
     cmd = [sys.executable, "-m", "vista_cli.main", "vqa", "build", str(src), "--out", str(out), "--frames", "3", "--json",
-           "--ray-num-cpus", "2"]
+           "--ray-address", ray_cluster]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     m = json.loads(r.stdout)
@@ -174,7 +174,7 @@ def test_perspective_supplement_drops_pixel_coordinates(tmp_path):
 
 
 @pytest.mark.slow
-def test_a_few_episodes_build_in_the_flows_own_process_like_on_ray(tmp_path):
+def test_a_few_episodes_build_in_the_flows_own_process_like_on_ray(tmp_path, ray_cluster):
     """`--runner auto` (the default) builds 3 episodes without starting Ray; the shards equal a Ray run's."""
     import os
     import shutil
@@ -198,8 +198,8 @@ def test_a_few_episodes_build_in_the_flows_own_process_like_on_ray(tmp_path):
 
     local, ray_started = build(tmp_path / "local")
     assert not ray_started and local["n_episodes"] == 3 and local["n_qa"] > 0
-    on_ray, ray_started = build(tmp_path / "ray", "--runner", "ray")
-    assert ray_started
+    on_ray, ray_started = build(tmp_path / "ray", "--runner", "ray", "--ray-address", ray_cluster)
+    assert not ray_started  # the session's cluster, no local Ray of its own
 
     def qa(out):
         return sorted((r["image_id"], r["subset"], r["question"], r["answer"]) for r in read_shards(out).to_pylist())
