@@ -43,6 +43,9 @@ def test_cli_demo_reports_every_robot_and_stops_cleanly(tmp_path, free_port):
     unclean = {name: code for name, code in out["exit_codes"].items() if code != 0}
     assert not unclean, "; ".join(f"{name} exited {code}: ...{(Path(out['logs']) / f'{name}.log').read_text()[-1500:]}"
                                   for name, code in unclean.items())
+    # each stopped within 5 s of its SIGTERM: the host first, then every satellite and robot, whose
+    # router is gone by then
+    assert set(out["stop_s"]) == set(out["exit_codes"]) and max(out["stop_s"].values()) <= 5.0, out["stop_s"]
     # the demo's secrets were made fresh in the state folder (0700), and went with the run; nothing in the
     # checkout changed (the processes ran in it)
     work = Path(out["logs"])

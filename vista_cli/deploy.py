@@ -238,6 +238,7 @@ class Service:
         self.logdir = Path(logdir)
         self.logdir.mkdir(parents=True, exist_ok=True)
         self.procs: dict[str, subprocess.Popen] = {}
+        self.stop_s: dict[str, float] = {}
 
     def spawn(self, name: str, *args: str) -> subprocess.Popen:
         log = open(self.logdir / f"{name}.log", "w")
@@ -284,27 +285,39 @@ class Service:
 
     def stop(self) -> dict[str, int]:
         """SIGTERM every process, the host first (so it does not try to reassign robots of
-        satellites that are only shutting down)."""
-        codes = {}
-        host = self.procs.get("host")
-        if host is not None and host.poll() is None:
-            try:
-                os.killpg(host.pid, signal.SIGTERM)
-                host.wait(10)
-            except (ProcessLookupError, subprocess.TimeoutExpired):
-                pass
-        for name, p in self.procs.items():
+        satellites that are only shutting down); each one's exit code. :attr:`stop_s` holds how long
+        each took from its signal to its exit (s): the satellites and robots stop after their host
+        is gone, as they must whatever state their router is in."""
+        codes: dict[str, int] = {}
+        self.stop_s = {}
+        sent: dict[str, float] = {}
+
+        def signal_(name: str, p: subprocess.Popen) -> None:
             if p.poll() is None:
                 try:
                     os.killpg(p.pid, signal.SIGTERM)
+                    sent[name] = time.monotonic()
                 except ProcessLookupError:
                     pass
-        for name, p in self.procs.items():
+
+        def reap(name: str, p: subprocess.Popen) -> None:
             try:
                 codes[name] = p.wait(10)
             except subprocess.TimeoutExpired:
                 os.killpg(p.pid, signal.SIGKILL)
                 codes[name] = p.wait(5)
+            if name in sent:
+                self.stop_s[name] = round(time.monotonic() - sent[name], 2)
+
+        host = self.procs.get("host")
+        if host is not None:
+            signal_("host", host)
+            reap("host", host)
+        others = {name: p for name, p in self.procs.items() if name != "host"}
+        for name, p in others.items():
+            signal_(name, p)
+        for name, p in others.items():
+            reap(name, p)
         return codes
 
 
@@ -351,4 +364,4 @@ def run_demo(seconds: float, config: str | None = None, logdir: str | None = Non
     return {"seconds": round(window, 2), "robots": robots,
             "satellites": {s: {"assigned": v.get("assigned"), "mean_batch": v.get("mean_batch"),
                                "inference_ms_p50": v.get("inference_ms_p50")} for s, v in after["satellites"].items()},
-            "exit_codes": codes, "logs": str(svc.logdir)}
+            "exit_codes": codes, "stop_s": svc.stop_s, "logs": str(svc.logdir)}
