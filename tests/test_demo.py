@@ -14,10 +14,28 @@ from vista_core.catalog.store import Catalog
 pytestmark = pytest.mark.slow
 REFERENCE = Path(__file__).parent / "data" / "demo_catalog_d1e8cdb.json"
 # The 60 score rows as `vista demo` gives them today (written after the CLI split, the pydantic
-# settings and the grouped flow parameters, before any change of behaviour after them): a refactor
-# keeps every row to 1e-9 (two runs on one machine agree exactly). A row whose content hash moved
-# with the CPU (FastUMI's float64 sin/cos, below) is held to the older reference's tolerances only.
+# settings and the grouped flow parameters, before any change of behaviour after them): on a CPU
+# with the same vector units as the pin's (its "cpu"), a refactor keeps every row to 1e-9 (two runs
+# on one machine agree exactly). Another CPU's libm and numpy take other vector paths (FMA,
+# AVX-512) and round differently: a FastUMI episode's content hash moves (its float64 sin/cos) and
+# that row is held to the older reference's tolerances only; every other row to CROSS_CPU_TOL
+# (measured between the first pin's host and an AVX2+FMA AMD EPYC: S 2.4e-10 points, tracking 4.0e-8 m, on the
+# replay that is out of reach on r1pro; 1.2e-12 or less on the rest).
 PINNED = Path(__file__).parent / "data" / "demo_scores_pinned.json"
+CROSS_CPU_TOL = 1e-6  # points, m and deg alike
+
+
+def cpu_fingerprint() -> str:
+    """The vector units that decide float64 rounding in libm and numpy (Linux's /proc/cpuinfo)."""
+    import platform
+
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+        flags = set(text.split("flags", 1)[1].split("\n", 1)[0].split())
+    except (OSError, IndexError):
+        flags = set()
+    units = {"avx", "avx2", "fma", "avx512f", "avx512dq", "avx512vl", "avx512bw"}
+    return platform.machine() + ":" + ",".join(sorted(flags & units))
 PINNED_COLUMNS = ("S", "S_home", "s_tc", "s_sr", "s_ef", "min_collision_dist_m", "max_track_pos_err_m", "max_track_rot_err_deg")
 # The replay's arithmetic changed order (mink's frame-task residual computed over the QP's joints:
 # equal to mink's to 1e-12), which 8 IK iterations a tick and 500 Hz physics carry into the last
@@ -73,18 +91,20 @@ def test_demo_runs_the_ingest_flow_and_matches_the_previous_path(tmp_path):
         assert got["max_track_pos_err_m"] == pytest.approx(want["max_track_pos_err_m"], abs=POS_TOL_M), key
         assert got["max_track_rot_err_deg"] == pytest.approx(want["max_track_rot_err_deg"], abs=ROT_TOL_DEG), key
 
-    pinned = json.loads(PINNED.read_text())["scores"]
+    pin = json.loads(PINNED.read_text())
+    pinned, same_cpu = pin["scores"], pin["cpu"] == cpu_fingerprint()
+    tol = 1e-9 if same_cpu else CROSS_CPU_TOL
     assert set(pinned) == set(scores) and len(pinned) == 60
     for key, want in pinned.items():
         got = scores[key]
         assert (got["replay_hash"], got["score_version"]) == (want["replay_hash"], want["score_version"]), key
         if got["content_hash"] != want["content_hash"]:  # another CPU's float64 sin/cos (FastUMI HDF5 only)
-            assert key.startswith("fastumi_hdf5"), key
+            assert not same_cpu and key.startswith("fastumi_hdf5"), key
             continue
         for col in PINNED_COLUMNS:
             assert (got[col] is None) == (want[col] is None), (key, col)
             if want[col] is not None:
-                assert abs(got[col] - want[col]) <= 1e-9, (key, col, got[col], want[col])
+                assert abs(got[col] - want[col]) <= tol, (key, col, got[col], want[col], pin["cpu"], cpu_fingerprint())
 
     # The old path's structure on today's replay code: every robot reads each episode again and
     # computes continuity itself (the ingest now reads once, computes continuity once and batches

@@ -168,7 +168,10 @@ def test_s3_ingest_flow_is_idempotent_and_exports_from_object_storage(s3_env, ra
              if i.type == pafs.FileType.File and "/part-" in i.path]
     assert parts and all(p.endswith(".parquet") for p in parts)
 
-    again = vista(*ingest)  # idempotent: nothing new to read into the catalog, nothing replayed
+    # idempotent: nothing new to read into the catalog, nothing replayed (in the flow's own process:
+    # the re-run has no replay to give a Ray)
+    again = vista(*ingest[:-2])
+    assert again["runner"] == "local"
     assert (again["replays"], again["episode_rows_written"], again["skipped_already_scored"]) == (0, 0, 4)
 
     s = vista("catalog", "summary", f"s3://{b}/catalog")

@@ -41,7 +41,7 @@ def _check_manifest_adds_up(m):
 @pytest.mark.slow
 def test_cli_build_with_ground_truth(tmp_path, ray_cluster):
     src = tmp_path / "src"
-    make_mixed_dataset(src, config=SynthConfig(image_size=96, n_waypoints=2))
+    make_mixed_dataset(src, config=SynthConfig(image_size=64, n_waypoints=2))  # 64 px: every subset still gets questions
     out = tmp_path / "vqa"
     cmd = [sys.executable, "-m", "vista_cli.main", "vqa", "build", str(src), "--out", str(out), "--frames", "3", "--json",
            "--ray-address", ray_cluster]
