@@ -18,6 +18,13 @@ os.environ.setdefault("PREFECT_HOME", str(_CACHE / "prefect"))
 os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
 os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "120")  # a loaded 2-core machine
 os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
+# Ray (>= 2.5x) authenticates every connection with a token, which a bare ray.init() otherwise
+# writes to ~/.ray/auth_token and `ray start` refuses to run without: one random token for the
+# whole session, so every Ray the tests start (local or the shared cluster) and every process
+# that joins one holds the same, and nothing is written under $HOME
+import secrets as _secrets
+
+os.environ.setdefault("RAY_AUTH_TOKEN", _secrets.token_hex(32))
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
@@ -111,13 +118,8 @@ def ray_cluster(free_port):
     (``--ray-address``), instead of each run starting a local Ray of its own. Every process of the
     cluster carries this fixture's token in its environment, so it is ended exactly at the end
     (``vista_cli.reaper.sweep``) without ``ray stop``, which would end every Ray on the machine.
-    Tests of a run's own local Ray (its start, its kill -9) keep ``--ray-num-cpus``.
-
-    Ray (>= 2.5x) refuses ``ray start`` without an authentication token, and every node and
-    driver must hold the same one: a fresh random token goes into this process's environment
-    (``RAY_AUTH_TOKEN``) for as long as the cluster runs, so the `vista` processes the tests start
-    inherit it, as a user's shell would."""
-    import secrets
+    Tests of a run's own local Ray (its start, its kill -9) keep ``--ray-num-cpus``. Its nodes and
+    the `vista` processes that join it hold the session's ``RAY_AUTH_TOKEN`` (above)."""
     import shutil
     import subprocess
     import sys
@@ -128,8 +130,6 @@ def ray_cluster(free_port):
     token = uuid.uuid4().hex
     # short folders: Ray's unix sockets live under the temp folder (path limit ~107 bytes)
     tmp = [Path(tempfile.mkdtemp(prefix="vray", dir="/tmp")) for _ in range(2)]
-    saved_token = os.environ.get("RAY_AUTH_TOKEN")
-    os.environ["RAY_AUTH_TOKEN"] = secrets.token_hex(32)
     env = {**os.environ, reaper.TOKEN_ENV: token, "PYTHONPATH": str(REPO), "RAY_USAGE_STATS_ENABLED": "0",
            "RAY_prestart_worker_first_driver": "0"}  # as the README's commands
     env.pop("RAY_ADDRESS", None)
@@ -150,10 +150,6 @@ def ray_cluster(free_port):
         reaper.sweep(token, {os.getpid()}, grace_s=5.0)
         for t in tmp:
             shutil.rmtree(t, ignore_errors=True)
-        if saved_token is None:
-            os.environ.pop("RAY_AUTH_TOKEN", None)
-        else:
-            os.environ["RAY_AUTH_TOKEN"] = saved_token
 
 
 # property tests draw the same examples on every run (reproducible CI), many of them
