@@ -116,7 +116,7 @@ def ray_cluster(free_port):
     """The session's Ray cluster, "127.0.0.1:port": a head and a second node of one CPU each, started
     at first use (``ray start``, ~10 s) and shared by every test that runs a flow on Ray
     (``--ray-address``), instead of each run starting a local Ray of its own. Every process of the
-    cluster carries this fixture's token in its environment, so it is ended exactly at the end
+    cluster carries this fixture's reaper mark in its environment, so it is ended exactly at the end
     (``vista_cli.reaper.sweep``) without ``ray stop``, which would end every Ray on the machine.
     Tests of a run's own local Ray (its start, its kill -9) keep ``--ray-num-cpus``. Its nodes and
     the `vista` processes that join it hold the session's ``RAY_AUTH_TOKEN`` (above)."""
@@ -127,10 +127,10 @@ def ray_cluster(free_port):
 
     from vista_cli import reaper
 
-    token = uuid.uuid4().hex
+    mark = uuid.uuid4().hex
     # short folders: Ray's unix sockets live under the temp folder (path limit ~107 bytes)
     tmp = [Path(tempfile.mkdtemp(prefix="vray", dir="/tmp")) for _ in range(2)]
-    env = {**os.environ, reaper.TOKEN_ENV: token, "PYTHONPATH": str(REPO), "RAY_USAGE_STATS_ENABLED": "0",
+    env = {**os.environ, reaper.TOKEN_ENV: mark, "PYTHONPATH": str(REPO), "RAY_USAGE_STATS_ENABLED": "0",
            "RAY_prestart_worker_first_driver": "0"}  # as the README's commands
     env.pop("RAY_ADDRESS", None)
     ray = Path(sys.executable).parent / "ray"
@@ -147,7 +147,7 @@ def ray_cluster(free_port):
         start(f"--address={address}", f"--temp-dir={tmp[1]}")
         yield address
     finally:
-        reaper.sweep(token, {os.getpid()}, grace_s=5.0)
+        reaper.sweep(mark, {os.getpid()}, grace_s=5.0)
         for t in tmp:
             shutil.rmtree(t, ignore_errors=True)
 

@@ -24,6 +24,18 @@ REFERENCE = Path(__file__).parent / "data" / "demo_catalog_d1e8cdb.json"
 PINNED = Path(__file__).parent / "data" / "demo_scores_pinned.json"
 CROSS_CPU_TOL = 1e-6  # points, m and deg alike
 
+PINNED_COLUMNS = ("S", "S_home", "s_tc", "s_sr", "s_ef", "min_collision_dist_m", "max_track_pos_err_m", "max_track_rot_err_deg")
+# The replay's arithmetic changed order (mink's frame-task residual computed over the QP's joints:
+# equal to mink's to 1e-12), which 8 IK iterations a tick and 500 Hz physics carry into the last
+# digits; measured: S within 2.8e-5 points, tracking errors within 9e-8 m and 2e-6 deg. Everything
+# the speed-ups skip is exact (pair skipping: 0.0 difference in benchmarks/replay_throughput.py).
+# The compiled tick loop (vista_core/replay/native) sums in yet another order: on 59 of the 60
+# replays it matches the reference within 4.8e-5 points and 1.8e-7 m; on the one whose right arm is
+# out of reach on r1pro (the IK creeping at its limits, 8 iterations every tick, the QPs' active
+# sets decided by the last digits) measured S within 8.9e-4 points and the tracking error within
+# 1.7e-6 m and 8.1e-3 deg of the reference (the Python loop today: 3.4e-5, 6.4e-8 m, 2.5e-6 deg).
+S_TOL, POS_TOL_M, ROT_TOL_DEG = 5e-3, 1e-5, 0.05
+
 
 def cpu_fingerprint() -> str:
     """The vector units that decide float64 rounding in libm and numpy (Linux's /proc/cpuinfo)."""
@@ -36,17 +48,6 @@ def cpu_fingerprint() -> str:
         flags = set()
     units = {"avx", "avx2", "fma", "avx512f", "avx512dq", "avx512vl", "avx512bw"}
     return platform.machine() + ":" + ",".join(sorted(flags & units))
-PINNED_COLUMNS = ("S", "S_home", "s_tc", "s_sr", "s_ef", "min_collision_dist_m", "max_track_pos_err_m", "max_track_rot_err_deg")
-# The replay's arithmetic changed order (mink's frame-task residual computed over the QP's joints:
-# equal to mink's to 1e-12), which 8 IK iterations a tick and 500 Hz physics carry into the last
-# digits; measured: S within 2.8e-5 points, tracking errors within 9e-8 m and 2e-6 deg. Everything
-# the speed-ups skip is exact (pair skipping: 0.0 difference in benchmarks/replay_throughput.py).
-# The compiled tick loop (vista_core/replay/native) sums in yet another order: on 59 of the 60
-# replays it matches the reference within 4.8e-5 points and 1.8e-7 m; on the one whose right arm is
-# out of reach on r1pro (the IK creeping at its limits, 8 iterations every tick, the QPs' active
-# sets decided by the last digits) measured S within 8.9e-4 points and the tracking error within
-# 1.7e-6 m and 8.1e-3 deg of the reference (the Python loop today: 3.4e-5, 6.4e-8 m, 2.5e-6 deg).
-S_TOL, POS_TOL_M, ROT_TOL_DEG = 5e-3, 1e-5, 0.05
 
 
 def test_demo_runs_the_ingest_flow_and_matches_the_previous_path(tmp_path):

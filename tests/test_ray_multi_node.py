@@ -30,9 +30,9 @@ def _alive_nodes(address: str) -> list[dict]:
 
 
 def test_multi_node_ingest_runs_scoring_tasks_on_both_nodes(ray_cluster, tmp_path):
-    cluster = ray_cluster  # the session's two nodes of one CPU each (tests/conftest.py)
+    # ray_cluster: the session's two nodes of one CPU each (tests/conftest.py)
     deadline = time.time() + 60
-    while len(nodes := _alive_nodes(cluster)) < 2 and time.time() < deadline:
+    while len(nodes := _alive_nodes(ray_cluster)) < 2 and time.time() < deadline:
         time.sleep(1.0)
     assert len(nodes) == 2 and all(n["cpus"] == 1 for n in nodes), nodes
     raw = tmp_path / "raw"
@@ -41,7 +41,7 @@ def test_multi_node_ingest_runs_scoring_tasks_on_both_nodes(ray_cluster, tmp_pat
         write_episodes([synth_episode(700 + k, cfg)], "fastumi_hdf5", raw, f"episode_{k}", fps=30.0)
     cat = tmp_path / "catalog"
     cmd = [str(BIN / "vista"), "ingest", str(raw), "--catalog", str(cat), "--embodiment", "rm75", "--batch-size", "1",
-           "--ray-address", cluster, "--json"]
+           "--ray-address", ray_cluster, "--json"]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     stats = json.loads(proc.stdout[proc.stdout.index("{"):])
@@ -50,4 +50,4 @@ def test_multi_node_ingest_runs_scoring_tasks_on_both_nodes(ray_cluster, tmp_pat
     rows = Catalog(cat).read("scores").to_pylist()
     assert len(rows) == 6 and {r["embodiment"] for r in rows} == {"rm75"}
     # the cluster outlives the run (it is the user's); a re-run replays nothing (tests/test_flows_ingest.py)
-    assert len(_alive_nodes(cluster)) == 2
+    assert len(_alive_nodes(ray_cluster)) == 2
