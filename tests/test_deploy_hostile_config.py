@@ -54,6 +54,11 @@ def test_deploy_hostile_key_files_others_may_read_are_refused(tmp_path):
     one_line(vista("deploy", "up", path), "mode 0644")  # the host reads every key
 
 
+def test_deploy_hostile_a_missing_model_file_is_named_in_one_line(tmp_path):
+    path = fleet_config(tmp_path, model="no-such-policy.yaml")
+    one_line(vista("deploy", "up", path), f"{tmp_path / 'no-such-policy.yaml'}: No such file or directory")
+
+
 def test_deploy_hostile_a_key_file_cannot_add_a_user(tmp_path):
     path = fleet_config(tmp_path)
     key = tmp_path / "keys" / "robot-r1.key"

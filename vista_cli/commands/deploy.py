@@ -41,7 +41,10 @@ def cmd_deploy(args: argparse.Namespace) -> int:
             err = exc.errors()[0]
             where = ".".join(str(p) for p in err.get("loc", ()))
             raise UsageError(f"{args.config}: {where + ': ' if where else ''}{err.get('msg', '').removeprefix('Value error, ')}") from None
-        except (ValueError, KeyError, OSError) as exc:
+        except OSError as exc:  # a file the config names (its model, a key, a certificate): args are (errno, text)
+            raise UsageError(f"{args.config}: {exc.filename}: {exc.strerror}" if exc.filename else
+                             f"{args.config}: {exc.strerror or exc}") from None
+        except (ValueError, KeyError) as exc:
             raise UsageError(f"{args.config}: {exc.args[0] if exc.args else exc}") from None
     return _deploy(args)
 
