@@ -13,6 +13,8 @@ os.environ.setdefault("HF_HOME", str(_CACHE / "hf"))
 os.environ.setdefault("HF_LEROBOT_HOME", str(_CACHE / "lerobot"))
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("RAY_TMPDIR", str(_CACHE / "ray"))
+if os.environ.get("PYTEST_XDIST_WORKER"):  # each parallel worker's local Rays in a folder of its own
+    os.environ["RAY_TMPDIR"] = str(Path(os.environ["RAY_TMPDIR"]) / os.environ["PYTEST_XDIST_WORKER"])
 os.environ.setdefault("MPLCONFIGDIR", str(_CACHE / "mpl"))
 os.environ.setdefault("PREFECT_HOME", str(_CACHE / "prefect"))
 os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
@@ -38,9 +40,30 @@ SHARED = REPO.parent / "shared"
 _PREFECT: dict = {}
 
 
+# Two phases (scripts/run-tests): the suite in parallel workers (`-n 2`), then the tests marked
+# `serial` -- those that measure a rate or a time (deploy rate floors, a command's stop) -- alone,
+# with `--serial-only`. A plain `pytest` runs everything in one process, as before.
+def pytest_addoption(parser) -> None:
+    parser.addoption("--serial-only", action="store_true",
+                     help="run only the tests marked serial (the second phase of scripts/run-tests)")
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    parallel = bool(os.environ.get("PYTEST_XDIST_WORKER")) or bool(getattr(config.option, "numprocesses", None))
+    serial_only = config.getoption("--serial-only")
+    if not (parallel or serial_only):
+        return
+    keep, drop = [], []
+    for item in items:
+        (keep if (item.get_closest_marker("serial") is not None) == serial_only else drop).append(item)
+    if drop:
+        config.hook.pytest_deselected(items=drop)
+        items[:] = keep
+
+
 def pytest_configure(config) -> None:
     if os.environ.get("VISTA_TEST_PREFECT_API", "") == "ephemeral" or os.environ.get("PREFECT_API_URL"):
-        return
+        return  # (parallel workers inherit the controller's server through PREFECT_API_URL)
     import socket
     import subprocess
     import sys
@@ -75,9 +98,9 @@ def pytest_unconfigure(config) -> None:
 @pytest.fixture(scope="session", autouse=True)
 def prefect_api():
     """The session's Prefect API URL (None: each process uses a temporary server), once it answers."""
-    proc = _PREFECT.get("proc")
-    if proc is None:
-        yield os.environ.get("PREFECT_API_URL")
+    proc, url = _PREFECT.get("proc"), os.environ.get("PREFECT_API_URL")
+    if url is None:
+        yield None
         return
     import time
     import urllib.request
@@ -85,13 +108,13 @@ def prefect_api():
     deadline = time.monotonic() + 300
     while True:
         try:
-            urllib.request.urlopen(_PREFECT["url"] + "/health", timeout=2).read()
+            urllib.request.urlopen(url + "/health", timeout=2).read()
             break
         except OSError:
-            if proc.poll() is not None or time.monotonic() > deadline:
+            if (proc is not None and proc.poll() is not None) or time.monotonic() > deadline:
                 raise RuntimeError(f"the tests' Prefect server did not start (log: {_CACHE / 'prefect-server' / 'server.log'})")
             time.sleep(0.3)
-    yield _PREFECT["url"]
+    yield url
 
 
 @pytest.fixture(scope="session")

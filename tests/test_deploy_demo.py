@@ -12,7 +12,7 @@ import yaml
 
 REPO = Path(__file__).resolve().parents[1]
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.serial]  # rate floors and stop times: run alone
 
 
 def test_cli_demo_reports_every_robot_and_stops_cleanly(tmp_path, free_port):

@@ -26,7 +26,7 @@ from vista_core.deploy.session import open_client, payload_bytes
 
 RATE = 20.0
 ROBOTS = ("rm75-1", "acone-1", "r1pro-1")
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.serial]  # rate floors and stop times: run alone
 
 
 @pytest.fixture(scope="module")

@@ -115,6 +115,7 @@ def test_deploy_hostile_secrets_are_never_written_into_a_work_tree(tmp_path):
     assert ".vista-deploy/" in (REPO / ".gitignore").read_text()
 
 
+@pytest.mark.serial  # times the command
 def test_deploy_hostile_status_honours_its_timeout_against_a_silent_listener(tmp_path):
     server = socket.socket()
     server.bind(("127.0.0.1", 0))

@@ -20,7 +20,7 @@ REPO = Path(__file__).resolve().parents[1]
 RATE = 20.0
 USERS = {"host": "h-secret", "robot": "r-secret", "satellite": "s-secret"}
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.serial]  # rate floors and stop times: run alone
 
 
 @pytest.fixture(scope="module")

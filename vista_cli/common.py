@@ -8,7 +8,7 @@ import math
 import os
 import sys
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from vista_cli.output import clean
 
@@ -262,18 +262,29 @@ def add_reader_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--state-layout", help=COMMON_HELP["--state-layout"])
 
 
-def run_supervised(what: str, target: Callable[..., Any], *args: Any, grace_s: float = 3.0) -> int:
-    """``target(*args)`` in a child process that this one supervises, so that SIGTERM or SIGINT
-    always end the command within about ``grace_s`` + 1 s: the signal is passed on to the child, which
-    may shut down gracefully, and a child still running ``grace_s`` seconds later (a library
-    retrying a server that is gone) is killed. The child's exit status, or 0 after a stop."""
+def _call_by_name(target: str, *args: Any) -> Any:
+    """Import ``module:function`` and call it (in the supervised child, so the parent never imports it)."""
+    import importlib
+
+    module, _, name = target.partition(":")
+    return getattr(importlib.import_module(module), name)(*args)
+
+
+def run_supervised(what: str, target: str, *args: Any, grace_s: float = 3.0) -> int:
+    """``module:function`` called with ``args`` in a child process that this one supervises, so that
+    SIGTERM or SIGINT always end the command within about ``grace_s`` + 1 s: the signal is passed on to
+    the child, which may shut down gracefully, and a child still running ``grace_s`` seconds later (a
+    library retrying a server that is gone) is killed. The target is imported only in the child: the
+    parent holds no library whose exit handlers could wait on a server that is gone. The child's exit
+    status, or 0 after a stop."""
     import multiprocessing
     import signal
     import threading
 
     stop = threading.Event()
     before = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGTERM, signal.SIGINT)}
-    child = multiprocessing.get_context("spawn").Process(target=target, args=args, name=f"vista-{what}")
+    child = multiprocessing.get_context("spawn").Process(target=_call_by_name, args=(target, *args),
+                                                         name=f"vista-{what}")
     try:
         child.start()
         while child.is_alive() and not stop.wait(0.1):

@@ -13,12 +13,10 @@ from vista_cli.common import UsageError, run_supervised
 def cmd_serve(args: argparse.Namespace) -> int:
     if not os.environ.get("PREFECT_API_URL"):
         raise UsageError("set PREFECT_API_URL to a Prefect server (e.g. `prefect server start`, then http://127.0.0.1:4200/api)")
-    from deployments.serve import serve_all
-
     # in a supervised child: SIGTERM / Ctrl-C end it within 5 s, whatever state the Prefect server is in
     # (Prefect's runner takes SIGTERM for a graceful shutdown that waits on the server)
-    return run_supervised("serve", serve_all, str(Path(args.source).resolve()), str(Path(args.catalog).resolve()),
-                          [e for e in args.embodiment.split(",") if e], None if args.no_schedule else args.cron)
+    return run_supervised("serve", "deployments.serve:serve_all", str(Path(args.source).resolve()),
+                          str(Path(args.catalog).resolve()), [e for e in args.embodiment.split(",") if e], None if args.no_schedule else args.cron)
 
 
 def cmd_server_start(args: argparse.Namespace) -> int:
