@@ -538,3 +538,42 @@ def test_atomic_writes_by_concurrent_writers_never_collide_or_tear(tmp_path):
     with pytest.raises(FileExistsError):
         with atomic.new_folder(tmp_path / "folder"):
             pass
+
+
+def test_a_killed_writers_temporary_is_swept_and_a_live_ones_is_kept(tmp_path):
+    """A writer killed mid-write (SIGKILL: no cleanup runs) leaves its hidden temporary; taking the
+    catalog's lock removes it, while a live writer's temporary (a process still writing) and
+    another host's recent one stay; a temporary unchanged for an hour goes whatever wrote it."""
+    import signal
+    import time
+
+    from vista_core.catalog.store import Catalog
+
+    cat = Catalog(tmp_path / "cat")
+    scores = tmp_path / "cat" / "scores"
+    scores.mkdir(parents=True)
+    code = ("import sys, time; from vista_core import atomic\n"
+            "with atomic.replacing(sys.argv[1]) as tmp:\n"
+            "    tmp.write_text('half'); print(tmp.name, flush=True); time.sleep(600)")
+    killed = subprocess.Popen([sys.executable, "-c", code, str(scores / "part-a.parquet")], stdout=subprocess.PIPE, text=True)
+    live = subprocess.Popen([sys.executable, "-c", code, str(scores / "part-b.parquet")], stdout=subprocess.PIPE, text=True)
+    try:
+        dead_tmp, live_tmp = scores / killed.stdout.readline().strip(), scores / live.stdout.readline().strip()
+        assert dead_tmp.name.startswith(".part-a.parquet.") and dead_tmp.exists() and live_tmp.exists()
+        killed.send_signal(signal.SIGKILL)
+        killed.wait(30)
+        assert dead_tmp.exists()  # nothing ran in the killed process
+        other_host = scores / ".part-c.parquet.00000000-1-0123abcd.tmp"  # another host's writer, just now
+        other_host.write_text("x")
+        old = scores / ".part-d.parquet.0123456789ab.tmp"  # an older name, an hour untouched
+        old.write_text("x")
+        os.utime(old, (time.time() - 3700, time.time() - 3700))
+        keep = scores / ".hidden-but-not-ours"
+        keep.write_text("x")
+        with cat.lock("test"):
+            pass
+        assert not dead_tmp.exists() and not old.exists()
+        assert live_tmp.exists() and other_host.exists() and keep.exists()
+    finally:
+        live.kill()
+        live.wait(30)

@@ -30,6 +30,7 @@ class ChatServer:
         self.inflight = 0
         self.max_inflight = 0
         self.bad_requests = 0
+        self.client_timeout_s = 0.7  # the tests' OpenAIConfig.timeout_s
         self.lock = threading.Lock()
         server = self
 
@@ -51,11 +52,13 @@ class ChatServer:
                 with server.lock:
                     server.inflight += 1
                     server.max_inflight = max(server.max_inflight, server.inflight)
+                    self.counted = True
                 try:
                     self._handle()
                 finally:
                     with server.lock:
-                        server.inflight -= 1
+                        if self.counted:
+                            server.inflight -= 1
 
             def _handle(self):
                 body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
@@ -80,6 +83,12 @@ class ChatServer:
                 if mode == "500":
                     return self._send(503, {"error": "overloaded"})
                 if mode == "slow" and n == 1:
+                    # the client gives up after its timeout and may send its next request then: from
+                    # just before that moment this answer no longer counts as the client's in flight
+                    time.sleep(max(0.0, server.client_timeout_s - 0.15))
+                    with server.lock:
+                        server.inflight -= 1
+                        self.counted = False
                     time.sleep(1.5)
                 content = "[{'Question': broken" if mode == "malformed" else GOOD
                 self._send(200, {"id": "x", "object": "chat.completion", "model": body["model"],

@@ -1,10 +1,12 @@
 """Write-then-rename: a reader sees the old file (or folder) or the new one, never half of one.
 
-Every write goes to a temporary name of its own beside the target -- ``.<name>.<random>.tmp``,
-created exclusively, so two writers of the same target never share one -- is optionally
-``fsync`` ed, and is renamed into place (atomic on POSIX within one filesystem). A write that
-fails removes its temporary file. Files get the mode an ordinary ``open`` would give (0666 less
-the umask), folders 0777 less the umask.
+Every write goes to a temporary name of its own beside the target --
+``.<name>.<host>-<pid>-<random>.tmp`` (``host``: 8 hex digits of the host name's hash), created
+exclusively, so two writers of the same target never share one -- is optionally ``fsync`` ed,
+and is renamed into place (atomic on POSIX within one filesystem). A write that fails removes its
+temporary file; one whose process was killed leaves it, and :func:`sweep_abandoned` removes it
+later (its writer is gone from this host, or it has not changed for an hour). Files get the mode
+an ordinary ``open`` would give (0666 less the umask), folders 0777 less the umask.
 
 :func:`replacing` and :func:`new_folder` are the two primitives; the ``write_*`` helpers are
 built on them.
@@ -12,9 +14,13 @@ built on them.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
+import re
 import shutil
+import socket
+import time
 import uuid
 from contextlib import contextmanager
 from pathlib import Path
@@ -24,8 +30,59 @@ if TYPE_CHECKING:
     import pyarrow as pa
 
 
+def _host_tag() -> str:
+    return hashlib.sha256(socket.gethostname().encode()).hexdigest()[:8]
+
+
+_TEMPORARY = re.compile(r"^\..+\.(?:(?P<host>[0-9a-f]{8})-(?P<pid>\d+)-)?[0-9a-f]{8,12}\.tmp$")
+
+
 def _temporary(path: Path) -> Path:
-    return path.with_name(f".{path.name}.{uuid.uuid4().hex[:12]}.tmp")
+    return path.with_name(f".{path.name}.{_host_tag()}-{os.getpid()}-{uuid.uuid4().hex[:8]}.tmp")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process: alive
+        return True
+    return True
+
+
+def sweep_abandoned(folder: str | Path, stale_s: float = 3600.0) -> list[Path]:
+    """Remove the temporary files and folders in ``folder`` whose writer was killed mid-write:
+    written on this host by a process that is gone, or (another host's, or an older name without
+    its writer) unchanged for ``stale_s`` seconds. A live writer's temporary is never touched.
+    Returns what was removed."""
+    folder = Path(folder)
+    removed: list[Path] = []
+    try:
+        entries = list(os.scandir(folder))
+    except FileNotFoundError:
+        return removed
+    host, now = _host_tag(), time.time()
+    for entry in entries:
+        m = _TEMPORARY.match(entry.name)
+        if m is None:
+            continue
+        try:
+            age = now - entry.stat(follow_symlinks=False).st_mtime
+        except FileNotFoundError:  # renamed into place meanwhile
+            continue
+        if m["pid"] is not None and m["host"] == host:
+            if _alive(int(m["pid"])):
+                continue
+        elif age < stale_s:
+            continue
+        path = Path(entry.path)
+        if entry.is_dir(follow_symlinks=False):
+            shutil.rmtree(path, ignore_errors=True)
+        else:
+            path.unlink(missing_ok=True)
+        removed.append(path)
+    return removed
 
 
 @contextmanager

@@ -370,7 +370,8 @@ class Catalog:
         heartbeat refreshed every few seconds. A lock is stale -- and taken over -- when its process
         is gone (same host) or its heartbeat is older than ``stale_s``. A live lock makes this wait
         up to ``wait_s`` seconds (``on_wait`` is told once who holds it), then raise
-        :class:`CatalogLocked`.
+        :class:`CatalogLocked`. Once held, the temporary files a killed writer left in a local
+        catalog are removed (:func:`vista_core.atomic.sweep_abandoned`; never a live writer's).
         """
         lock = _RemoteLock(self.loc.child(".lock")) if self.loc else _LocalLock(self.root / ".lock")
         me = {"owner": owner, "pid": os.getpid(), "host": socket.gethostname(), "since": utcnow().isoformat(),
@@ -391,6 +392,9 @@ class Catalog:
                 on_wait(holder)
                 told = True
             time.sleep(0.5)
+        if not self.loc:
+            for folder in (self.root, *(self.root / t for t in TABLES), *(self.root / "quarantine" / t for t in TABLES)):
+                atomic.sweep_abandoned(folder)
         stop = threading.Event()
 
         def beat() -> None:

@@ -102,31 +102,81 @@ def _smallest_singular(emb: Embodiment, arm: str, q: np.ndarray) -> float:
     return float(sv[min(5, len(sv) - 1)])
 
 
+#: how long the "without a time limit" check holds the worst tick's target (s of the replay's own
+#: ticks), and the progress (m per second held) below which it stops early
+HOLD_S = 2.0
+HOLD_PROGRESS_M_PER_S = 0.001
+
+
+def hold_target(ik: TickIK, arm: str, target: tuple[np.ndarray, np.ndarray], q: np.ndarray,
+                hold_s: float = HOLD_S) -> tuple[float, float, np.ndarray]:
+    """The closest the replay's own controller gets to ``target`` when it holds it from ``q``.
+
+    The tick IK (the replay's solver, within its per-tick velocity budget, collision rows and
+    joint limits) is iterated tick after tick on the one target, starting at the replay's
+    configuration ``q`` of that tick, for up to ``hold_s`` seconds, stopping early once a second
+    gains less than 1 mm. Returns the best (position error m, rotation error deg, q) over the
+    start and every held tick, so it is never worse than where the replay stood. Unlike one
+    unbounded quasi-static solve, each step stays within a tick's velocity budget, so the check
+    cannot leap across the joint space and report a shortfall the replay never had.
+    """
+    site = ik.emb.arms[arm].ee_site_id
+    data = ik.config.data
+    qpos = np.asarray(q, float).copy()
+
+    def error(qq: np.ndarray) -> tuple[float, float]:
+        data.qpos[:] = qq
+        mujoco.mj_kinematics(ik.config.model, data)
+        return (float(np.linalg.norm(data.site_xpos[site] - target[0])), _rot_err_deg(target[1], data.site_xmat[site]))
+
+    best = (*error(qpos), qpos.copy())
+    ticks = max(1, int(round(hold_s / ik.period_s)))
+    window = max(1, int(round(1.0 / ik.period_s)))
+    mark = best[0]
+    for i in range(1, ticks + 1):
+        qpos = ik.solve({arm: target}, qpos).q.copy()
+        pos, rot = error(qpos)
+        if pos + 1e-3 * rot < best[0] + 1e-3 * best[1]:
+            best = (pos, rot, qpos.copy())
+        if pos < ik.p.tol_pos_m and np.radians(rot) < ik.p.tol_rot_rad:
+            break
+        if i % window == 0:
+            if mark - best[0] < HOLD_PROGRESS_M_PER_S:
+                break
+            mark = best[0]
+    return best
+
+
 def diagnose(emb: Embodiment, arm: str, t_s: float, target: tuple[np.ndarray, np.ndarray], q: np.ndarray,
-             q_cmds: np.ndarray, k: int, tick_s: float, ik: TickIK, static_ik: TickIK, min_dist: float,
+             q_cmds: np.ndarray, k: int, tick_s: float, ik: TickIK, min_dist: float,
              collision_margin: float, pos_err_m: float, rot_err_deg: float) -> str:
     """The true cause of the worst-tracked tick ``k`` (arm ``arm`` at ``t_s``).
 
-    The target is first re-solved quasi-statically (no velocity limit, to convergence) from the
-    configuration the replay had: if even that leaves a residual (> 5 mm or > 2 deg) the target is
-    **out of reach** of the arm from there (what blocks it -- a joint limit, the collision
-    constraint, a singularity -- is named). Otherwise the target was reachable and the replay lost
-    it dynamically: **velocity-limited** (joints at their per-tick budget in the ticks before),
-    **near singularity**, **collision avoidance**, **joint limit**, or else **tracking lag** of
-    the joint controller.
+    Every number comes from this replay: ``q`` is the configuration it commanded at tick ``k``,
+    ``pos_err_m`` / ``rot_err_deg`` the error it measured there. The target is first held from
+    ``q`` by the replay's own controller with no time limit (:func:`hold_target`): if even that
+    leaves a residual (> 5 mm or > 2 deg) the target is **out of reach** of the arm from there --
+    the shortfall reported is the best of that check and of the replay itself, so never larger than
+    the replay's own error -- and what blocks it (a joint limit, the collision constraint, a
+    singularity) is named. Otherwise the target was reachable and the replay lost it in time:
+    **velocity-limited** (joints at their per-tick budget in the ticks before), **near
+    singularity**, **collision avoidance**, **joint limit**, or else **tracking lag** of the joint
+    controller.
     """
     where = f"{arm} arm at t={t_s:.2f}s"
     if pos_err_m <= 0.005 and rot_err_deg <= 1.0:
         return f"tracked within 5 mm / 1 deg (worst: {1000 * pos_err_m:.1f} mm, {rot_err_deg:.2f} deg, {where})"
-    res = static_ik.solve({arm: target}, q, max_iters=60)
-    if res.pos_err_m[arm] > 0.005 or np.degrees(res.rot_err_rad[arm]) > 2.0:
-        blocks = _at_limit(emb, arm, res.q)
+    short_m, short_deg, q_best = hold_target(ik, arm, target, q)
+    if short_m > 0.005 or short_deg > 2.0:
+        if short_m > pos_err_m:  # the replay's own pose stays the closest known
+            short_m, short_deg = pos_err_m, rot_err_deg
+        blocks = _at_limit(emb, arm, q_best)
         detail = [f"joint limit {', '.join(blocks)}"] if blocks else []
-        if static_ik.collision_active():
+        if ik.collision_active():
             detail.append("collision constraint")
-        if _smallest_singular(emb, arm, res.q) < 0.02:
+        if _smallest_singular(emb, arm, q_best) < 0.02:
             detail.append("singular")
-        return (f"out of reach: {where}, {1000 * res.pos_err_m[arm]:.0f} mm / {np.degrees(res.rot_err_rad[arm]):.0f} deg short "
+        return (f"out of reach: {where}, {1000 * short_m:.0f} mm / {short_deg:.0f} deg short "
                 f"even without a time limit" + (f" ({'; '.join(detail)})" if detail else ""))
     a = emb.arms[arm]
     lo = max(0, k - 5)
@@ -257,7 +307,7 @@ def score_episode(ep: Episode, emb: Embodiment, params: ReplayParams | None = No
     arm_w = arms[iw]
     s = time.perf_counter()
     cause = diagnose(emb, arm_w, float(traj.t_s[kw]), (traj.arms[arm_w].position[kw], traj.arms[arm_w].quat_wxyz[kw]),
-                     q_cmds[kw + 1], q_cmds, kw, tick_s, ik, static_ik, float(min_dist[kw]), p.ik.collision_min_distance_m,
+                     q_cmds[kw + 1], q_cmds, kw, tick_s, ik, float(min_dist[kw]), p.ik.collision_min_distance_m,
                      float(pos_err[kw, iw]), float(rot_err[kw, iw]))
     t_diag = time.perf_counter() - s
     kc = int(np.argmin(min_dist))
