@@ -117,3 +117,34 @@ def test_holding_a_target_starts_where_the_replay_stood_and_only_improves(embodi
     mujoco.mj_kinematics(emb.model, d)
     assert float(np.linalg.norm(d.site_xpos[site] - far[0])) == pytest.approx(pos, abs=1e-9)  # q is the reported best
 
+
+
+def test_a_real_orbslam3_trajectory_gets_a_cause_its_own_diagnostics_bear_out(tmp_path, embodiments):
+    """A real ORB-SLAM3 camera trajectory (tests/data/README.md: 139 rows, 4.6 s at 30 Hz, the
+    camera travelling 0.35 m) laid out as a UMI demo folder -- ``camera_trajectory.csv`` as UMI's
+    ORB-SLAM3 writes it, beside a video of one frame per row -- read, pre-checked and replayed on
+    each robot at home: a cause's shortfall is never above the worst error of the replay's own
+    per-tick diagnostics + 1 mm (before, rm75's read 1209 mm against a worst of 228 mm)."""
+    from pathlib import Path
+
+    from test_formats_conformance import frames, one, orbslam3_csv
+
+    from vista_core.precheck import precheck
+    from vista_core.replay.engine import ReplayParams
+    from vista_core.video import write_video
+
+    rows = np.loadtxt(Path(__file__).parent / "data" / "orbslam3_camera_trajectory_rgbd.txt")
+    assert rows.shape == (139, 8)
+    demo = tmp_path / "demos" / "demo_C0001_2024.10.05_08.00.00.000000"
+    csv = orbslam3_csv(demo / "camera_trajectory.csv", (rows[:, 0] - rows[0, 0]) / 1e9, rows[:, 1:4], rows[:, 4:8], fps=30.0)
+    write_video(demo / "raw_video.mp4", frames(len(rows)), 30)
+    ep = one(csv.parent.parent.parent)
+    assert precheck(ep).passed
+    causes = {}
+    for name in ROBOTS:
+        r = score_episode(ep, embodiments[name], ReplayParams(keep_diagnostics=True))
+        worst_mm = 1000 * max(r.diagnostics[f"{a}_pos_err_m"].max() for a in ep.arms)
+        short = shortfall_mm(r.cause)
+        assert short is None or short <= worst_mm + 1.0, (name, r.cause, worst_mm)
+        causes[name] = short
+    assert causes["rm75"] is not None, causes  # out of reach at rm75's home: the property is exercised

@@ -49,7 +49,7 @@ def one(path, **opts):
 # --------------------------------------------------------------------------- ORB-SLAM3 csv
 
 
-def orbslam3_csv(path, t, pos, quat, *, lead_in=0, recently_lost=(), lost=(), flip_every_other=False):
+def orbslam3_csv(path, t, pos, quat, *, lead_in=0, recently_lost=(), lost=(), flip_every_other=False, fps=60.0):
     """``camera_trajectory.csv`` as UMI's ORB-SLAM3 fork writes it.
 
     Layout facts (cheng-chi/ORB_SLAM3, src/System.cc ``System::SaveTrajectoryCSV``, src/Tracking.cc,
@@ -71,7 +71,7 @@ def orbslam3_csv(path, t, pos, quat, *, lead_in=0, recently_lost=(), lost=(), fl
         if k in lost:
             rows.append(f"{idx},{last:.6f},4,true,false,0,0,0,0,0,0,0")
             continue
-        last = idx / 60.0
+        last = idx / fps
         q = -quat[k] if flip_every_other and k % 2 else quat[k]
         state = 3 if k in recently_lost else 2
         kf = "true" if k % 15 == 0 and state == 2 else "false"

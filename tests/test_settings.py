@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from vista_core.ingest import _hash, score_version
+from vista_core.ingest import _hash, score_version, verdict_key
 from vista_core.precheck import PrecheckConfig
 from vista_core.replay.engine import ReplayParams
 from vista_core.replay.ik import IKParams
@@ -27,10 +27,14 @@ DUMP_HASHES = {
     "replay default": (lambda: ReplayParams().model_dump(exclude={"keep_diagnostics"}), "bb7fb052582b2bdd"),
     "replay changed": (lambda: ReplayParams(control_hz=25, home="paper", ik=IKParams(collision_avoidance=False, max_iters=20))
                        .model_dump(exclude={"keep_diagnostics"}), "d99825a69c90f7aa"),
-    "verdict search": (lambda: VerdictParams(placement="search").model_dump(), "be0fb3fbcba0bb4d"),
-    "verdict fixed, retimed": (lambda: VerdictParams(placement="fixed", fixed_offset_m=(0.1, 0, -0.05), fixed_yaw_deg=30,
-                                                     retime=RetimeParams(k_max=4)).model_dump(), "69289952e71c8eea"),
-    "verdict search box": (lambda: VerdictParams(search=PlacementParams(box_m=0.1, waypoints=5)).model_dump(), "4282f0d00ee700fd"),
+    # the verdict's part of the key (issue 34 changed the search -- lattice seeds, full-replay check
+    # and polish -- so searched replays are keyed anew; a fixed placement's key no longer holds the
+    # search's settings, which its replay does not depend on)
+    "verdict search": (lambda: verdict_key(VerdictParams(placement="search")), "2cf1698b01e7ad91"),
+    "verdict fixed, retimed": (lambda: verdict_key(VerdictParams(placement="fixed", fixed_offset_m=(0.1, 0, -0.05), fixed_yaw_deg=30,
+                                                                 retime=RetimeParams(k_max=4))), "f48aebd75e0c1e3f"),
+    "verdict search box": (lambda: verdict_key(VerdictParams(placement="search", search=PlacementParams(box_m=0.1, waypoints=5))),
+                           "78bbfb4000124a77"),
     "precheck": (lambda: PrecheckConfig().model_dump(), "3449a14be83388f2"),
 }
 
@@ -155,3 +159,17 @@ def test_a_cross_field_rule_is_a_validation_error_through_pydantic():
         TypeAdapter(GCurve).validate_python({"d_min": 5, "d_max": 1, "d_scale": 1})
     with pytest.raises(ValidationError, match="must be > 0"):
         TypeAdapter(ScoreParams).validate_python({"pos_curve": {"d_min": 1, "d_max": 2, "d_scale": 0}})
+
+
+def test_a_fixed_placements_key_does_not_move_with_the_search_settings(tmp_path):
+    from vista_core.ingest import replay_hash
+
+    robot = tmp_path / "robot"
+    robot.mkdir()
+    (robot / "model.xml").write_text("<mujoco/>")
+    fixed = VerdictParams(placement="fixed", fixed_offset_m=(0.1, 0, 0))
+    assert replay_hash(robot, ReplayParams(), fixed) == replay_hash(robot, ReplayParams(), fixed.model_copy(
+        update={"search": PlacementParams(box_m=0.1)}))
+    searched = VerdictParams(placement="search")
+    assert replay_hash(robot, ReplayParams(), searched) != replay_hash(robot, ReplayParams(), searched.model_copy(
+        update={"search": PlacementParams(box_m=0.1)}))

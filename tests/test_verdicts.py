@@ -178,3 +178,20 @@ def test_export_writes_a_retimed_episode_slowed_by_its_factor(tmp_path):
     na = LeRobotDataset("vista/export", root=a.dataset).num_frames
     nb = LeRobotDataset("vista/export", root=b.dataset).num_frames
     assert abs(nb - (2 * (na - 1) + 1)) <= 1, (na, nb)
+
+
+def test_placement_search_matches_a_full_replay_grid_where_the_screen_alone_missed(embodiments):
+    """rm75, both arms rising 0.5 m: the earlier search (10 undamped screens, one final replay)
+    stayed at home (S 3.4) while the 45-replay grid of benchmarks/placement_search.py finds S 28.6
+    at (+0.1, -0.1, -0.2) m. The search now replays its best screened candidates in full and
+    polishes by full replays: it reaches at least that grid point's S - 2, with every replay
+    counted and the answer the best of them."""
+    from vista_core.replay.alignment import Placement
+
+    emb = embodiments["rm75"]
+    ep = line(np.array([0.0, 0.0, 1.0]), 0.5, 0.1)
+    grid_best = score_episode(ep, emb, placement=Placement((0.1, -0.1, -0.2))).S
+    v = verdict(ep, emb, params=VerdictParams(placement="search"))
+    assert v.S_placed >= grid_best - 2.0, (v.S_home, v.S_placed, grid_best, v.placement)
+    assert v.S_placed == v.score.S > v.S_home and not v.placement.is_home
+    assert v.n_replays >= 1 + VerdictParams().search.replays  # home + the best screened candidates, at least

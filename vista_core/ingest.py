@@ -38,7 +38,7 @@ from vista_core.scoring.continuity import continuity_measures, continuity_score
 if TYPE_CHECKING:  # the catalog's record of an episode (vista_core.catalog sits below the ingest)
     from vista_core.catalog.query import Known
 
-__all__ = ["EpisodeRef", "list_refs", "load_refs", "validate_batch", "score_item", "score_row", "replay_hash",
+__all__ = ["EpisodeRef", "list_refs", "load_refs", "validate_batch", "score_item", "score_row", "replay_hash", "verdict_key",
            "score_version", "rescore_table", "robot"]
 
 
@@ -66,8 +66,14 @@ def replay_hash(robot_folder: str | Path, replay: ReplayParams, verdict_params: 
     key = {"files": files, "replay": replay.model_dump(exclude={"keep_diagnostics"}), "scorer": SCORER_VERSION}
     vp = verdict_params or VerdictParams()
     if vp != VerdictParams():  # the home placement without retiming keeps the key it always had
-        key["verdict"] = vp.model_dump()
+        key["verdict"] = verdict_key(vp)
     return _hash(key)
+
+
+def verdict_key(vp: VerdictParams) -> dict[str, Any]:
+    """What of the verdict settings a replay result depends on: the search's settings only when
+    the placement is searched (a fixed placement's replay does not change with them)."""
+    return vp.model_dump(exclude=None if vp.placement == "search" else {"search"})
 
 
 def score_version(params: ScoreParams) -> str:

@@ -11,10 +11,23 @@ together) under which the robot executes it best:
    The candidate's estimate is ``min(g(IK residual))`` over the waypoints (the fidelity curves),
    times the self-collision map of the closest pair met, lowered when the joint speeds needed
    between waypoints exceed the velocity limits (``S_kin``);
-2. **refine** by a pattern search: from home, try ``±step`` along x, y, z and yaw, move to the
-   best, halve the step, ``rounds`` times (1 + 8 x rounds screens);
-3. **replay** once, with physics, at the best candidate. Home is always a candidate: when the
-   placed replay does not beat the home replay, the result is the home placement.
+2. **seed** on a lattice: every translation with ``lattice`` values per axis across the box (3:
+   -box, 0, +box; 27 screens, home among them), so a placement that needs a move along several
+   axes at once is found even where no single-axis move from home helps;
+3. **refine** by a pattern search from the best seed: try ``±step`` (a quarter of the box, a
+   quarter of the yaw range) along x, y, z and yaw, move to the best, halve the step, ``rounds``
+   times (8 screens a round);
+4. **replay** the best ``replays`` screened candidates at least ``spread_m`` apart in full, with
+   physics -- a screen is an estimate, the full replay is the answer -- then
+5. **polish by full replays**: from the best replayed candidate, try ``±polish_m`` along x, y and z
+   with full replays, move to the best, halve, ``polish_rounds`` times (6 replays a round).
+
+Home is always a candidate: when no placed replay beats the home replay, the result is the home
+placement. ``benchmarks/placement_search.py`` compares the result with a 45-replay grid.
+
+The screen's IK is damped (``SCREEN_DAMPING``): an undamped Gauss-Newton step towards a target out
+of reach leaps to the joint limits, and its residual then ranks candidates by where the leap
+landed, not by how close the arm can get.
 
 **Retiming.** A demonstration that is only too fast becomes usable when played slower: the
 smallest uniform slow-down ``k`` in ``[1, k_max]`` at which s_ef reaches ``target_s_ef`` *and* S is
@@ -39,13 +52,22 @@ from vista_core.scoring.aggregate import ScoreParams
 from vista_core.settings import Settings, setting
 
 
+#: the screen's IK damping (module doc: undamped steps towards unreachable targets leap)
+SCREEN_DAMPING = 1e-2
+
+
 class PlacementParams(Settings):
     """Where the search may put the demonstration and how hard it looks."""
 
     box_m: float = setting(0.25, ge=0, le=1.0, description="translation of the start within ±box_m of home (m, per axis)")
     yaw_deg: float = setting(60.0, ge=0, le=180, description="yaw about the robot's vertical axis within ±yaw_deg (deg)")
-    waypoints: int = setting(10, ge=2, le=200, description="subsampled ticks each candidate is screened on")
+    waypoints: int = setting(20, ge=2, le=200, description="subsampled ticks each candidate is screened on")
+    lattice: int = setting(3, ge=1, le=9, description="seed screens per axis across the box (odd: home among them)")
     rounds: int = setting(3, ge=1, le=8, description="pattern-search rounds (each halves the step)")
+    replays: int = setting(6, ge=1, le=20, description="full replays of the best screened candidates")
+    spread_m: float = setting(0.04, ge=0, le=1.0, description="...at least this far apart (m)")
+    polish_m: float = setting(0.05, ge=0, le=0.5, description="first step of the full-replay polish (m; 0 = none)")
+    polish_rounds: int = setting(2, ge=0, le=6, description="full-replay polish rounds (each halves the step)")
     good_enough: float = setting(99.0, ge=0, le=100, description="skip the search when home already scores this S")
 
 
@@ -66,6 +88,11 @@ class Screen:
     speed_util: float
 
 
+def _rank(s: Screen) -> tuple[float, float]:
+    """Screens ordered best first by (S_kin, then the smaller residual)."""
+    return (s.s_kin, -s.residual_m)
+
+
 @dataclass
 class SearchResult:
     best: Placement
@@ -74,6 +101,44 @@ class SearchResult:
     @property
     def n_screens(self) -> int:
         return len(self.screens)
+
+    def top(self, k: int, spread_m: float = 0.0) -> list[Placement]:
+        """The ``k`` best screened placements other than home, best first, each at least
+        ``spread_m`` (translation) or 10 deg (yaw) from every one before it."""
+        out: list[Placement] = []
+        for s in sorted((s for s in self.screens if not s.placement.is_home), key=_rank, reverse=True):
+            p = s.placement
+            if all(np.linalg.norm(np.subtract(p.offset_m, o.offset_m)) >= spread_m or abs(p.yaw_deg - o.yaw_deg) >= 10.0
+                   for o in out):
+                out.append(p)
+            if len(out) == k:
+                break
+        return out
+
+
+def polish(replay: Callable[[Placement], "object"], start: Placement, start_S: float, params: PlacementParams):
+    """Pattern search by full replays from ``start`` (its S ``start_S``): try ``±step`` along x, y
+    and z within the box, move to the best, halve the step, ``polish_rounds`` times. Returns
+    (placement, its replay or None when ``start`` stays best, replays spent)."""
+    best, best_S, best_r, n = start, start_S, None, 0
+    step = params.polish_m
+    for _ in range(params.polish_rounds if step > 0 else 0):
+        round_best = None
+        for axis in range(3):
+            for sign in (1.0, -1.0):
+                off = np.array(best.offset_m)
+                off[axis] = np.clip(off[axis] + sign * step, -params.box_m, params.box_m)
+                cand = Placement(tuple(float(v) for v in off), best.yaw_deg)
+                if cand == best:
+                    continue
+                r = replay(cand)
+                n += 1
+                if round_best is None or r.S > round_best[1].S:
+                    round_best = (cand, r)
+        if round_best is not None and round_best[1].S > best_S:
+            best, best_r, best_S = round_best[0], round_best[1], round_best[1].S
+        step /= 2
+    return best, best_r, n
 
 
 class Screener:
@@ -91,7 +156,8 @@ class Screener:
         # screening IK: no collision constraint or clearance term (the closest pair met is measured
         # instead), few iterations -- a cheap estimate; the final replay has everything on
         base = ik_params or IKParams()
-        screen_ik = base.model_copy(update={"collision_avoidance": False, "clearance_m": 0.0, "tol_pos_m": 5e-4, "tol_rot_rad": 5e-3})
+        screen_ik = base.model_copy(update={"collision_avoidance": False, "clearance_m": 0.0, "tol_pos_m": 5e-4, "tol_rot_rad": 5e-3,
+                                            "damping": max(base.damping, SCREEN_DAMPING)})
         self.ik = TickIK(emb, self.arms, 1.0 / traj.control_hz, screen_ik, velocity_limited=False)
         self.vmax = emb.velocity_limit.copy()
         self.dofs = self.ik.dofs
@@ -145,9 +211,15 @@ def search_placement(screen: Callable[[Placement], Screen], params: PlacementPar
         return seen[key]
 
     lim = np.array([params.box_m] * 3 + [params.yaw_deg])
-    centre = np.zeros(4)
-    best = evaluate(centre)
-    step = lim / 2
+    best = evaluate(np.zeros(4))
+    if params.box_m > 0 and params.lattice > 1:
+        axis = np.linspace(-params.box_m, params.box_m, params.lattice)
+        for dx, dy, dz in np.array(np.meshgrid(axis, axis, axis, indexing="ij")).reshape(3, -1).T:
+            s = evaluate(np.array([dx, dy, dz, 0.0]))
+            if _rank(s) > _rank(best):
+                best = s
+    centre = np.array([*best.placement.offset_m, best.placement.yaw_deg])
+    step = lim / 4
     for _ in range(params.rounds):
         cands = []
         for axis in range(4):
@@ -157,8 +229,8 @@ def search_placement(screen: Callable[[Placement], Screen], params: PlacementPar
                 x = centre.copy()
                 x[axis] = np.clip(x[axis] + sign * step[axis], -lim[axis], lim[axis])
                 cands.append(evaluate(x))
-        top = max(cands, key=lambda s: (s.s_kin, -s.residual_m), default=best)
-        if (top.s_kin, -top.residual_m) > (best.s_kin, -best.residual_m):
+        top = max(cands, key=_rank, default=best)
+        if _rank(top) > _rank(best):
             best = top
             centre = np.array([*best.placement.offset_m, best.placement.yaw_deg])
         step = step / 2

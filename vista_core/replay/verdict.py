@@ -15,7 +15,7 @@ from vista_core.embodiment import Embodiment
 from vista_core.episode import Episode
 from vista_core.replay.alignment import Placement
 from vista_core.replay.engine import EpisodeScore, ReplayParams, score_episode
-from vista_core.replay.placement import PlacementParams, RetimeParams, retime, screener_for, search_placement
+from vista_core.replay.placement import PlacementParams, RetimeParams, polish, retime, screener_for, search_placement
 from vista_core.scoring.aggregate import ScoreParams
 from vista_core.scoring.continuity import ContinuityMeasures, continuity_measures
 from vista_core.settings import Settings, setting
@@ -42,6 +42,7 @@ class Verdict:
     retime_factor: float | None
     retimed: EpisodeScore | None
     n_screens: int = 0
+    n_replays: int = 1  # full replays spent (the home replay, the placed candidates', the retiming's)
 
     @property
     def S_retimed(self) -> float | None:
@@ -57,7 +58,7 @@ def verdict(ep: Episode, emb: Embodiment, replay: ReplayParams | None = None, sc
     vp = params or VerdictParams()
     cont = continuity or continuity_measures(ep)
     home = score_episode(ep, emb, rp, score_params, continuity=cont)
-    chosen, placement, S_placed, n_screens = home, Placement(), None, 0
+    chosen, placement, S_placed, n_screens, n_replays = home, Placement(), None, 0, 1
     if vp.placement == "fixed":
         placement = Placement(tuple(vp.fixed_offset_m), vp.fixed_yaw_deg)
         chosen = home if placement.is_home else score_episode(ep, emb, rp, score_params, placement=placement, continuity=cont)
@@ -68,12 +69,25 @@ def verdict(ep: Episode, emb: Embodiment, replay: ReplayParams | None = None, sc
             screener = screener_for(ep, emb, rp.control_hz, vp.search.waypoints, score_params, rp.ik, rp.home)
             found = search_placement(screener, vp.search)
             n_screens = found.n_screens
-            if not found.best.is_home:
-                placed = score_episode(ep, emb, rp, score_params, placement=found.best, continuity=cont)
-                if placed.S > home.S:  # home is a candidate: never report worse than home
-                    chosen, placement, S_placed = placed, found.best, placed.S
+            def replay_at(pl: Placement) -> EpisodeScore:
+                return score_episode(ep, emb, rp, score_params, placement=pl, continuity=cont)
+
+            for candidate in found.top(vp.search.replays, vp.search.spread_m):  # the screen ranks, full replays decide
+                placed = replay_at(candidate)
+                n_replays += 1
+                if placed.S > chosen.S:  # home is a candidate: never report worse than home
+                    chosen, placement, S_placed = placed, candidate, placed.S
+            if not placement.is_home:
+                best, replayed, n = polish(replay_at, placement, chosen.S, vp.search)
+                n_replays += n
+                if replayed is not None:
+                    chosen, placement, S_placed = replayed, best, replayed.S
     factor, retimed = None, None
     if vp.retime is not None:
-        factor, retimed = retime(lambda k: score_episode(ep, emb, rp, score_params, placement=placement, time_scale=k,
-                                                         continuity=cont), vp.retime, s_ef_at_1=chosen.s_ef)
-    return Verdict(chosen, home, placement, home.S, S_placed, factor, retimed, n_screens)
+        def slowed(k: float) -> EpisodeScore:
+            nonlocal n_replays
+            n_replays += 1
+            return score_episode(ep, emb, rp, score_params, placement=placement, time_scale=k, continuity=cont)
+
+        factor, retimed = retime(slowed, vp.retime, s_ef_at_1=chosen.s_ef)
+    return Verdict(chosen, home, placement, home.S, S_placed, factor, retimed, n_screens, n_replays)
