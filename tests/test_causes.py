@@ -120,11 +120,12 @@ def test_holding_a_target_starts_where_the_replay_stood_and_only_improves(embodi
 
 
 def test_a_real_orbslam3_trajectory_gets_a_cause_its_own_diagnostics_bear_out(tmp_path, embodiments):
-    """A real ORB-SLAM3 camera trajectory (tests/data/README.md: 139 rows, 4.6 s at 30 Hz, the
-    camera travelling 0.35 m) laid out as a UMI demo folder -- ``camera_trajectory.csv`` as UMI's
-    ORB-SLAM3 writes it, beside a video of one frame per row -- read, pre-checked and replayed on
-    each robot at home: a cause's shortfall is never above the worst error of the replay's own
-    per-tick diagnostics + 1 mm (before, rm75's read 1209 mm against a worst of 228 mm)."""
+    """A real ORB-SLAM3 camera trajectory (tests/data/README.md: 139 rows at 30 Hz, the camera
+    travelling 0.82 m, ending 0.59 m from its start) laid out as a UMI demo folder --
+    ``camera_trajectory.csv`` as UMI's ORB-SLAM3 writes it, beside a video of one frame per row --
+    read, pre-checked and replayed on each robot at home: a cause's shortfall is never above the
+    worst error of the replay's own per-tick diagnostics + 1 mm (before: rm75 "860 mm short"
+    against a worst of 220 mm, acone 425 against 209; now 192 and 205)."""
     from pathlib import Path
 
     from test_formats_conformance import frames, one, orbslam3_csv

@@ -1,4 +1,5 @@
-"""`vista precheck`, `formats`, `synth`, `score`: raw episodes, checked, generated and scored (no catalog)."""
+"""`vista precheck`, `formats`, `synth`, `score`, `why`: raw episodes, checked, generated, scored and
+explained (no catalog)."""
 
 from __future__ import annotations
 
@@ -136,6 +137,41 @@ def cmd_score(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_why(args: argparse.Namespace) -> int:
+    from vista_core.formats import read_source
+    from vista_core.episode import LoadFailure
+    from vista_core.precheck import precheck
+    from vista_core.replay.engine import ReplayParams
+    from vista_core.replay.why import explain
+
+    source = Path(args.source)
+    check_source(source, args.format)
+    emb = load_robot(args.embodiment)
+    check_home(emb, args.home)
+    items = [it for it in read_source(source, args.format, read_options(args))
+             if args.episode is None or it.episode_id == args.episode]
+    if not items:
+        raise UsageError(f"{source}: no episode {clean(args.episode)!r} (`vista precheck {source}` lists them)" if args.episode
+                         else f"{source}: no episode found")
+    if len(items) > 1:
+        raise UsageError(f"{source} holds {len(items)} episodes; pick one with --episode (e.g. {clean(items[0].episode_id)!r})")
+    item = items[0]
+    pre = precheck(item)
+    if isinstance(item, LoadFailure) or not pre.passed:
+        detail = "; ".join(pre.details) or ",".join(pre.reasons)
+        print(f"{clean(pre.episode_id)} is not replayed: it fails the pre-check ({clean(detail)})")
+        return 0
+    out = explain(item, emb, ReplayParams(control_hz=args.control_hz, home=args.home), parse_weights(args.weights),
+                  fixes=not args.no_fixes)
+    if args.json:
+        print(dumps({"episode_id": out.episode_id, "embodiment": out.embodiment, "scores": out.scores, "limit": out.limit,
+                     "lines": out.lines, "fix": out.fix}))
+    else:
+        for line in out.lines:
+            print(clean(line))
+    return 0
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     """This module's commands on the `vista` command line."""
     pc = sub.add_parser("precheck", help="completeness pre-check of raw episodes (file or folder)")
@@ -179,3 +215,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     sc.add_argument("--diagnostics", help="folder for per-tick Parquet diagnostics")
     sc.add_argument("--json", action="store_true")
     sc.set_defaults(func=cmd_score)
+
+    wy = sub.add_parser("why", help="explain one episode's verdict on one robot: what limited it, where, by how much, "
+                                    "and what would fix it")
+    wy.add_argument("source", help="an episode file or folder (with --episode when it holds several)")
+    wy.add_argument("--embodiment", required=True, help="one robot name or folder")
+    wy.add_argument("--episode", help="the episode id within SOURCE (as `vista precheck` lists it)")
+    add_reader_options(wy)
+    wy.add_argument("--weights")
+    wy.add_argument("--control-hz", type=number(positive=True, maximum=10000), default=50.0, help="replay control rate (Hz)")
+    wy.add_argument("--home", default="default", help="which home the placement starts from ('paper': the authors')")
+    wy.add_argument("--no-fixes", action="store_true", help="one replay only: skip the placement search and the retiming")
+    wy.add_argument("--json", action="store_true")
+    wy.set_defaults(func=cmd_why)
