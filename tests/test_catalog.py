@@ -22,7 +22,7 @@ def sc(h, emb, S, sv="v1", t=T0):
     return {"episode_id": h, "content_hash": h, "embodiment": emb, "replay_hash": "rh", "score_version": sv, "scorer_version": "replay-1",
             "weights": [1.0, 1.0, 1.0], "max_step_pos_m": 0.01, "max_step_rot_deg": 1.0, "min_collision_dist_m": 0.05,
             "max_track_pos_err_m": 0.001, "max_track_rot_err_deg": 0.5, "s_tc": 100.0, "s_sr": 100.0, "s_ef": S, "S": S,
-            "min_collision_pair": ["a", "b"], "cause": "x", "control_hz": 50.0, "n_ticks": 10, "diagnostics": None,
+            "min_collision_pair": ["a", "b"], "best_clearance_m": None, "cause": "x", "control_hz": 50.0, "n_ticks": 10, "diagnostics": None,
             "error": None, "placement_mode": "home", "S_home": S, "S_placed": None, "placement_offset_m": [0.0, 0.0, 0.0],
             "placement_yaw_deg": 0.0, "retime_factor": None, "S_retimed": None, "home_raw": [0.05, 0.001, 0.5],
             "placed_raw": None, "retimed_raw": None, "run_id": "r", "scored_at": t}
@@ -33,7 +33,7 @@ def test_empty_catalog_reads_and_summarises(tmp_path):
     assert cat.read("episodes").num_rows == 0
     s = summary(cat)
     assert s["episodes"] == 0 and s["scores"] == []
-    assert json.loads((tmp_path / "c" / "catalog.json").read_text())["schema_version"] == 2
+    assert json.loads((tmp_path / "c" / "catalog.json").read_text())["schema_version"] == 3
 
 
 def test_latest_row_per_key_wins_and_nothing_half_written(tmp_path):

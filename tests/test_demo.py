@@ -92,6 +92,16 @@ def test_demo_runs_the_ingest_flow_and_matches_the_previous_path(tmp_path):
         assert got["max_track_pos_err_m"] == pytest.approx(want["max_track_pos_err_m"], abs=POS_TOL_M), key
         assert got["max_track_rot_err_deg"] == pytest.approx(want["max_track_rot_err_deg"], abs=ROT_TOL_DEG), key
 
+    # self-collision describes the demonstration: at every replay's closest tick with s_sr < 50, no
+    # posture with the TCPs held (within the velocity budget from the tick before) keeps the pair
+    # more than 5 mm further apart than the replay did (issue 34; rm75's folded elbows are forced)
+    low = [r for r in scores.values() if r["s_sr"] is not None and r["s_sr"] < 50]
+    assert low and all(r["best_clearance_m"] is not None for r in low)
+    for r in low:
+        assert r["min_collision_dist_m"] >= r["best_clearance_m"] - 0.005, (r["episode_id"], r["embodiment"], r["cause"])
+        assert "posture forced" in r["cause"] or "reachable" in r["cause"], r["cause"]
+    assert all(r["best_clearance_m"] is None for r in scores.values() if r["s_sr"] is not None and r["s_sr"] >= 50)
+
     pin = json.loads(PINNED.read_text())
     pinned, same_cpu = pin["scores"], pin["cpu"] == cpu_fingerprint()
     tol = 1e-9 if same_cpu else CROSS_CPU_TOL

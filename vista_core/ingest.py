@@ -147,7 +147,7 @@ def validate_batch(refs: list[EpisodeRef], robot_folders: list[str], config: Pre
 def _no_scores(replay: ReplayParams) -> dict[str, Any]:
     """The score columns of a row that has no replay (pre-check failed, or the replay failed)."""
     return {**{k: None for k in RAW_MEASURES}, "s_tc": None, "s_sr": None, "s_ef": None, "S": None,
-            "min_collision_pair": None, "cause": None, "control_hz": replay.control_hz, "n_ticks": None, "diagnostics": None,
+            "min_collision_pair": None, "best_clearance_m": None, "cause": None, "control_hz": replay.control_hz, "n_ticks": None, "diagnostics": None,
             "S_home": None, "S_placed": None, "placement_offset_m": None, "placement_yaw_deg": None, "retime_factor": None,
             "S_retimed": None, "home_raw": None, "placed_raw": None, "retimed_raw": None}
 
@@ -181,7 +181,7 @@ def score_row(item: Episode, emb, replay: ReplayParams, score_params: ScoreParam
     retimed = res if v.retime_factor == 1.0 else v.retimed
     return {**base, **{k: getattr(res.raw, k) for k in RAW_MEASURES},
             "s_tc": res.s_tc, "s_sr": res.s_sr, "s_ef": res.s_ef, "S": res.S, "min_collision_pair": res.min_collision_pair,
-            "cause": res.cause, "control_hz": res.control_hz, "n_ticks": res.n_ticks, "diagnostics": diag, "error": None,
+            "best_clearance_m": res.best_clearance_m, "cause": res.cause, "control_hz": res.control_hz, "n_ticks": res.n_ticks, "diagnostics": diag, "error": None,
             "S_home": v.S_home, "S_placed": v.S_placed, "placement_offset_m": list(v.placement.offset_m),
             "placement_yaw_deg": v.placement.yaw_deg, "retime_factor": v.retime_factor, "S_retimed": v.S_retimed,
             "home_raw": raw_of(v.home), "placed_raw": raw_of(res) if v.S_placed is not None else None,

@@ -1,4 +1,4 @@
-"""Catalog schema (version 2; version-1 parts read with the new columns as NULL).
+"""Catalog schema (version 3; parts of versions 1 and 2 read with the newer columns as NULL).
 
 ``episodes`` -- one row per episode (latest ingest wins):
     episode_id, source, format, content_hash, arms (list), n_samples, duration_s,
@@ -10,7 +10,9 @@
     scorer version: what a replay depends on), score_version (hash of weights and curves: what
     re-scoring depends on), scorer_version, weights (list), raw measures (max_step_pos_m,
     max_step_rot_deg, min_collision_dist_m, max_track_pos_err_m, max_track_rot_err_deg),
-    s_tc, s_sr, s_ef, S, min_collision_pair (list), cause, control_hz, n_ticks, diagnostics
+    s_tc, s_sr, s_ef, S, min_collision_pair (list), best_clearance_m (where s_sr < 50: the largest
+    clearance any posture keeps at the closest tick with the TCPs held and within the velocity
+    budget from the tick before, m; version 3), cause, control_hz, n_ticks, diagnostics
     (path or null), error (why the replay could not run: then every score is null),
     placement_mode ("home" | "search" | "fixed"), S_home (the home placement's S), S_placed (the
     best placement's, searched; or the fixed one's), placement_offset_m ([x, y, z] robot frame) and
@@ -32,9 +34,9 @@ import pyarrow as pa
 
 from vista_core.scoring.aggregate import RAW_MEASURES, REPLAY_RAW
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 #: catalogs this code reads (older parts lack the newer columns)
-READABLE_VERSIONS = (1, 2)
+READABLE_VERSIONS = (1, 2, 3)
 
 EPISODES = pa.schema([
     ("episode_id", pa.string()), ("source", pa.string()), ("format", pa.string()), ("content_hash", pa.string()),
@@ -51,7 +53,7 @@ SCORES = pa.schema([
     ("weights", pa.list_(pa.float64())),
     *[(k, pa.float64()) for k in RAW_MEASURES],
     ("s_tc", pa.float64()), ("s_sr", pa.float64()), ("s_ef", pa.float64()), ("S", pa.float64()),
-    ("min_collision_pair", pa.list_(pa.string())), ("cause", pa.string()),
+    ("min_collision_pair", pa.list_(pa.string())), ("best_clearance_m", pa.float64()), ("cause", pa.string()),
     ("control_hz", pa.float64()), ("n_ticks", pa.int64()), ("diagnostics", pa.string()), ("error", pa.string()),
     ("placement_mode", pa.string()), ("S_home", pa.float64()), ("S_placed", pa.float64()),
     ("placement_offset_m", pa.list_(pa.float64())), ("placement_yaw_deg", pa.float64()),

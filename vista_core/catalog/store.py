@@ -2,7 +2,7 @@
 
 Layout::
 
-    CATALOG/catalog.json            {"schema_version": 2}
+    CATALOG/catalog.json            {"schema_version": 3}
     CATALOG/episodes/part-*.parquet
     CATALOG/scores/part-*.parquet
     CATALOG/selections/part-*.parquet

@@ -21,6 +21,7 @@ import numpy as np
 from vista_core.embodiment import Embodiment
 from vista_core.episode import Episode
 from vista_core.replay.alignment import Placement, align
+from vista_core.replay.clearance import best_clearance
 from vista_core.replay.collisions import CollisionMonitor
 from vista_core.replay.ik import IKParams, TickIK
 from vista_core.replay.sim import JointServoSim
@@ -59,6 +60,7 @@ class EpisodeScore:
     max_track_arm: str | None
     max_track_t_s: float
     cause: str
+    best_clearance_m: float | None = None  # s_sr < 50: the best posture's clearance at the closest tick (m)
     timing_s: dict[str, float] = field(default_factory=dict)
     diagnostics: dict[str, np.ndarray] | None = None
 
@@ -100,6 +102,24 @@ def _smallest_singular(emb: Embodiment, arm: str, q: np.ndarray) -> float:
     mujoco.mj_jacSite(m, d, jac_p, jac_r, emb.arms[arm].ee_site_id)
     sv = np.linalg.svd(np.vstack([jac_p, jac_r])[:, emb.arms[arm].dof_adr], compute_uv=False)
     return float(sv[min(5, len(sv) - 1)])
+
+
+#: s_sr below which a replay's closest tick is checked for a better posture (best_clearance_m)
+POSTURE_CHECK_BELOW = 50.0
+#: a posture "was reachable" when the best one keeps the pair this much further apart (m)
+POSTURE_SLACK_M = 0.005
+
+
+def posture_note(pair: tuple[str, str] | None, replay_m: float, best_m: float, t_s: float) -> str:
+    """The cause's posture sentence: whether the closest approach was forced by the TCP path."""
+    where = f"{'–'.join(pair) if pair else 'closest pair'} at t={t_s:.2f}s"
+
+    def gap(d: float) -> str:
+        return f"{1000 * d:.0f} mm apart" if d >= 0 else f"overlapping by {-1000 * d:.0f} mm"
+
+    if best_m <= replay_m + POSTURE_SLACK_M:
+        return f"posture forced: {where}, the best posture keeps them {gap(best_m)}"
+    return f"the replay's posture: {where} {gap(replay_m)}, {1000 * best_m:.0f} mm reachable"
 
 
 #: how long the "without a time limit" check holds the worst tick's target (s of the replay's own
@@ -223,7 +243,7 @@ def score_episode(ep: Episode, emb: Embodiment, params: ReplayParams | None = No
     rot_err = np.zeros((T, len(arms)))
     min_dist = np.zeros(T)
     pair_idx = np.full(T, -1)
-    q_hist = np.zeros((T, emb.model.nq)) if p.keep_diagnostics else None
+    q_hist = np.zeros((T, emb.model.nq))  # reached joint positions per tick (the best-clearance check starts there)
     reached = {a: np.zeros((T, 7)) for a in arms} if p.keep_diagnostics else None
     ik_ok = np.zeros(T, bool)
     q_cmds = np.zeros((T + 1, emb.model.nq))  # commanded joint targets; row 0 = the settled start
@@ -256,11 +276,10 @@ def score_episode(ep: Episode, emb: Embodiment, params: ReplayParams | None = No
         out = native.run_ticks(ik.native, sim, monitor.dist, np.concatenate([np.stack(tgt_pos, 1), np.stack(tgt_quat, 1)], axis=2),
                                np.concatenate(f_adr).astype(int) if f_adr else np.zeros(0, int),
                                np.concatenate(f_val, axis=1) if f_val else np.zeros((T, 0)), p.ik.max_iters, q_cmds,
-                               q_hist is not None)
+                               True)
         site_pos, site_mat = out["site_pos"], out["site_mat"]
         min_dist, pair_idx, ik_ok = out["min_dist"], out["pair_idx"].astype(int), out["ik_ok"]
-        if q_hist is not None:
-            q_hist[:] = out["qpos"]
+        q_hist[:] = out["qpos"]
         t_ik, t_phys, t_col = out["timing"]["ik"], out["timing"]["physics"], out["timing"]["collision"]
     else:
         site_pos = np.zeros((T, len(arms), 3))
@@ -283,8 +302,7 @@ def score_episode(ep: Episode, emb: Embodiment, params: ReplayParams | None = No
             min_dist[k], pair_idx[k] = monitor(sim.model, d)
             t_col += time.perf_counter() - s
             ik_ok[k] = res.converged
-            if q_hist is not None:
-                q_hist[k] = d.qpos
+            q_hist[k] = d.qpos
             q_cmds[k + 1] = q_new
     for i, a in enumerate(arms):
         delta = site_pos[:, i] - tgt_pos[i]
@@ -315,6 +333,12 @@ def score_episode(ep: Episode, emb: Embodiment, params: ReplayParams | None = No
                       float(pos_err.max()), float(rot_err.max()))
     sc = rescore(raw, score_params)
     pair = emb.pair_names(tuple(emb.collision_pairs[pair_idx[kc]])) if pair_idx[kc] >= 0 else None
+    best_clear = None
+    if sc.s_sr < POSTURE_CHECK_BELOW:  # could another posture have kept the closest pair further apart?
+        s = time.perf_counter()
+        best_clear = best_clearance(emb, arms, q_hist[max(kc - 1, 0)], q_hist[kc], tick_s, p.ik).best_m
+        t_diag += time.perf_counter() - s
+        cause += "; " + posture_note(pair, raw.min_collision_dist_m, best_clear, float(traj.t_s[kc]))
     diag = None
     if p.keep_diagnostics:
         names = {i: "|".join(emb.pair_names(tuple(emb.collision_pairs[i]))) for i in set(pair_idx.tolist()) if i >= 0}
@@ -330,7 +354,7 @@ def score_episode(ep: Episode, emb: Embodiment, params: ReplayParams | None = No
         episode_id=ep.episode_id, embodiment=emb.name, s_tc=sc.s_tc, s_sr=sc.s_sr, s_ef=sc.s_ef, S=sc.S, raw=raw,
         control_hz=p.control_hz, n_ticks=T, sample_hz=cont.sample_hz,
         min_collision_pair=list(pair) if pair else None, min_collision_t_s=float(traj.t_s[kc]),
-        max_track_arm=arm_w, max_track_t_s=float(traj.t_s[kw]), cause=cause,
+        max_track_arm=arm_w, max_track_t_s=float(traj.t_s[kw]), cause=cause, best_clearance_m=best_clear,
         timing_s={"total": total, "ik": t_ik, "physics": t_phys, "collision": t_col, "settle": t_settle,
                   "diagnose": t_diag, "bookkeeping": total - t_ik - t_phys - t_col - t_settle - t_diag},
         diagnostics=diag,
