@@ -48,6 +48,14 @@ def pytest_addoption(parser) -> None:
                      help="run only the tests marked serial (the second phase of scripts/run-tests)")
 
 
+#: the longest test files, longest first (their summed durations in a parallel run): the parallel
+#: phase hands files out in collection order, so these go first and the short ones fill in after
+#: (longest-first keeps one long file from starting last and running alone at the end)
+LONGEST_FIRST = ("test_learn_model.py", "test_vqa_build.py", "test_train_flows.py", "test_e2e_prefect_server.py",
+                 "test_object_storage.py", "test_demo.py", "test_hostile_e2e.py", "test_flows_ingest.py",
+                 "test_learn_train.py", "test_task_runner.py", "test_flows_faults.py")
+
+
 def pytest_collection_modifyitems(config, items) -> None:
     parallel = bool(os.environ.get("PYTEST_XDIST_WORKER")) or bool(getattr(config.option, "numprocesses", None))
     serial_only = config.getoption("--serial-only")
@@ -59,6 +67,9 @@ def pytest_collection_modifyitems(config, items) -> None:
     if drop:
         config.hook.pytest_deselected(items=drop)
         items[:] = keep
+    if parallel:  # stable: a file's tests keep their order
+        rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+        items.sort(key=lambda it: rank.get(it.path.name, len(rank)))
 
 
 def pytest_configure(config) -> None:
