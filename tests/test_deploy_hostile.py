@@ -419,20 +419,25 @@ def test_deploy_hostile_observations_dated_ahead_never_evict_the_real_ones(fleet
     epoch, seq = real_epoch(fleet, victim)
     attacker = session_as(fleet, f"robot-{victim}")
     st0 = fleet.status()
+    sent = 48
     try:
-        for k in range(120):
+        for k in range(sent):
             o = observation(victim, seq + 1 + k, epoch=epoch)
             o.t_ns += 3600 * 10**9  # an hour ahead
             attacker.put(P.key_obs(victim), P.encode(o))
-            time.sleep(0.1 / 3)  # within the key's rate budget: each is judged on its timestamp
+            # 8 Hz: with the robot's own 10 Hz, under the key's budget of 2 x 10 Hz, so most reach
+            # the timestamp check (a loaded machine delivers some in bursts: the rate limit takes those)
+            time.sleep(1 / 8)
         rates = commands_keep_coming(fleet, 3.0)
     finally:
         attacker.close()
     st = fleet.status()
     sat = assigned(st, victim)
-    future = st["satellites"][sat]["rejected_by_robot"][victim].get("future timestamp", 0) \
-        - st0["satellites"][sat]["rejected_by_robot"].get(victim, {}).get("future timestamp", 0)
-    assert future >= 60, st["satellites"][sat]["rejected_by_robot"]
+    before = st0["satellites"][sat]["rejected_by_robot"].get(victim, {})
+    after = st["satellites"][sat]["rejected_by_robot"][victim]
+    delta = {why: n - before.get(why, 0) for why, n in after.items()}
+    assert delta.get("future timestamp", 0) >= sent // 2, delta  # the timestamp rule refused them, not only the rate
+    assert sum(delta.values()) >= sent, delta  # and none was taken
     held(rates)
 
 
