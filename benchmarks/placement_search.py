@@ -36,16 +36,6 @@ from vista_core.replay.verdict import VerdictParams, verdict
 from vista_core.synth.feasible import faster, joint_space_motion
 
 
-def outward(dist_m: float, speed: float = 0.1, fps: float = 60.0) -> Episode:
-    n = int(dist_m / speed * 1.5 * fps) + 1
-    s = np.linspace(0, 1, n)
-    s = s * s * (3 - 2 * s)
-    arms = {a: ArmTrack(t_ns=uniform_timestamps_ns(n, fps), position=np.array([0.4, y, 0.3]) + np.outer(s * dist_m, [1.0, 0, 0]),
-                        quat_xyzw=np.tile([0, 0, 0, 1.0], (n, 1)), gripper_width=np.full(n, 0.05))
-            for a, y in (("left", 0.2), ("right", -0.2))}
-    return Episode("outward", "bench", "synthetic", arms)
-
-
 def line(direction, dist_m: float, speed: float = 0.1, fps: float = 60.0) -> Episode:
     n = int(dist_m / speed * 1.5 * fps) + 1
     s = np.linspace(0, 1, n)
@@ -116,7 +106,7 @@ def main() -> None:
     for name in args.robots.split(","):
         emb = robots.load(name)
         room, _ = sweep(emb, "left", "+x", step_m=0.01, max_m=1.2)
-        ep = outward(room + 0.12)
+        ep = line([1.0, 0, 0], room + 0.12)
         t_rep, home = best_of(lambda: score_episode(ep, emb), args.repeats)
         t_search, found = best_of(lambda: search_placement(screener_for(ep, emb, 50.0, PlacementParams().waypoints), PlacementParams()),
                                   args.repeats)

@@ -72,24 +72,6 @@ def pytest_collection_modifyitems(config, items) -> None:
         items.sort(key=lambda it: rank.get(it.path.name, len(rank)))
 
 
-_WATCHERS: list = []
-
-
-def _reaped_with_this_process(mark: str) -> None:
-    """Start vista_cli.reaper's watcher for ``mark``: if this pytest process dies without its
-    teardown (SIGKILL, a CI timeout), every process carrying the mark -- a Prefect server, a Ray
-    cluster -- is ended with it instead of loading the machine for the next run."""
-    import subprocess
-    import sys
-
-    from vista_cli import reaper
-
-    watcher = subprocess.Popen([sys.executable, "-m", "vista_cli.reaper", mark, str(os.getpid())], stdin=subprocess.PIPE,
-                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True, cwd=REPO,
-                               env={k: v for k, v in os.environ.items() if k != reaper.TOKEN_ENV})
-    _WATCHERS.append(watcher.stdin)  # held open for this process's life: the watcher reads EOF at its end
-
-
 def pytest_configure(config) -> None:
     if os.environ.get("VISTA_TEST_PREFECT_API", "") == "ephemeral" or os.environ.get("PREFECT_API_URL"):
         return  # (parallel workers inherit the controller's server through PREFECT_API_URL)
@@ -106,7 +88,7 @@ def pytest_configure(config) -> None:
     home = _CACHE / "prefect-server"
     home.mkdir(parents=True, exist_ok=True)
     mark = uuid.uuid4().hex
-    _reaped_with_this_process(mark)
+    reaper.watch(mark)  # a killed pytest leaves no server behind
     env = {**os.environ, "PREFECT_HOME": str(home), "PREFECT_UI_ENABLED": "false", reaper.TOKEN_ENV: mark,
            "PREFECT_API_DATABASE_CONNECTION_URL": f"sqlite+aiosqlite:///{home / 'prefect.db'}"}
     prefect = Path(sys.executable).parent / "prefect"
@@ -185,7 +167,7 @@ def ray_cluster(free_port):
     from vista_cli import reaper
 
     mark = uuid.uuid4().hex
-    _reaped_with_this_process(mark)  # a killed pytest leaves no cluster behind
+    reaper.watch(mark)  # a killed pytest leaves no cluster behind
     # short folders: Ray's unix sockets live under the temp folder (path limit ~107 bytes)
     tmp = [Path(tempfile.mkdtemp(prefix="vray", dir="/tmp")) for _ in range(2)]
     env = {**os.environ, reaper.TOKEN_ENV: mark, "PYTHONPATH": str(REPO), "RAY_USAGE_STATS_ENABLED": "0",

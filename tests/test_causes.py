@@ -21,6 +21,8 @@ from vista_core.replay.ik import TickIK
 from vista_core.replay.room import sweep
 from vista_core.synth.feasible import faster, joint_space_motion
 
+from test_verdicts import line  # noqa: E402  (tests/ is on sys.path under pytest)
+
 ROBOTS = ("rm75", "acone", "r1pro")
 SHORT = re.compile(r"(\d+) mm / (\d+) deg short even without a time limit")
 
@@ -28,19 +30,6 @@ SHORT = re.compile(r"(\d+) mm / (\d+) deg short even without a time limit")
 @pytest.fixture(scope="module")
 def embodiments():
     return {n: robots.load(n) for n in ROBOTS}
-
-
-def line(direction, dist_m: float, speed_m_s: float, fps: float = 60.0) -> Episode:
-    """Both arms move ``dist_m`` along ``direction`` from in front of the robot (smoothstep)."""
-    n = int(dist_m / speed_m_s * 1.5 * fps) + 1
-    s = np.linspace(0, 1, n)
-    s = s * s * (3 - 2 * s)
-    arms = {}
-    for arm in ("left", "right"):
-        pos = np.array([0.4, 0.2 if arm == "left" else -0.2, 0.3]) + np.outer(s * dist_m, direction)
-        arms[arm] = ArmTrack(t_ns=uniform_timestamps_ns(n, fps), position=pos, quat_xyzw=np.tile([0, 0, 0, 1.0], (n, 1)),
-                             gripper_width=np.full(n, 0.05))
-    return Episode("line", "mem", "synthetic", arms)
 
 
 def far_beyond(n: int = 166) -> Episode:

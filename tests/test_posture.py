@@ -4,6 +4,9 @@ posture is within 5 mm of it wherever s_sr < 50 (labelled cases on three robots)
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import mujoco
 import numpy as np
 import pytest
@@ -16,17 +19,8 @@ from vista_core.synth.generate import SynthConfig, synth_episode
 
 from test_replay_scores import crossing
 
-
-def real_orbslam3():
-    """The real ORB-SLAM3 camera trajectory of tests/data (README there), one arm at 30 Hz."""
-    from pathlib import Path
-
-    from vista_core.episode import ArmTrack, Episode, uniform_timestamps_ns
-
-    rows = np.loadtxt(Path(__file__).parent / "data" / "orbslam3_camera_trajectory_rgbd.txt")
-    n = len(rows)
-    return Episode("orbslam3-rgbd", "tests/data", "slam_csv", {"right": ArmTrack(
-        t_ns=uniform_timestamps_ns(n, 30.0), position=rows[:, 1:4], quat_xyzw=rows[:, 4:8], gripper_width=np.full(n, 0.05))})
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from placement_search import real_orbslam3  # noqa: E402  (the real trajectory of tests/data, one arm)
 
 
 @pytest.fixture(scope="module")

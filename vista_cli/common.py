@@ -114,6 +114,16 @@ def load_robot(name: str):
         raise UsageError(str(exc)) from None
 
 
+def source_and_robot(args: argparse.Namespace):
+    """(source Path, the embodiment) of a command reading raw episodes for one robot: the source and
+    its ``--format`` checked, ``--embodiment`` loaded and its ``--home`` checked (usage errors)."""
+    source = Path(args.source)
+    check_source(source, args.format)
+    emb = load_robot(args.embodiment)
+    check_home(emb, args.home)
+    return source, emb
+
+
 def check_home(emb, home: str) -> None:
     """``home`` must be one of the robot's homes (``--home``)."""
     if home not in emb.home_names:

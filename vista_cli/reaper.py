@@ -39,15 +39,24 @@ def install() -> str | None:
     token = uuid.uuid4().hex
     os.environ[TOKEN_ENV] = token
     try:
-        proc = subprocess.Popen([sys.executable, "-m", "vista_cli.reaper", token, str(os.getpid())], stdin=subprocess.PIPE,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
-                                env={k: v for k, v in os.environ.items() if k != TOKEN_ENV})
+        watch(token)
     except OSError:
         return token
-    # keep the write end open for the rest of this process's life; the watcher reads EOF at our death
-    sys.modules[__name__]._pipe = proc.stdin  # type: ignore[attr-defined]
     _started = True
     return token
+
+
+_pipes: list = []
+
+
+def watch(token: str) -> None:
+    """Start a watcher that ends every process carrying ``token`` (and this process's recorded
+    descendants) when this process ends, however it ends. The pipe's write end stays open for the
+    rest of this process's life; the watcher reads EOF at its death."""
+    proc = subprocess.Popen([sys.executable, "-m", "vista_cli.reaper", token, str(os.getpid())], stdin=subprocess.PIPE,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+                            env={k: v for k, v in os.environ.items() if k != TOKEN_ENV})
+    _pipes.append(proc.stdin)
 
 
 def marked(token: str, exclude: set[int]) -> list[int]:

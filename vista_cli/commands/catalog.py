@@ -7,8 +7,8 @@ import sys
 from pathlib import Path
 
 from vista_cli.common import (
-    UsageError, add_reader_options, check_home, check_source, load_robot, number, open_catalog, parse_weights,
-    progress, read_options, uri, verdict_params,
+    UsageError, add_reader_options, check_source, load_robot, number, open_catalog, parse_weights,
+    progress, read_options, source_and_robot, uri, verdict_params,
 )
 from vista_cli.output import clean, dumps
 
@@ -164,10 +164,7 @@ def cmd_placement(args: argparse.Namespace) -> int:
     from vista_core.replay.engine import ReplayParams
     from vista_core.replay.placement import PlacementParams, dataset_placement
 
-    source = Path(args.source)
-    check_source(source, args.format)
-    emb = load_robot(args.embodiment)
-    check_home(emb, args.home)
+    source, emb = source_and_robot(args)
     episodes = [item for item in read_source(source, args.format, read_options(args))
                 if isinstance(item, Episode) and precheck(item).passed]
     if not episodes:

@@ -11,6 +11,7 @@ from pathlib import Path
 
 from vista_cli.common import (
     UsageError, add_reader_options, check_home, check_source, load_robot, number, parse_weights,
+    source_and_robot,
     progress, read_options, verdict_params,
 )
 from vista_cli.output import clean, dumps
@@ -144,10 +145,7 @@ def cmd_why(args: argparse.Namespace) -> int:
     from vista_core.replay.engine import ReplayParams
     from vista_core.replay.why import explain
 
-    source = Path(args.source)
-    check_source(source, args.format)
-    emb = load_robot(args.embodiment)
-    check_home(emb, args.home)
+    source, emb = source_and_robot(args)
     items = [it for it in read_source(source, args.format, read_options(args))
              if args.episode is None or it.episode_id == args.episode]
     if not items:

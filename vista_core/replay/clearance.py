@@ -67,8 +67,9 @@ def best_clearance(emb: Embodiment, arms: list[str], q_prev: np.ndarray, q_at: n
     lo_lim = np.where(ik.limited, ik.lo, -np.inf)
     hi_lim = np.where(ik.limited, ik.hi, np.inf)
 
+    d = mujoco.MjData(m)
+
     def clearance(q: np.ndarray) -> tuple[float, tuple[str, str] | None]:
-        d = mujoco.MjData(m)
         d.qpos[:] = q
         mujoco.mj_kinematics(m, d)
         dist, idx = monitor(m, d)
@@ -82,7 +83,7 @@ def best_clearance(emb: Embodiment, arms: list[str], q_prev: np.ndarray, q_at: n
     stalled = 0
     for _ in range(max_iters):
         q = cfg.q[dofs]
-        dists, grads = ik._near_pairs(cfg.data)
+        dists, grads = ik.near_pairs(cfg.data)
         if not len(dists):
             break
         res = [ik.tasks[a].residual(cfg, dofs) for a in arms]

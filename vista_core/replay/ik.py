@@ -225,7 +225,7 @@ class TickIK:
         """Whether the last solve ended with a collision constraint (nearly) binding."""
         return self.native.collision_active() if self.native is not None else self._active
 
-    def _near_pairs(self, data) -> tuple[np.ndarray, np.ndarray]:
+    def near_pairs(self, data) -> tuple[np.ndarray, np.ndarray]:
         """Distances (m) and distance gradients ``∂d/∂q`` (rows, over the QP's dofs) of every moving
         pair closer than what the avoidance or clearance term looks at -- one distance pass serves
         both (:class:`~vista_core.replay.collisions.PairDistances`: pairs provably farther are not
@@ -264,7 +264,7 @@ class TickIK:
         hi = np.maximum(np.minimum(self._hi_lim - 0.95 * q, self.budget - moved), 0.0)
         A, bu, bl = np.zeros((0, n)), hi, lo
         self._active = False
-        dists, grads = self._near_pairs(cfg.data)
+        dists, grads = self.near_pairs(cfg.data)
         if p.collision_avoidance and len(dists):
             # mink's CollisionAvoidanceLimit rule with Δq as the variable: a pair within the detection
             # distance may approach by at most 0.85 (d - d_min) per step, one beyond d_min not at all
