@@ -2,21 +2,17 @@
 
 The expected tensor names and shapes come from the code itself, built on PyTorch's ``meta``
 device (shapes, no memory): transformers' PaliGemma (the PaliGemma-3B configuration that
-lerobot's π0.5 builds) and lerobot 0.4.4's ``PaliGemmaWithExpertModel`` plus the projections
+lerobot's π0.5 builds) and lerobot's ``PaliGemmaWithExpertModel`` plus the projections
 ``PI05Pytorch`` adds. Our loader's mapping must place every one of those tensors on a parameter of
 our ``pi05`` preset with the same shape, and cover every parameter we have.
 
-One documented difference: π0.5's action expert uses adaptive RMSNorm. lerobot builds it with
-``use_adarms=True, adarms_cond_dim=width`` on a patched transformers (openpi's
-``transformers_replace``), where such a norm is ``dense: Linear(cond_dim, 3 * dim)`` (scale, shift,
-gate) and no ``weight``. The stock transformers installed here ignores those options and builds
-plain norms (``weight: (dim,)``); the expected keys below substitute the patched layout for the
-expert's norms, and the test checks lerobot's source still asks for exactly that.
+Since lerobot 0.5 its π0.5 builds the action expert's adaptive RMSNorms itself on stock
+transformers (``PiGemmaRMSNorm``: ``dense: Linear(cond_dim, 3 * dim)`` -- scale, shift, gate -- and
+no ``weight``), so the layout below is lerobot's as it stands; that the two models also compute the
+same function is tested in ``test_lerobot_pi05_outputs.py``.
 """
 
 from __future__ import annotations
-
-import inspect
 
 import pytest
 import torch
@@ -35,11 +31,11 @@ def ours() -> dict[str, tuple[int, ...]]:
 
 
 def lerobot_pi05() -> dict[str, tuple[int, ...]]:
-    """π0.5's checkpoint keys and shapes, from lerobot's module tree (adaptive norms as patched)."""
+    """π0.5's checkpoint keys and shapes, from lerobot's module tree."""
     expert_cfg = pi05.get_gemma_config("gemma_300m")
     with torch.device("meta"):
         pwe = pi05.PaliGemmaWithExpertModel(pi05.get_gemma_config("gemma_2b"), expert_cfg, use_adarms=[False, True],
-                                            precision="float32", image_size=224)
+                                            precision=torch.float32, image_size=224)
         extra = {  # PI05Pytorch.__init__: the projections around the expert
             "action_in_proj": torch.nn.Linear(32, expert_cfg.width), "action_out_proj": torch.nn.Linear(expert_cfg.width, 32),
             "time_mlp_in": torch.nn.Linear(expert_cfg.width, expert_cfg.width),
@@ -47,21 +43,16 @@ def lerobot_pi05() -> dict[str, tuple[int, ...]]:
     keys = {f"paligemma_with_expert.{k}": tuple(v.shape) for k, v in pwe.state_dict().items()}
     for name, lin in extra.items():
         keys[f"{name}.weight"], keys[f"{name}.bias"] = tuple(lin.weight.shape), tuple(lin.bias.shape)
-    w = expert_cfg.width
-    for k in [k for k in keys if k.startswith("paligemma_with_expert.gemma_expert.model.")
-              and (k.endswith("layernorm.weight") or k.endswith("model.norm.weight"))]:
-        del keys[k]
-        base = k[: -len(".weight")]
-        keys[f"{base}.dense.weight"], keys[f"{base}.dense.bias"] = (3 * w, w), (3 * w,)
     # the expert's own vocabulary head is unused in π0.5 (embed_tokens is removed; lm_head is not in the checkpoints)
     keys.pop("paligemma_with_expert.gemma_expert.lm_head.weight", None)
     return keys
 
 
-def test_learn_layout_lerobot_pi05_asks_for_the_patched_adaptive_norms():
-    src = inspect.getsource(pi05.PaliGemmaWithExpertModel.__init__)
-    assert "use_adarms=use_adarms[1]" in src and "adarms_cond_dim=action_expert_config.width if use_adarms[1]" in src
-    assert "use_adarms=[False, True]" in inspect.getsource(pi05.PI05Pytorch.__init__)
+def test_learn_layout_lerobot_pi05_expert_norms_are_adaptive():
+    w = pi05.get_gemma_config("gemma_300m").width
+    keys = lerobot_pi05()
+    norm = "paligemma_with_expert.gemma_expert.model.layers.0.input_layernorm"
+    assert keys[f"{norm}.dense.weight"] == (3 * w, w) and f"{norm}.weight" not in keys
 
 
 def test_learn_layout_pi05_checkpoint_covers_every_parameter_with_its_shape():

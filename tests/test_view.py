@@ -1,5 +1,6 @@
 """`vista view`: rerun recordings of an episode and of its replay, checked with rerun's own tools
-(`rerun rrd verify`) and reader (``rerun.dataframe``), against known answers."""
+(`rerun rrd verify`) and reader (``rerun.chunk.RrdReader``: rerun >= 0.4x replaced ``rerun.dataframe``
+with the chunk API, and its DataFusion query layer with an optional extra), against known answers."""
 
 from __future__ import annotations
 
@@ -22,20 +23,48 @@ BIN = Path(sys.executable).parent
 CFG = SynthConfig(image_size=16, n_waypoints=1)
 
 
+def chunks(rrd: Path):
+    import rerun as rr
+
+    return list(rr.chunk.RrdReader(str(rrd)).store().stream())
+
+
+def blueprint_origins(rrd: Path) -> set[str]:
+    """The space origins of the views in the file's default blueprint (its blueprint store)."""
+    import rerun as rr
+
+    reader = rr.chunk.RrdReader(str(rrd))
+    (entry,) = reader.blueprints()
+    out = set()
+    for c in reader.store(store=entry).stream():
+        batch = c.to_record_batch()
+        if "ViewBlueprint:space_origin" in batch.schema.names:
+            out |= {v[0] for v in batch.column("ViewBlueprint:space_origin").to_pylist() if v}
+    return out
+
+
 def entities(rrd: Path) -> set[str]:
     import rerun as rr
 
-    return {c.entity_path for c in rr.dataframe.load_recording(str(rrd)).schema().component_columns()}
+    return set(rr.chunk.RrdReader(str(rrd)).store().schema().entity_paths())
 
 
 def column(rrd: Path, entity: str, component: str):
-    """(t seconds, values) of one component of ``entity`` on the ``t`` timeline."""
-    import rerun as rr
-
-    table = rr.dataframe.load_recording(str(rrd)).view(index="t", contents=entity).select().read_all()
-    name = next(c for c in table.column_names if c.startswith(f"{entity}:") and c.endswith(component))
-    t = table.column("t").to_numpy().astype("timedelta64[ns]").astype(np.int64) / 1e9
-    return t, table.column(name).to_pylist()
+    """(t seconds, values) of one component of ``entity`` on the ``t`` timeline: every row
+    logged, in time order (rows at the same time keep their logging order)."""
+    rows = []
+    for c in chunks(rrd):
+        if c.entity_path != entity or c.is_static:
+            continue
+        batch = c.to_record_batch()
+        name = next((n for n in batch.schema.names if n.endswith(f":{component}")), None)  # "Archetype:component"
+        if name is None or "t" not in batch.schema.names:
+            continue
+        t = batch.column("t").to_numpy().astype("timedelta64[ns]").astype(np.int64) / 1e9
+        rows += [(float(ti), bytes(rid), v) for ti, rid, v in zip(t, batch.column("rerun.controls.RowId").to_pylist(),
+                                                               batch.column(name).to_pylist())]
+    rows.sort(key=lambda r: (r[0], r[1]))
+    return np.array([r[0] for r in rows]), [r[2] for r in rows]
 
 
 def verify(rrd: Path) -> None:
@@ -66,9 +95,8 @@ def test_episode_recording_holds_video_path_gripper_and_findings(raw, tmp_path):
     detail = next(d for d in pc.details if d.startswith("pose_gap"))
     assert len(pc.details) == 2  # one per arm, at the same time
     t_gap = float(re.search(r"after t=(\d+\.\d+)s", detail).group(1)) - min(a.t_ns[0] for a in ep.arms.values()) / 1e9
-    # (both arms' findings are at that time; the dataframe view keeps one row per time)
-    (k,) = [i for i, x in enumerate(texts) if x and x[0] in pc.details and x[0].startswith("pose_gap")]
-    assert t[k] == pytest.approx(t_gap, abs=1e-6) and t_gap > 0.1
+    at = [t[i] for i, x in enumerate(texts) if x and x[0] in pc.details and x[0].startswith("pose_gap")]
+    assert len(at) == 2 and at == pytest.approx([t_gap, t_gap], abs=1e-6) and t_gap > 0.1  # both arms' findings
     assert any(x and x[0].startswith("pre-check FAILED: pose_gap") for x in texts)
     # the TCP frame moves along the recorded positions (round trip, tracking frame)
     arm = next(iter(ep.arms))
@@ -92,6 +120,9 @@ def test_replay_recording_moves_the_robot_and_names_the_closest_pair(raw, tmp_pa
     assert {f"/plots/utilisation/velocity/{j}" for j in joints} <= ents
     assert {f"/plots/utilisation/position/{j}" for j in joints} <= ents
     assert {"/replay/closest_pair", "/replay/verdict", "/plots/collision/min_distance_mm"} <= ents
+    # the layout travels in the file: one view per camera, the replay scene, the plots and the log
+    assert blueprint_origins(out) == {"/replay", "/plots/tracking", "/plots/utilisation", "/plots/collision", "/plots/score",
+                                      "/episode/gripper", "/"} | {f"/episode/camera/{c}" for c in ep.cameras}
     # a moving link's pose at every tick is the forward kinematics of the replayed joints
     import mujoco
 

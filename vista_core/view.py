@@ -76,8 +76,9 @@ def log_episode(rec, ep: Episode, precheck=None, *, frame_stride: int = 1, max_f
             rec.log(f"{prefix}/world/{arm}/path", rr.LineStrips3D([pos], colors=[[60, 130, 220]], radii=[0.002]), static=True)
             quat = track.quat_xyzw[: ok.size][ok]
             quat = quat / np.linalg.norm(quat, axis=1, keepdims=True)
+            rec.log(f"{prefix}/world/{arm}/tcp", rr.TransformAxes3D(axis_length=0.05), static=True)
             rec.send_columns(f"{prefix}/world/{arm}/tcp", indexes=[rr.TimeColumn(TIMELINE, duration=t)],
-                             columns=rr.Transform3D.columns(translation=pos, quaternion=quat, axis_length=np.full(len(t), 0.05)))
+                             columns=rr.Transform3D.columns(translation=pos, quaternion=quat))
         if track.gripper_width is not None and track.gripper_width.size:
             gt = _seconds(track.gripper_t_ns[: track.gripper_width.size], t0)
             w = track.gripper_width[: gt.size]

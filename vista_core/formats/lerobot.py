@@ -535,6 +535,7 @@ def write_v30(episodes: Iterable[Episode], root: Path, *, fps: int, repo_id: str
     ``on_skip`` it is reported there and the rest are written; without, the error is raised.
     """
     from datasets.utils.logging import disable_progress_bar
+    from lerobot.configs import RGBEncoderConfig
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     disable_progress_bar()
@@ -563,7 +564,8 @@ def write_v30(episodes: Iterable[Episode], root: Path, *, fps: int, repo_id: str
             if ds is None:
                 shape = tuple(next(iter(frames.values())).shape[1:]) if frames else None
                 ds = LeRobotDataset.create(repo_id=repo_id, fps=fps, features=_features(ep, shape, fps, vcodec, convention),
-                                           root=root, robot_type="umi", use_videos=True, vcodec=vcodec)
+                                           root=root, robot_type="umi", use_videos=True,
+                                           rgb_encoder=RGBEncoderConfig(vcodec=vcodec))
             for i in range(state.shape[0]):
                 frame = {STATE_KEY: state[i], ACTION_KEY: state[i], "task": ep.task}
                 for key, imgs in frames.items():

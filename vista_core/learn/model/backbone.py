@@ -52,10 +52,14 @@ class Backbone(nn.Module):
         return self.language_model.model
 
     def embed_images(self, images: torch.Tensor) -> torch.Tensor:
-        """(N, 3, S, S) -> (N, tokens_per_image, d_text), pre-divided by sqrt(d) as PaliGemma does
-        (the Gemma decoder multiplies every input embedding by sqrt(d))."""
+        """(N, 3, S, S) -> (N, tokens_per_image, d_text): the projected SigLIP patch tokens, unscaled.
+
+        Text tokens enter at ``embed_tokens(id) * sqrt(d)`` (transformers >= 5 scales inside the
+        embedding, and the decoder adds no factor of its own), image tokens at the projector's
+        output, as in PaliGemma and π0.5. (Under transformers 4 the decoder scaled every input by
+        sqrt(d), so images were pre-divided; doing that here would shrink them by sqrt(d).)"""
         feats = self.vision_tower(pixel_values=images).last_hidden_state
-        return self.multi_modal_projector(feats) / (self.cfg.text.hidden_size ** 0.5)
+        return self.multi_modal_projector(feats)
 
     def embed_sequence(self, images: torch.Tensor, image_mask: torch.Tensor, tokens: list[torch.Tensor]
                        ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

@@ -8,6 +8,11 @@ tokens' keys/values (bidirectional among the action tokens). Action tokens take 
 
 Input ``x_τ`` (B, H, A) in normalized action units, ``τ`` (B,) in [0, 1] (0 = noise, 1 = data);
 output the velocity ``v ≈ a - ε`` (B, H, A).
+
+Inside, the layers use π0.5's own convention (openpi, LeRobot): its time ``t = 1 - τ`` (1 = noise)
+feeds the sinusoidal embedding, and ``action_out_proj`` predicts ``u = ε - a = -v``. So one set of
+weights means the same function here and in LeRobot's ``PI05Pytorch`` (tested against it in
+``tests/test_lerobot_pi05_outputs.py``), and π0.5 checkpoints load by renaming keys only.
 """
 
 from __future__ import annotations
@@ -22,7 +27,8 @@ from vista_core.learn.model.config import ModelConfig
 
 
 def time_embedding(tau: torch.Tensor, dim: int, min_period: float, max_period: float) -> torch.Tensor:
-    """Sinusoidal embedding of ``tau`` (B,) -> (B, dim), periods log-spaced in [min, max]."""
+    """Sinusoidal embedding of a time (B,) -> (B, dim): ``[sin(2π τ / p), cos(2π τ / p)]`` over
+    ``dim / 2`` periods ``p`` log-spaced in [min, max] (computed in float64, returned float32)."""
     frac = torch.linspace(0.0, 1.0, dim // 2, device=tau.device, dtype=torch.float64)
     period = min_period * (max_period / min_period) ** frac
     angle = tau.double()[:, None] * (2 * math.pi / period)[None, :]
@@ -125,7 +131,8 @@ class ActionExpert(nn.Module):
         e = self.cfg.expert
         b, h, _ = x_tau.shape
         x = self.action_in_proj(x_tau)
-        cond = time_embedding(tau, e.hidden_size, e.time_min_period, e.time_max_period).to(x.dtype)
+        t = 1.0 - tau.to(torch.float32)  # π0.5's time: 1 = noise
+        cond = time_embedding(t, e.hidden_size, e.time_min_period, e.time_max_period).to(x.dtype)
         cond = F.silu(self.time_mlp_out(F.silu(self.time_mlp_in(cond))))
         start = prefix_mask.sum(dim=1)  # real prefix length per sample
         pos = start[:, None] + torch.arange(h, device=x.device)[None, :]
@@ -138,4 +145,4 @@ class ActionExpert(nn.Module):
                 x = checkpoint(layer, x, cond, cos, sin, pk, pv, key_mask, use_reentrant=False)
             else:
                 x = layer(x, cond, cos, sin, pk, pv, key_mask)
-        return self.action_out_proj(self.norm(x, cond)[0])
+        return -self.action_out_proj(self.norm(x, cond)[0])  # v = -u

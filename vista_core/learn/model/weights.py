@@ -39,16 +39,44 @@ def _paligemma_key(k: str) -> str | None:
     return None
 
 
+_EXPERT_PROJ = ("action_in_proj", "action_out_proj", "time_mlp_in", "time_mlp_out")
+
+
 def map_key(k: str) -> str | None:
-    """Checkpoint key -> our parameter name (None: not ours)."""
+    """Checkpoint key -> our parameter name (None: not ours). A LeRobot ``PI05Policy`` saves its
+    ``PI05Pytorch`` under ``model.``; openpi's conversion has no prefix; both are read."""
+    if k.startswith("model.") and k[len("model."):].startswith((_PI05,) + tuple(p + "." for p in _EXPERT_PROJ)):
+        k = k[len("model."):]
     if k.startswith(_PI05 + "paligemma."):
         return _paligemma_key(k[len(_PI05 + "paligemma."):])
     if k.startswith(_PI05 + "gemma_expert.model."):
         rest = k[len(_PI05 + "gemma_expert.model."):]
         return "expert." + rest if rest.startswith(("layers.", "norm.")) else None
-    if k.split(".")[0] in ("action_in_proj", "action_out_proj", "time_mlp_in", "time_mlp_out"):
+    if k.split(".")[0] in _EXPERT_PROJ:
         return "expert." + k
     return _paligemma_key(k)
+
+
+def pi05_key(name: str) -> str:
+    """Our parameter name -> its key in LeRobot's ``PI05Pytorch`` (transformers >= 4.52 layout);
+    the inverse of :func:`map_key` on π0.5 keys."""
+    if name.startswith("backbone.vision_tower.") or name.startswith("backbone.multi_modal_projector."):
+        return _PI05 + "paligemma.model." + name[len("backbone."):]
+    if name.startswith("backbone.language_model.model."):
+        return _PI05 + "paligemma.model.language_model." + name[len("backbone.language_model.model."):]
+    if name.startswith("backbone.language_model.lm_head."):
+        return _PI05 + "paligemma." + name[len("backbone.language_model."):]
+    if name.startswith(("expert.layers.", "expert.norm.")):
+        return _PI05 + "gemma_expert.model." + name[len("expert."):]
+    if name.startswith("expert.") and name.split(".")[1] in _EXPERT_PROJ:
+        return name[len("expert."):]
+    raise KeyError(f"{name}: no π0.5 counterpart")
+
+
+def to_pi05_state_dict(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """Our state dict in π0.5's key layout (same tensors), e.g. to save as ``model.safetensors``
+    for LeRobot (which adds its ``model.`` prefix when loading such a file)."""
+    return {pi05_key(k): v for k, v in state.items()}
 
 
 def load_pretrained(model: VistaModel, folder: str | Path) -> dict[str, list[str]]:
