@@ -1,6 +1,6 @@
 # The pipeline image: the project and its locked environment (Prefect worker, Ray head/worker,
 # `vista` CLI). Build from the repository root: docker build -f docker/Dockerfile -t vista-pipeline .
-FROM python:3.11-slim-bookworm
+FROM python:3.12-slim-bookworm
 
 RUN apt-get update \
  && apt-get install -y --no-install-recommends ffmpeg libosmesa6 libegl1 git gcc libc6-dev \

@@ -59,3 +59,35 @@ def test_deploy_hostile_tls_refuses_plain_and_untrusted_clients(tmp_path, free_p
             assert p.returncode == 2 and says in p.stderr and p.stderr.count("\n") == 1, p.stderr
     finally:
         host.stop()
+
+
+def test_deploy_certificates_pass_strict_x509_verification(tmp_path):
+    """The CA and router certificate are RFC 5280-conformant (key identifiers, usages), so a client
+    with strict verification -- Python 3.13's default context -- completes the handshake."""
+    import socket
+    import ssl
+    import threading
+
+    paths = make_certificates(tmp_path / "certs")
+    server_ctx = ssl.SSLContext(ssl.PROTOCOL_TLS_SERVER)
+    server_ctx.load_cert_chain(paths["cert"], paths["key"])
+    client_ctx = ssl.create_default_context(cafile=str(paths["ca"]))
+    client_ctx.verify_flags |= ssl.VERIFY_X509_STRICT
+    with socket.create_server(("127.0.0.1", 0)) as srv:
+        port = srv.getsockname()[1]
+
+        def serve():
+            conn, _ = srv.accept()
+            try:
+                with server_ctx.wrap_socket(conn, server_side=True) as s:
+                    s.recv(1)
+            except (ssl.SSLError, OSError):
+                pass
+
+        t = threading.Thread(target=serve, daemon=True)
+        t.start()
+        with socket.create_connection(("127.0.0.1", port), timeout=10) as raw:
+            with client_ctx.wrap_socket(raw, server_hostname="localhost") as s:
+                assert s.version() in ("TLSv1.2", "TLSv1.3")
+                s.sendall(b"x")
+        t.join(10)

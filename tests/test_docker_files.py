@@ -30,7 +30,7 @@ def test_compose_services_and_env_configuration():
 
 def test_dockerfile_installs_from_the_lock():
     text = (DOCKER / "Dockerfile").read_text()
-    assert "python:3.11" in text and "-c requirements/lock.txt" in text and "ffmpeg" in text
+    assert "python:3.12" in text and "-c requirements/lock.txt" in text and "ffmpeg" in text
 
 
 def test_prefect_yaml_deployments_point_at_real_flows():

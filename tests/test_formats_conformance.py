@@ -344,7 +344,7 @@ def test_lerobot_v30_umi_port_through_lerobot(tmp_path):
 def _v21_dataset(root, names, dim, image_key, fps, n=None, arms=1):
     """LeRobot codebase v2.1 on disk (huggingface/lerobot v2.1 docs: meta/info.json with
     data_path/video_path templates, meta/episodes.jsonl, meta/tasks.jsonl, one parquet per episode
-    under data/chunk-000/) -- written field by field, as lerobot 0.4 no longer writes v2.1."""
+    under data/chunk-000/) -- written field by field, as lerobot no longer writes v2.1 since 0.4."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 

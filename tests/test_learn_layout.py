@@ -85,7 +85,7 @@ def test_learn_layout_paligemma_3b_checkpoint_covers_the_backbone(layout):
     assert (cfg.text_config.hidden_size, cfg.text_config.num_hidden_layers, cfg.vision_config.hidden_size) == (2048, 18, 1152)
     with torch.device("meta"):
         hf = PaliGemmaForConditionalGeneration(cfg)
-    keys = {k: tuple(v.shape) for k, v in hf.state_dict().items()}  # transformers 4.57: model.* / lm_head.*
+    keys = {k: tuple(v.shape) for k, v in hf.state_dict().items()}  # transformers >= 4.52: model.* / lm_head.*
     if layout == "pre-4.52":
         keys = {k.replace("model.language_model.", "language_model.model.").replace("model.vision_tower.", "vision_tower.")
                 .replace("model.multi_modal_projector.", "multi_modal_projector.").replace("lm_head.", "language_model.lm_head."):

@@ -53,9 +53,13 @@ def uniform_episode(ep: Episode, fps: float) -> Episode:
     start, end = max(starts), min(ends)
     if end <= start:
         raise ValueError(f"{ep.episode_id}: streams share no time span")
-    n = int(np.floor((end - start) * fps / NS_PER_S)) + 1
-    grid = start + np.round(np.arange(n) * NS_PER_S / fps).astype(np.int64)
-    t_new = grid - grid[0]
+    # a span of k periods comes back short when its times were stored as float32 seconds
+    # (LeRobot's ``timestamp``: 95 ns at 2.6 s, 61 us at 1000 s): within 1 % of a period it counts
+    # as k periods; the clock stays uniform, and the streams are read at times held inside the span
+    n = int(np.floor((end - start) * fps / NS_PER_S + 0.01)) + 1
+    uniform = start + np.round(np.arange(n) * NS_PER_S / fps).astype(np.int64)
+    t_new = uniform - uniform[0]
+    grid = np.minimum(uniform, end)
     arms = {}
     for name, a in ep.arms.items():
         t, pos, q = tracks[name]

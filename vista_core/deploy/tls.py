@@ -5,7 +5,9 @@ against ``tls.ca`` (and its name against the endpoint's host), and the user/pass
 authentication runs inside the encrypted link. :func:`make_certificates` writes what a small fleet
 needs (``vista deploy certs --out DIR``): ``ca.pem`` (give it to every node), ``router.pem`` and
 ``router.key`` (the host's only; mode 0600). Keys are ECDSA P-256; the router certificate names
-``localhost``, ``127.0.0.1`` and the given host names or addresses.
+``localhost``, ``127.0.0.1`` and the given host names or addresses. Both carry the key identifiers
+and usages RFC 5280 asks for, which strict verifiers (Python >= 3.13's default
+``VERIFY_X509_STRICT``) require.
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ def make_certificates(out: str | Path, names: list[str] | None = None, days: int
           .serial_number(x509.random_serial_number()).not_valid_before(valid["not_valid_before"])
           .not_valid_after(valid["not_valid_after"])
           .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+          .add_extension(x509.SubjectKeyIdentifier.from_public_key(ca_key.public_key()), critical=False)
           .add_extension(x509.KeyUsage(digital_signature=True, key_cert_sign=True, crl_sign=True, content_commitment=False,
                                        key_encipherment=False, data_encipherment=False, key_agreement=False,
                                        encipher_only=False, decipher_only=False), critical=True)
@@ -53,6 +56,12 @@ def make_certificates(out: str | Path, names: list[str] | None = None, days: int
             .not_valid_before(valid["not_valid_before"]).not_valid_after(valid["not_valid_after"])
             .add_extension(x509.SubjectAlternativeName(alt), critical=False)
             .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+            .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False)
+            .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key()), critical=False)
+            .add_extension(x509.KeyUsage(digital_signature=True, key_agreement=False, key_cert_sign=False, crl_sign=False,
+                                         content_commitment=False, key_encipherment=False, data_encipherment=False,
+                                         encipher_only=False, decipher_only=False), critical=True)
+            .add_extension(x509.ExtendedKeyUsage([x509.oid.ExtendedKeyUsageOID.SERVER_AUTH]), critical=False)
             .sign(ca_key, hashes.SHA256()))
 
     pem = serialization.Encoding.PEM

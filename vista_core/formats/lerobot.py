@@ -21,7 +21,7 @@ Frame times come from the ``timestamp`` column (s); the rate is ``fps`` in ``met
 
 Reading uses pyarrow only (no torch import); data files are read one at a time, only the needed
 columns. Writing v3.0 goes through lerobot's own ``LeRobotDataset`` API so the output is exactly
-what lerobot produces; v2.1 (which lerobot 0.4 no longer writes) is written here.
+what lerobot produces; v2.1 (which lerobot no longer writes since 0.4) is written here.
 """
 
 from __future__ import annotations
