@@ -6,7 +6,7 @@ lerobot's π0.5 builds) and lerobot's ``PaliGemmaWithExpertModel`` plus the proj
 ``PI05Pytorch`` adds. Our loader's mapping must place every one of those tensors on a parameter of
 our ``pi05`` preset with the same shape, and cover every parameter we have.
 
-Since lerobot 0.5 its π0.5 builds the action expert's adaptive RMSNorms itself on stock
+lerobot 0.7's π0.5 builds the action expert's adaptive RMSNorms itself on stock
 transformers (``PiGemmaRMSNorm``: ``dense: Linear(cond_dim, 3 * dim)`` -- scale, shift, gate -- and
 no ``weight``), so the layout below is lerobot's as it stands; that the two models also compute the
 same function is tested in ``test_lerobot_pi05_outputs.py``.
