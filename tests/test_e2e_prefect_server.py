@@ -163,9 +163,11 @@ def test_prefect_cli_deployment_run_with_one_parameter(stack):
     assert Path(link[len("file://"):]).is_file() and link in by_key["vista-validation-summary"]["data"]
 
 
+@pytest.mark.serial  # times the command's stop (about 3.2 s here; 5.5 s once in the parallel phase at load 73)
 def test_vista_serve_stops_within_5_s_of_sigterm_after_its_server_stopped_first(stack):
     """The server goes first (the serve's runner then retries a server that is gone); SIGTERM still
-    ends `vista serve` within 5 s, saying so. Runs after the tests that use the stack."""
+    ends `vista serve` within 5 s, saying so. Runs after the tests that use the stack (in one
+    process), or alone with its own stack (scripts/run-tests' serial phase)."""
     server, serve = stack["server"], stack["serve"]
     os.killpg(server.pid, signal.SIGTERM)
     server.wait(60)
