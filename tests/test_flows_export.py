@@ -85,7 +85,8 @@ def test_export_reads_in_current_lerobot_dataset_streaming_and_viz(catalog, tmp_
     assert ds.meta.features["observation.images.left_wrist"]["dtype"] == "video"
     # frame values: each exported episode is its source episode on the 30 Hz clock (the 30 Hz
     # LeRobot sources sample exactly there); state in float32
-    states = np.stack([ds.hf_dataset[i]["observation.state"].numpy() for i in range(len(ds))])
+    cols = ds.hf_dataset.with_format("numpy")[:]  # every frame's columns, read once
+    states = cols["observation.state"]
     for k, eid in enumerate(sel):
         if not eid.startswith("ds#"):
             continue
@@ -93,7 +94,7 @@ def test_export_reads_in_current_lerobot_dataset_streaming_and_viz(catalog, tmp_
         ep = ds.meta.episodes[k]
         lo, hi = int(ep["dataset_from_index"]), int(ep["dataset_to_index"])
         assert hi - lo == src.n_samples
-        assert all(int(ds.hf_dataset[i]["episode_index"]) == k for i in (lo, hi - 1))
+        assert (cols["episode_index"][lo:hi] == k).all()
         np.testing.assert_allclose(states[lo:hi, 0:3], src.arms["left"].position, atol=1e-6)
         np.testing.assert_allclose(states[lo:hi, 8:11], src.arms["right"].position, atol=1e-6)
         np.testing.assert_allclose(states[lo:hi, 7], src.arms["left"].gripper_width, atol=1e-6)
@@ -106,7 +107,7 @@ def test_export_reads_in_current_lerobot_dataset_streaming_and_viz(catalog, tmp_
     # streaming: every frame once, the same values under the same (episode, frame) index
     streamed = {(int(item["episode_index"]), int(item["frame_index"])): item["observation.state"].numpy()
                 for item in StreamingLeRobotDataset("vista/export", root=root, shuffle=False)}
-    index = [(int(ds.hf_dataset[i]["episode_index"]), int(ds.hf_dataset[i]["frame_index"])) for i in range(len(ds))]
+    index = list(zip(cols["episode_index"].tolist(), cols["frame_index"].tolist()))
     assert sorted(streamed) == sorted(index)
     np.testing.assert_array_equal(np.stack([streamed[k] for k in index]), states)
     # lerobot-dataset-viz saves a recording of episode 1; rerun reads its state and camera entities

@@ -90,6 +90,12 @@ def randomize(model: torch.nn.Module, seed: int) -> None:
             p.copy_(torch.randn(p.shape, generator=g) * std)
 
 
+def ours_from(state: dict[str, torch.Tensor], own: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """LeRobot's tensors under our names (the keys we have no parameter for dropped)."""
+    named = {map_key(k): v for k, v in state.items()}
+    return {k: v for k, v in named.items() if k in own}
+
+
 @pytest.fixture(scope="module")
 def models():
     theirs = lerobot_small().eval()
@@ -100,10 +106,10 @@ def models():
     pg = theirs.paligemma_with_expert.paligemma
     with torch.no_grad():
         pg.lm_head.weight.copy_(pg.model.language_model.embed_tokens.weight)
-    state = {k: v for k, v in theirs.state_dict().items()}
+    state = theirs.state_dict()
     ours = VistaModel(our_config()).eval()
     own = ours.state_dict()
-    mapped = {map_key(k): v for k, v in state.items() if map_key(k) in own}
+    mapped = ours_from(state, own)
     missing = set(own) - set(mapped)
     assert not missing, sorted(missing)[:5]
     ours.load_state_dict(mapped, strict=True)
@@ -184,12 +190,13 @@ def test_lerobot_pi05_outputs_velocity_field_agrees(models, inputs):
     hooks = [layer.register_forward_hook(lambda m, i, o, k=k: got.__setitem__(k, o)) for k, layer in enumerate(ours.expert.layers)]
     hooks += [layer.register_forward_hook(lambda m, i, o, k=k: want.__setitem__(k, o))
               for k, layer in enumerate(theirs.paligemma_with_expert.gemma_expert.model.layers)]
+    with torch.no_grad():
+        _, _, pad, cache = lerobot_prefix(theirs, lr)  # denoise_step works on a copy of the cache
+        kv, mask = ours.prefix_kv(batch)
     try:
         for t in (0.9, 0.37):  # LeRobot's time (1 = noise); ours τ = 1 - t
             with torch.no_grad():
-                _, _, pad, cache = lerobot_prefix(theirs, lr)
                 u = theirs.denoise_step(pad, cache, noise, torch.full((2,), t))
-                kv, mask = ours.prefix_kv(batch)
                 v = ours.velocity(noise, torch.full((2,), 1.0 - t), kv, mask)
             pairs = [(f"expert layer {k} at t={t}", got[k], want[k]) for k in range(EXPERT["depth"])]
             pairs.append((f"velocity (action_out_proj) at t={t}", v, -u))
@@ -200,7 +207,6 @@ def test_lerobot_pi05_outputs_velocity_field_agrees(models, inputs):
             h.remove()
     # the time conditioning matters: the field at two times differs by far more than the tolerance
     with torch.no_grad():
-        kv, mask = ours.prefix_kv(batch)
         d = (ours.velocity(noise, torch.full((2,), 0.1), kv, mask) - ours.velocity(noise, torch.full((2,), 0.63), kv, mask))
     assert d.abs().max() > 1000 * ATOL
 
@@ -220,7 +226,7 @@ def test_lerobot_pi05_outputs_weight_mapping_round_trips_bit_for_bit(models):
     theirs, ours, state = models
     own = ours.state_dict()
     # LeRobot's layout -> ours -> LeRobot's: every tensor back under its own key, unchanged
-    back = to_pi05_state_dict({map_key(k): v for k, v in state.items() if map_key(k) in own})
+    back = to_pi05_state_dict(ours_from(state, own))
     dropped = set(state) - set(back)
     assert dropped == {"paligemma_with_expert.gemma_expert.lm_head.weight"}  # the expert's unused vocabulary head
     assert all(torch.equal(back[k], state[k]) for k in back)
