@@ -27,6 +27,7 @@ CORE_LAYERS = (
     {"vqa"},
     {"learn"},
     {"deploy"},
+    {"experiment"},
 )
 #: the top-level packages' order (the same rule between them)
 PACKAGE_LAYERS = ({"vista_core"}, {"robots"}, {"tasks"}, {"flows"}, {"vista_cli"})

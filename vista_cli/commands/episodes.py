@@ -67,6 +67,8 @@ def cmd_synth(args: argparse.Namespace) -> int:
     from vista_core.synth.faults import FAULTS
     from vista_core.synth.generate import MULTI_EPISODE, WRITERS, SynthConfig, arms_for, damage, inject, synth_episode, write_episodes
 
+    if args.strained:
+        return _synth_strained(args)
     if args.format not in WRITERS:
         raise UsageError(f"unknown writer '{args.format}' (known: {', '.join(WRITERS)})")
     if args.fault and args.fault not in FAULTS:
@@ -94,6 +96,27 @@ def cmd_synth(args: argparse.Namespace) -> int:
             damage(p, args.fault, seed=args.seed)
     for p in paths:
         print(p)
+    return 0
+
+
+def _synth_strained(args: argparse.Namespace) -> int:
+    from vista_core.progress import progress
+    from vista_core.synth.strained import write_corpus
+
+    emb = load_robot(args.strained)
+    if not 0.0 <= args.share <= 1.0:
+        raise UsageError(f"--share must be in [0, 1], got {args.share:g}")
+    out = Path(args.out)
+    if (out / "ground_truth.json").exists():
+        raise UsageError(f"{out} already holds a corpus (ground_truth.json); write into a new folder")
+    bar = iter(progress(range(args.episodes), total=args.episodes, desc="demonstrations", unit="ep"))
+    truth = write_corpus(emb, out, args.episodes, share=args.share, seed=args.seed, fps=args.fps, image_size=args.size,
+                         on_episode=lambda i: next(bar, None))
+    kinds: dict[str, int] = {}
+    for s in truth["episodes"].values():
+        kinds[s["kind"]] = kinds.get(s["kind"], 0) + 1
+    print(f"{args.episodes} demonstrations for {emb.name} in {out / truth['container']} "
+          f"({', '.join(f'{k} {v}' for k, v in sorted(kinds.items()))}); ground truth: {out / 'ground_truth.json'}")
     return 0
 
 
@@ -193,6 +216,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     sy.add_argument("--waypoints", type=number(int, minimum=1, maximum=100), default=3, help="waypoints per hand")
     sy.add_argument("--fault", help="inject a fault (e.g. time_gap, non_finite, truncated_file)")
     sy.add_argument("--name", default="episode", help="container name stem")
+    sy.add_argument("--strained", metavar="ROBOT", help="a pick-and-place corpus with a known share strained for ROBOT "
+                    "(out of reach, too fast or near self-collision, by a measured amount) in one UMI zarr, with its "
+                    "ground truth (ground_truth.json); --size and --fps apply, --format does not")
+    sy.add_argument("--share", type=float, default=0.5, help="--strained: the share of strained demonstrations")
     sy.set_defaults(func=cmd_synth)
 
     sc = sub.add_parser("score", help="pre-check, then replay and score every episode on each embodiment")

@@ -154,3 +154,34 @@ def align(ep: Episode, emb: Embodiment, control_hz: float = 50.0, placement: Pla
         arms[robot_arm] = ArmTargets(position=p, quat_wxyz=xyzw_to_wxyz(R), gripper_m=grip)
     arms = (placement or Placement()).apply(arms)
     return AlignedTrajectory(t_s=np.arange(n) / control_hz, control_hz=control_hz, arms=arms, source_arms=mapping)
+
+
+class DemoFrame:
+    """The alignment of one arm as a map between a demonstration's recording frame and the robot's
+    base frame, for a demonstration that starts at ``(p0, q0)`` (m, xyzw)::
+
+        robot:  p_r = p_h + b + A (p - p0),      R_r = A R R0^T A^T R_h
+        demo:   p   = A^T (p_r - p_h - b) + p0,  R   = A^T R_r R_h^T A R0
+
+    (the formulas of :func:`align`), so a policy trained in the recording frame can be run on the
+    robot from the same start: readings go through :meth:`to_demo`, its targets through :meth:`to_robot`.
+    Arrays are (N, 3) / (N, 4) or single poses."""
+
+    def __init__(self, emb: Embodiment, arm: str, p0: np.ndarray, q0_xyzw: np.ndarray):
+        al = emb.spec.alignment
+        self.qA = normalize(wxyz_to_xyzw(np.asarray(al.axes_wxyz, float)))
+        self.MA = quat_to_matrix(self.qA)
+        self.base = np.asarray(al.base_offset_m, float)
+        p_h, q_h = emb.home_tcp(arm)
+        self.p_h, self.q_h = np.asarray(p_h, float), normalize(wxyz_to_xyzw(q_h))
+        self.p0, self.q0 = np.asarray(p0, float), normalize(np.asarray(q0_xyzw, float))
+
+    def to_robot(self, p: np.ndarray, q_xyzw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        rel = quat_multiply(normalize(np.asarray(q_xyzw, float)), quat_conjugate(self.q0))
+        R = quat_multiply(quat_multiply(quat_multiply(self.qA, rel), quat_conjugate(self.qA)), self.q_h)
+        return self.p_h + self.base + (np.asarray(p, float) - self.p0) @ self.MA.T, normalize(R)
+
+    def to_demo(self, p_r: np.ndarray, q_r_xyzw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        rel = quat_multiply(normalize(np.asarray(q_r_xyzw, float)), quat_conjugate(self.q_h))
+        R = quat_multiply(quat_multiply(quat_multiply(quat_conjugate(self.qA), rel), self.qA), self.q0)
+        return (np.asarray(p_r, float) - self.p_h - self.base) @ self.MA + self.p0, normalize(R)

@@ -3,7 +3,8 @@
 A writer of synthetic episodes stores ``<container>.vista-scene.json`` beside the container (a
 sibling, so no reader ever sees it): for each episode, in container order, the scene objects, the
 fisheye camera model and, per camera, the timestamps (ns) and world poses the frames were rendered
-from (position m, quaternion xyzw). Faults injected after rendering do not change these poses, so
+from (position m, quaternion xyzw); a strained demonstration (:mod:`vista_core.synth.strained`)
+also carries what was done to it (``strain``). Faults injected after rendering do not change these poses, so
 the truth stays exact for the pixels. :func:`truth_for_frame` finds the pose of a decoded frame by
 its timestamp.
 """
@@ -72,7 +73,7 @@ def episode_truth(ep: Episode) -> dict[str, Any] | None:
     return {"objects": [{"label": o.label, "center_xy": list(o.center_xy), "half_xy": list(o.half_xy), "yaw": o.yaw,
                          "color": list(o.color)} for o in scene.objects],
             "camera": {"model": "equidistant", "width": camera.width, "height": camera.height, "fov_deg": camera.fov_deg},
-            "cameras": cams}
+            "cameras": cams, **({"strain": ep.metadata["strain"]} if "strain" in ep.metadata else {})}
 
 
 def write_sidecar(container: str | Path, episodes: Sequence[Episode]) -> Path | None:

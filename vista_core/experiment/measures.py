@@ -1,0 +1,124 @@
+"""Per-rollout measures and their summaries.
+
+Per tick k of a rollout (robot base frame): the position error ``|p_des,k - p_reached,k|`` (mm)
+and the rotation error, the geodesic angle ``2 acos |<q_des,k, q_reached,k>|`` (deg), where
+``des`` is the policy's target for tick k (before the safety clamp) and ``reached`` the TCP after
+the tick. A tick is *within* when both are <= 5 mm and <= 1 deg (s_ef's perfect band). Task progress
+of tick k is ``k / (T - 1)``; curves are the errors averaged into ``bins`` equal progress bins.
+
+Summaries: the mean over rollouts and its 95 % percentile-bootstrap interval (``n_boot`` resamples
+of the rollouts, seeded); a difference of two policies' means gets a two-sample bootstrap
+interval. Every policy is trained once, so the intervals carry the spread between rollouts, not
+between training runs: that is what the two random subsets (the negative control) measure.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import numpy as np
+
+WITHIN_MM, WITHIN_DEG = 5.0, 1.0
+#: the measures every rollout has (the report's table rows, in order)
+MEASURES = ("pos_err_mm", "rot_err_deg", "pos_err_max_mm", "within_share", "s_ef", "S", "ik_failures", "clamps")
+TITLES = {"pos_err_mm": "mean position error (mm)", "rot_err_deg": "mean rotation error (deg)",
+          "pos_err_max_mm": "largest position error (mm)", "within_share": "ticks within 5 mm / 1 deg (share)",
+          "s_ef": "s_ef of the desired trajectory", "S": "S of the desired trajectory",
+          "ik_failures": "IK failures (ticks)", "clamps": "safety clamps (ticks)"}
+
+
+def rotation_error_deg(q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray:
+    """Geodesic angle (deg) between rows of unit quaternions (any convention, same for both)."""
+    d = np.abs(np.sum(np.asarray(q_a, float) * np.asarray(q_b, float), axis=-1))
+    return np.degrees(2.0 * np.arccos(np.clip(d, 0.0, 1.0)))
+
+
+def tick_errors(desired: np.ndarray, reached: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(position error mm (T,), rotation error deg (T,)) of poses (T, 7): xyz m + quaternion."""
+    pos = 1000.0 * np.linalg.norm(desired[:, :3] - reached[:, :3], axis=1)
+    return pos, rotation_error_deg(desired[:, 3:], reached[:, 3:])
+
+
+def progress_curve(values: np.ndarray, bins: int = 20) -> list[float]:
+    """``values`` (T,) averaged into ``bins`` equal bins of task progress k / (T - 1)."""
+    v = np.asarray(values, float)
+    if v.size == 0:
+        return [float("nan")] * bins
+    prog = np.arange(v.size) / max(v.size - 1, 1)
+    idx = np.minimum((prog * bins).astype(int), bins - 1)
+    return [float(v[idx == b].mean()) if np.any(idx == b) else float("nan") for b in range(bins)]
+
+
+def rollout_measures(desired: np.ndarray, reached: np.ndarray, *, ik_failures: int, clamps: int, s_ef: float | None,
+                     S: float | None, bins: int = 20) -> dict[str, Any]:
+    pos, rot = tick_errors(desired, reached)
+    within = (pos <= WITHIN_MM) & (rot <= WITHIN_DEG)
+    return {"pos_err_mm": float(pos.mean()), "rot_err_deg": float(rot.mean()), "pos_err_max_mm": float(pos.max()),
+            "within_share": float(within.mean()), "s_ef": s_ef, "S": S, "ik_failures": int(ik_failures), "clamps": int(clamps),
+            "ticks": int(pos.size), "pos_curve_mm": progress_curve(pos, bins), "rot_curve_deg": progress_curve(rot, bins)}
+
+
+def bootstrap_mean(values: Sequence[float], *, n_boot: int = 2000, seed: int = 0) -> dict[str, float]:
+    """{"mean", "lo", "hi", "n"}: the mean and its 95 % percentile-bootstrap interval."""
+    v = np.asarray([x for x in values if x is not None and np.isfinite(x)], float)
+    if v.size == 0:
+        return {"mean": float("nan"), "lo": float("nan"), "hi": float("nan"), "n": 0}
+    rng = np.random.default_rng([seed, 0xB007])
+    means = v[rng.integers(0, v.size, (n_boot, v.size))].mean(axis=1)
+    lo, hi = np.percentile(means, [2.5, 97.5])
+    return {"mean": float(v.mean()), "lo": float(lo), "hi": float(hi), "n": int(v.size)}
+
+
+def difference(a: Sequence[float], b: Sequence[float], *, n_boot: int = 2000, seed: int = 0) -> dict[str, Any]:
+    """mean(a) - mean(b) over two policies' rollouts, its 95 % two-sample bootstrap interval (each
+    policy's rollouts resampled on their own: the spread between starts counts, as it would on
+    new starts) and whether the interval excludes 0."""
+    va = np.asarray([x for x in a if x is not None and np.isfinite(x)], float)
+    vb = np.asarray([x for x in b if x is not None and np.isfinite(x)], float)
+    if va.size == 0 or vb.size == 0:
+        return {"mean": float("nan"), "lo": float("nan"), "hi": float("nan"), "n": 0, "excludes_zero": False}
+    rng = np.random.default_rng([seed, 0xD1FF])
+    d = (va[rng.integers(0, va.size, (n_boot, va.size))].mean(axis=1) - vb[rng.integers(0, vb.size, (n_boot, vb.size))].mean(axis=1))
+    lo, hi = np.percentile(d, [2.5, 97.5])
+    return {"mean": float(va.mean() - vb.mean()), "lo": float(lo), "hi": float(hi), "n": int(min(va.size, vb.size)),
+            "excludes_zero": bool(lo > 0 or hi < 0)}
+
+
+def summarise(per_subset: dict[str, list[dict[str, Any]]], *, n_boot: int = 2000, seed: int = 0) -> dict[str, Any]:
+    """Per subset and measure: mean and interval; per subset the mean error curves and their spread
+    (the 25th-75th percentile band over rollouts); the two differences the verdict rests on."""
+    table = {name: {m: bootstrap_mean([r[m] for r in rolls], n_boot=n_boot, seed=seed) for m in MEASURES}
+             for name, rolls in per_subset.items()}
+    curves = {}
+    for name, rolls in per_subset.items():
+        for key in ("pos_curve_mm", "rot_curve_deg"):
+            c = np.array([r[key] for r in rolls], float)
+            curves.setdefault(name, {})[key] = {"mean": np.nanmean(c, axis=0).tolist(), "q25": np.nanpercentile(c, 25, axis=0).tolist(),
+                                               "q75": np.nanpercentile(c, 75, axis=0).tolist()}
+    diffs = {}
+    if "low" in per_subset and "high" in per_subset:
+        diffs["low_minus_high"] = difference([r["pos_err_mm"] for r in per_subset["low"]],
+                                                    [r["pos_err_mm"] for r in per_subset["high"]], n_boot=n_boot, seed=seed)
+    if "random_a" in per_subset and "random_b" in per_subset:
+        diffs["random_a_minus_random_b"] = difference([r["pos_err_mm"] for r in per_subset["random_a"]],
+                                                             [r["pos_err_mm"] for r in per_subset["random_b"]], n_boot=n_boot,
+                                                             seed=seed)
+    return {"table": table, "curves": curves, "differences": diffs}
+
+
+def verdict(diffs: dict[str, Any]) -> str:
+    """The report's first line: whether high and low separate and whether the control holds; no
+    threshold but the intervals'."""
+    lh, ab = diffs.get("low_minus_high"), diffs.get("random_a_minus_random_b")
+    if lh is None or ab is None:
+        return "incomplete: the experiment needs all four subsets"
+    sep = lh["excludes_zero"] and lh["mean"] > 0
+    a = (f"the high-S policy tracks better than the low-S one (low - high position error {lh['mean']:.1f} mm, "
+         f"95 % interval {lh['lo']:.1f} to {lh['hi']:.1f})" if sep else
+         f"high and low do NOT separate (low - high position error {lh['mean']:.1f} mm, 95 % interval "
+         f"{lh['lo']:.1f} to {lh['hi']:.1f}{', the wrong way' if lh['excludes_zero'] else ', includes 0'})")
+    b = (f"the random control holds (A - B {ab['mean']:.1f} mm, interval {ab['lo']:.1f} to {ab['hi']:.1f} includes 0)"
+         if not ab["excludes_zero"] else
+         f"the random control FAILS: random A and B differ (A - B {ab['mean']:.1f} mm, interval {ab['lo']:.1f} to "
+         f"{ab['hi']:.1f} excludes 0), so a difference of this size can come from chance")
+    return f"{a}; {b}."
