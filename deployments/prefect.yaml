@@ -66,3 +66,10 @@ deployments:
       name: vista
     work_pool:
       name: vista
+  - name: on-demand
+    entrypoint: flows/experiment.py:score_controlled
+    parameters:
+      catalog: "{{ $VISTA_CATALOG }}"
+      out: "{{ $VISTA_CATALOG }}-score-controlled"
+    work_pool:
+      name: vista

@@ -8,6 +8,8 @@
 - ``train_stage1/on-demand``, ``train_stage2/on-demand``, ``finetune/on-demand``: a training
   config path plus ``overrides`` (``key=value``) or a ``params`` mapping;
   ``publish_checkpoint/on-demand``: registry, name, version and the deployment's endpoints.
+- ``score_controlled/on-demand``: the score-controlled experiment on the configured catalog
+  (robot, N, rollouts, preset and steps on its form).
 
 ``serve`` needs a Prefect API: ``PREFECT_API_URL`` pointing at ``prefect server start`` (SQLite by
 default, PostgreSQL in docker/compose.yaml). For work pools (Kubernetes, Docker, process) use
@@ -18,6 +20,7 @@ from __future__ import annotations
 
 from prefect.deployments.runner import EntrypointType
 
+from flows.experiment import score_controlled
 from flows.export import select_and_export
 from flows.ingest import IngestParameters, ingest_and_validate
 from flows.publish import publish_checkpoint
@@ -49,6 +52,9 @@ def build_deployments(source: str, catalog: str, embodiments: list[str] | None =
           for f in (train_stage1, train_stage2, finetune)],
         publish_checkpoint.to_deployment(name="on-demand", description="mark a registry version published; notify the service",
                                          tags=["vista", "deploy"], **mod),
+        score_controlled.to_deployment(name="on-demand", parameters={"catalog": catalog, "out": f"{catalog.rstrip('/')}-score-controlled"},
+                                       description="low / high / random subsets by S -> train -> closed-loop rollouts -> report",
+                                       tags=["vista", "experiment"], **mod),
     ]
 
 

@@ -36,6 +36,14 @@ def cmd_score_controlled(args: argparse.Namespace) -> int:
     except ValueError as exc:
         errors = getattr(exc, "errors", None)
         raise UsageError("; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in errors()) if errors else str(exc)) from None
+    import logging
+    import sys
+
+    train_log = logging.getLogger("vista.train")  # each training run's loss, at the terminal (as `vista train`)
+    train_log.setLevel(logging.INFO)
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("%(message)s"))
+    train_log.addHandler(handler)
     try:
         s = run_score_controlled(params)
     except TooFewEpisodes as exc:
@@ -81,4 +89,4 @@ def register(sub: argparse._SubParsersAction) -> None:
     sc.add_argument("--other-robots", help="robots to re-score the low and high subsets on, comma-separated (default: every "
                     "other installed robot; '' for none)")
     sc.add_argument("--json", action="store_true")
-    sc.set_defaults(func=cmd_score_controlled)
+    sc.set_defaults(func=cmd_score_controlled, starts_services=True)

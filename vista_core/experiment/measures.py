@@ -120,5 +120,6 @@ def verdict(diffs: dict[str, Any]) -> str:
     b = (f"the random control holds (A - B {ab['mean']:.1f} mm, interval {ab['lo']:.1f} to {ab['hi']:.1f} includes 0)"
          if not ab["excludes_zero"] else
          f"the random control FAILS: random A and B differ (A - B {ab['mean']:.1f} mm, interval {ab['lo']:.1f} to "
-         f"{ab['hi']:.1f} excludes 0), so a difference of this size can come from chance")
+         f"{ab['hi']:.1f} excludes 0): two random training sets already give policies this far apart, which the "
+         "intervals (each trained policy held fixed) do not cover")
     return f"{a}; {b}."

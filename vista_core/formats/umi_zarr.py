@@ -67,9 +67,38 @@ def _open(path: Path, mode: str = "r"):
     return store, zarr.open_group(store, mode=mode)
 
 
+class _Opened:
+    """Read-only containers kept open, at most ``size``, keyed by (path, size, mtime): a zip of
+    many chunks costs about a second to open (its central directory), and reading N episodes
+    or frame batches of one container would pay it N times. A container that changed on disk
+    is opened afresh; one evicted is closed."""
+
+    def __init__(self, size: int = 4):
+        import threading
+        from collections import OrderedDict
+
+        self.size, self.lock, self.items = size, threading.Lock(), OrderedDict()
+
+    def get(self, path: Path):
+        st = Path(path).stat()
+        key = (str(Path(path).resolve()), st.st_size, st.st_mtime_ns)
+        with self.lock:
+            if key in self.items:
+                self.items.move_to_end(key)
+                return self.items[key][1]
+            opened = _open(Path(path))
+            self.items[key] = opened
+            while len(self.items) > self.size:
+                self.items.popitem(last=False)[1][0].close()
+            return opened[1]
+
+
+_OPENED = _Opened()
+
+
 def read(path: Path, episode_id: str, opts: ReadOptions) -> Iterator[LoadResult]:
     try:
-        store, root = _open(path)
+        root = _OPENED.get(path)
         ends = _ends(root)
         data = root["data"]
         keys = set(data.array_keys())
@@ -79,51 +108,45 @@ def read(path: Path, episode_id: str, opts: ReadOptions) -> Iterator[LoadResult]
     except Exception as exc:
         yield failure(episode_id, path, NAME, "unreadable_file", f"{path.name} is not a readable UMI zarr ReplayBuffer: {exc}")
         return
+    problem = _check_layout(ends, data, keys, opts)
+    if problem:
+        yield failure(episode_id, path, NAME, "unreadable_file", f"{path.name}: {problem}")
+        return
+    robots = sorted(int(m.group(1)) for k in keys if (m := re.fullmatch(r"robot(\d+)_eef_pos", k)))
     try:
-        problem = _check_layout(ends, data, keys, opts)
-        if problem:
-            yield failure(episode_id, path, NAME, "unreadable_file", f"{path.name}: {problem}")
-            return
-        robots = sorted(int(m.group(1)) for k in keys if (m := re.fullmatch(r"robot(\d+)_eef_pos", k)))
+        fps = opts.fps or check_fps(root.attrs.get("fps", UMI_FPS), "the root attribute fps")
+    except ValueError as exc:
+        yield failure(episode_id, path, NAME, "unreadable_file", f"{path.name}: {exc}")
+        return
+    tasks = list(root.attrs.get("episode_tasks", []))
+    starts = np.concatenate([[0], ends[:-1]])
+    for k, (lo, hi) in enumerate(zip(starts, ends)):
+        eid = f"{episode_id}#{k:04d}"
+        if not robots:
+            yield failure(eid, path, NAME, "missing_stream", "no data/robot*_eef_pos arrays (pose stream)")
+            continue
         try:
-            fps = opts.fps or check_fps(root.attrs.get("fps", UMI_FPS), "the root attribute fps")
-        except ValueError as exc:
-            yield failure(episode_id, path, NAME, "unreadable_file", f"{path.name}: {exc}")
-            return
-        tasks = list(root.attrs.get("episode_tasks", []))
-        starts = np.concatenate([[0], ends[:-1]])
-        for k, (lo, hi) in enumerate(zip(starts, ends)):
-            eid = f"{episode_id}#{k:04d}"
-            if not robots:
-                yield failure(eid, path, NAME, "missing_stream", "no data/robot*_eef_pos arrays (pose stream)")
-                continue
-            try:
-                ep = _episode(path, eid, data, keys, robots, int(lo), int(hi), fps)
-                ep.task = str(tasks[k]) if k < len(tasks) else opts.task
-                yield ep
-            except _Missing as miss:
-                yield failure(eid, path, NAME, "missing_stream", str(miss))
-            except Exception as exc:
-                yield failure(eid, path, NAME, "unreadable_file", f"episode {k}: {type(exc).__name__}: {exc}")
-    finally:
-        store.close()
+            ep = _episode(path, eid, data, keys, robots, int(lo), int(hi), fps)
+            ep.task = str(tasks[k]) if k < len(tasks) else opts.task
+            yield ep
+        except _Missing as miss:
+            yield failure(eid, path, NAME, "missing_stream", str(miss))
+        except Exception as exc:
+            yield failure(eid, path, NAME, "unreadable_file", f"episode {k}: {type(exc).__name__}: {exc}")
 
 
 def list_ids(path: Path, episode_id: str, opts: ReadOptions) -> Iterator[str]:
     """The episode ids from ``meta/episode_ends`` alone; the container's own id when its structure
     is not one the reader accepts (the read then says why)."""
-    store, root = _open(path)
+    root = _OPENED.get(path)
     try:
-        try:
-            ends = _ends(root)
-        except _Layout:
-            return iter([episode_id])  # the read says why
-        data = root["data"]
-        if _check_layout(ends, data, set(data.array_keys()), opts) or not ends.size:
-            return iter([episode_id])
-        return iter([f"{episode_id}#{k:04d}" for k in range(ends.size)])
-    finally:
-        store.close()
+        ends = _ends(root)
+    except _Layout:
+        return iter([episode_id])  # the read says why
+    data = root["data"]
+    if _check_layout(ends, data, set(data.array_keys()), opts) or not ends.size:
+        return iter([episode_id])
+    return iter([f"{episode_id}#{k:04d}" for k in range(ends.size)])
 
 
 class _Missing(Exception):
@@ -220,11 +243,8 @@ class _ZarrFrames:
         return max(0, self.stop - self.start)
 
     def read(self, indices: Sequence[int]):
-        store, root = _open(self.path)
-        try:
-            return ArrayFrames(root["data"][self.key], start=self.start, stop=self.stop, where=self.describe()).read(indices)
-        finally:
-            store.close()
+        root = _OPENED.get(self.path)
+        return ArrayFrames(root["data"][self.key], start=self.start, stop=self.stop, where=self.describe()).read(indices)
 
     def describe(self) -> str:
         return f"{self.path}:data/{self.key}[{self.start}:{self.stop}]"

@@ -267,8 +267,8 @@ def train(cfg: TrainConfig, *, device: torch.device | None = None,
                 spent = time.perf_counter() - t0
                 rate = (step + 1 - start) / spent if spent > 0 else 0.0
                 eta = (cfg.steps - step - 1) / rate if rate > 0 else float("nan")
-                log.info("%s step %d/%d  loss %.4f  lr %.2e  grad norm %.2f  %.1f samples/s  ETA %.0f s", cfg.stage, step + 1,
-                         cfg.steps, float(value), lr, grad_norm, samples / spent if spent > 0 else 0.0, eta)
+                log.info("%s %s step %d/%d  loss %.4f  lr %.2e  grad norm %.2f  %.1f samples/s  ETA %.0f s", cfg.name, cfg.stage,
+                         step + 1, cfg.steps, float(value), lr, grad_norm, samples / spent if spent > 0 else 0.0, eta)
         if ctx.is_main and (step + 1) % cfg.checkpoint_every == 0 and step + 1 < cfg.steps:
             save_point(step + 1)
         if ctx.world > 1 and (step + 1) % cfg.checkpoint_every == 0:
