@@ -125,3 +125,33 @@ def test_content_hash_is_stable_and_format_independent(tmp_path):
     p = write_episodes([a], "fastumi_hdf5", tmp_path, "h", fps=30.0)
     (back,) = _read_all(p)
     assert back.content_hash() == a.content_hash()  # float64 storage is exact
+
+
+def _zarr_store(path):
+    """id of the store the reader's cache holds for ``path`` (None: none), then of the one it reads through."""
+    from vista_core.formats import umi_zarr
+
+    def held():
+        return next((id(v[0]) for k, v in umi_zarr._OPENED.items.items() if k[0] == str(path.resolve())), None)
+
+    before = held()
+    umi_zarr._OPENED.get(path)
+    return before, held()
+
+
+def test_umi_zarr_containers_stay_open_per_process(tmp_path):
+    """Reading a UMI zarr keeps the container open for the next read (a zip of many chunks costs
+    about a second to open), re-opens it when it changed, and a forked child opens its own: the
+    parent's file offset is shared across fork, so reading through it would race."""
+    import multiprocessing as mp
+
+    cfg = SynthConfig(image_size=16, n_waypoints=1, arms=("right",))
+    path = write_episodes([synth_episode(1, cfg), synth_episode(2, cfg)], "umi_zarr", tmp_path, "d", fps=30.0)
+    _, store = _zarr_store(path)
+    assert len(list(read_source(path))) == 2 and _zarr_store(path) == (store, store)  # the same open container
+    with mp.get_context("fork").Pool(1) as pool:
+        inherited, own = pool.apply(_zarr_store, (path,))
+    assert inherited == store and own != store
+    write_episodes([synth_episode(3, cfg)], "umi_zarr", tmp_path, "d", fps=30.0)  # rewritten
+    [ep] = list(read_source(path))
+    assert ep.n_samples == synth_episode(3, cfg).n_samples != synth_episode(1, cfg).n_samples  # the new content

@@ -71,18 +71,24 @@ class _Opened:
     """Read-only containers kept open, at most ``size``, keyed by (path, size, mtime): a zip of
     many chunks costs about a second to open (its central directory), and reading N episodes
     or frame batches of one container would pay it N times. A container that changed on disk
-    is opened afresh; one evicted is closed."""
+    is opened afresh; one evicted is closed. A forked child never reads through its parent's
+    open files (their offset is shared between the processes): it opens its own."""
 
     def __init__(self, size: int = 4):
+        import os
         import threading
         from collections import OrderedDict
 
-        self.size, self.lock, self.items = size, threading.Lock(), OrderedDict()
+        self.size, self.lock, self.items, self.pid = size, threading.Lock(), OrderedDict(), os.getpid()
 
     def get(self, path: Path):
+        import os
+
         st = Path(path).stat()
         key = (str(Path(path).resolve()), st.st_size, st.st_mtime_ns)
         with self.lock:
+            if self.pid != os.getpid():  # forked: the parent's stores are the parent's
+                self.items, self.pid = type(self.items)(), os.getpid()
             if key in self.items:
                 self.items.move_to_end(key)
                 return self.items[key][1]
