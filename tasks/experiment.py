@@ -15,13 +15,15 @@ from prefect.cache_policies import NO_CACHE
 
 from vista_core import atomic
 from vista_core.catalog.store import Catalog
-from vista_core.experiment.subsets import Split, scored_on, split
+from vista_core.experiment.subsets import Split, require_single_arm, scored_on, split
 
 
 @task(name="experiment-subsets", cache_policy=NO_CACHE)
-def choose_subsets(catalog: str, embodiment: str, n: int, n_heldout: int, seed: int) -> tuple[Split, str | None]:
-    eps, sv = scored_on(Catalog(catalog, create=False), embodiment)
-    return split(eps, n, n_heldout, seed), sv
+def choose_subsets(catalog: str, embodiment: str, n: int, n_heldout: int, seed: int, replicates: int = 1) -> tuple[Split, str | None]:
+    cat = Catalog(catalog, create=False)
+    eps, sv = scored_on(cat, embodiment)
+    require_single_arm(cat, eps)
+    return split(eps, n, n_heldout, seed, replicates), sv
 
 
 @task(name="experiment-heldout-starts", cache_policy=NO_CACHE)

@@ -11,8 +11,8 @@ import pytest
 import robots
 from robots.sim_robot import MujocoSimRobot
 from vista_core.catalog.select import Selected
-from vista_core.experiment.measures import (bootstrap_mean, difference, progress_curve, rollout_measures, summarise,
-                                            tick_errors, verdict)
+from vista_core.experiment.measures import (bootstrap_mean, difference, paired_difference, progress_curve, rollout_measures,
+                                            summarise, t_interval, tick_errors, verdict)
 from vista_core.experiment.rollout import RolloutStart, desired_as_episode, run_rollout
 from vista_core.experiment.subsets import TooFewEpisodes, split
 from vista_core.replay.alignment import DemoFrame, align
@@ -37,6 +37,15 @@ def test_split_takes_the_extremes_holds_out_first_and_is_seeded():
     for k in sp.subsets:  # no policy trains on a held-out start
         assert not held & {e.episode_id for e in sp.subsets[k]}
     assert split(eps, 8, 6, seed=3) == sp and split(eps, 8, 6, seed=4) != sp
+    reps = split(eps, 8, 6, seed=3, replicates=3)
+    assert reps.replicates == 3 and reps.heldout == sp.heldout and reps.subsets == sp.subsets  # replicate 0 as one run's
+    for k in ("low", "high"):  # the extremes are the same episodes in every replicate
+        assert all(d == sp.subsets[k] for d in reps.draws[k])
+    for k in ("random_a", "random_b"):  # the random subsets are drawn afresh, never from the held-out starts
+        ids = [tuple(e.episode_id for e in d) for d in reps.draws[k]]
+        assert len(set(ids)) == 3 and not held & {e for d in ids for e in d}
+    for r in range(3):
+        assert not {e.episode_id for e in reps.draws["random_a"][r]} & {e.episode_id for e in reps.draws["random_b"][r]}
     with pytest.raises(TooFewEpisodes, match="at least 2 x 20 \\+ 6"):
         split(eps, 20, 6, seed=0)
 
@@ -78,6 +87,24 @@ def test_bootstrap_interval_and_difference():
     assert difference([], [1.0])["n"] == 0
 
 
+def test_t_interval_and_paired_difference_by_hand():
+    t = t_interval([1.0, 2.0, 3.0])  # mean 2, sd 1, se 1/sqrt(3), t(0.975, 2) = 4.3027
+    assert t["mean"] == 2.0 and t["n"] == 3
+    assert t["lo"] == pytest.approx(2.0 - 4.302653 / np.sqrt(3), abs=1e-5) and t["hi"] == pytest.approx(2.0 + 4.302653 / np.sqrt(3), abs=1e-5)
+    one = t_interval([5.0])
+    assert one["mean"] == 5.0 and one["lo"] != one["lo"]  # no interval from one value
+    # replicate means: a = (11, 12, 16), b = (10, 10, 12) -> d = (1, 2, 4): mean 7/3, sd 1.5275
+    a = [_rolls([10.0, 12.0]), _rolls([12.0]), _rolls([15.0, 17.0])]
+    b = [_rolls([10.0]), _rolls([9.0, 11.0]), _rolls([12.0])]
+    d = paired_difference(a, b)
+    sd = np.std([1.0, 2.0, 4.0], ddof=1)
+    assert d["values"] == [1.0, 2.0, 4.0] and d["mean"] == pytest.approx(7 / 3)
+    assert d["lo"] == pytest.approx(7 / 3 - 4.302653 * sd / np.sqrt(3), abs=1e-5) and not d["excludes_zero"]  # lo = -1.46
+    tight = paired_difference([_rolls([11.0]), _rolls([12.1]), _rolls([13.0])], [_rolls([10.0]), _rolls([11.0]), _rolls([12.0])])
+    assert tight["excludes_zero"] and tight["lo"] > 0
+    assert not paired_difference([_rolls([3.0])], [_rolls([1.0])])["excludes_zero"]  # one replicate: no interval, no claim
+
+
 def _rolls(errs):
     return [{"pos_err_mm": e, "rot_err_deg": 0.0, "pos_err_max_mm": e, "within_share": 1.0, "s_ef": 100.0, "S": 100.0,
              "ik_failures": 0, "clamps": 0, "pos_curve_mm": [e, e], "rot_curve_deg": [0.0, 0.0]} for e in errs]
@@ -85,16 +112,31 @@ def _rolls(errs):
 
 def test_verdict_names_each_outcome_and_never_a_tuned_threshold():
     base = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]
-    ok = summarise({"low": _rolls([b + 20 for b in base]), "high": _rolls(base), "random_a": _rolls(base),
-                    "random_b": _rolls(base[::-1])})
-    v = verdict(ok["differences"])
+    ok = summarise({"low": [_rolls([b + 20 for b in base])], "high": [_rolls(base)], "random_a": [_rolls(base)],
+                    "random_b": [_rolls(base[::-1])]})
+    v = verdict(ok)
     assert v.startswith("the high-S policy tracks better") and "the random control holds" in v
-    flat = summarise({"low": _rolls(base), "high": _rolls(base[::-1]), "random_a": _rolls(base), "random_b": _rolls(base)})
-    assert verdict(flat["differences"]).startswith("high and low do NOT separate")
-    bad = summarise({"low": _rolls([b + 20 for b in base]), "high": _rolls(base), "random_a": _rolls([b + 9 for b in base]),
-                     "random_b": _rolls(base)})
-    assert "the random control FAILS" in verdict(bad["differences"])
+    assert ok["interval"] == "rollouts" and "one training run per subset" in v
+    flat = summarise({"low": [_rolls(base)], "high": [_rolls(base[::-1])], "random_a": [_rolls(base)], "random_b": [_rolls(base)]})
+    assert verdict(flat).startswith("high and low do NOT separate")
+    bad = summarise({"low": [_rolls([b + 20 for b in base])], "high": [_rolls(base)], "random_a": [_rolls([b + 9 for b in base])],
+                     "random_b": [_rolls(base)]})
+    assert "the random control FAILS" in verdict(bad)
     assert ok["curves"]["low"]["pos_curve_mm"]["mean"] == pytest.approx([23.5, 23.5])
+    # three training runs per subset: the intervals are over them (t, paired by replicate)
+    three = summarise({"low": [_rolls([20.0, 22.0]), _rolls([23.0]), _rolls([21.0])],
+                       "high": [_rolls([1.0, 3.0]), _rolls([2.5]), _rolls([1.5])],
+                       "random_a": [_rolls([8.0]), _rolls([12.0]), _rolls([9.0])],
+                       "random_b": [_rolls([10.0]), _rolls([9.0]), _rolls([11.0])]})
+    assert three["replicates"] == 3 and three["interval"] == "training runs"
+    assert three["table"]["low"]["pos_err_mm"]["values"] == [21.0, 23.0, 21.0]
+    assert three["differences"]["low_minus_high"]["values"] == [19.0, 20.5, 19.5]
+    assert three["differences"]["random_a_minus_random_b"]["values"] == [-2.0, 3.0, -2.0]
+    v3 = verdict(three)
+    assert v3.startswith("the high-S policy tracks better") and "the random control holds" in v3 and "over 3 training runs" in v3
+    assert three["curves"]["low"]["pos_curve_mm"]["mean"] == pytest.approx([21.5, 21.5])  # every rollout of every run
+    with pytest.raises(ValueError, match="same number"):
+        summarise({"low": [_rolls(base)], "high": [_rolls(base), _rolls(base)]})
 
 
 @pytest.fixture(scope="module")

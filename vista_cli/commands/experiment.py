@@ -11,7 +11,7 @@ from vista_cli.output import clean, dumps
 
 def cmd_score_controlled(args: argparse.Namespace) -> int:
     from flows.experiment import ScoreControlledParameters, run_score_controlled
-    from vista_core.experiment.subsets import TooFewEpisodes, scored_on
+    from vista_core.experiment.subsets import ExperimentInputError, require_single_arm, scored_on
 
     cat = open_catalog(args.catalog)
     load_robot(args.embodiment)
@@ -24,15 +24,20 @@ def cmd_score_controlled(args: argparse.Namespace) -> int:
     if not eps:
         raise UsageError(f"{clean(args.catalog)} has no scores on {args.embodiment} (run `vista ingest ... --embodiment "
                          f"{args.embodiment}` first)")
+    try:
+        require_single_arm(cat, eps)
+    except ExperimentInputError as exc:
+        raise UsageError(str(exc)) from None
     if len(eps) < 2 * args.n + args.rollouts:
         raise UsageError(f"{len(eps)} scored episodes on {args.embodiment}; the experiment needs 2 x --n ({args.n}) + --rollouts "
                          f"({args.rollouts}) = {2 * args.n + args.rollouts}")
     try:
         params = ScoreControlledParameters(
             catalog=uri(args.catalog), out=str(Path(args.out).resolve()), embodiment=args.embodiment, n=args.n,
-            rollouts=args.rollouts, seed=args.seed, preset=args.preset, weights=args.weights, steps=args.steps,
+            rollouts=args.rollouts, seed=args.seed, replicates=args.replicates, preset=args.preset, weights=args.weights, steps=args.steps,
             batch_size=args.batch_size, lr=args.lr, device=args.device, fps=args.fps, rollout_s=args.rollout_s,
-            replan_every=args.replan_every, other_robots=others)
+            replan_every=args.replan_every, other_robots=others, runner=args.runner, ray_address=args.ray_address,
+            ray_num_cpus=args.ray_num_cpus)
     except ValueError as exc:
         errors = getattr(exc, "errors", None)
         raise UsageError("; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in errors()) if errors else str(exc)) from None
@@ -46,7 +51,7 @@ def cmd_score_controlled(args: argparse.Namespace) -> int:
     train_log.addHandler(handler)
     try:
         s = run_score_controlled(params)
-    except TooFewEpisodes as exc:
+    except ExperimentInputError as exc:
         raise UsageError(str(exc)) from None
     if args.json:
         print(dumps({k: v for k, v in s.items() if k != "rollouts"}, indent=None))
@@ -77,6 +82,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     sc.add_argument("--n", type=number(int, minimum=1), default=50, help="episodes per subset (the paper: 50)")
     sc.add_argument("--rollouts", type=number(int, minimum=2), default=20, help="held-out episodes = rollouts per policy")
     sc.add_argument("--seed", type=number(int, minimum=0), default=0)
+    sc.add_argument("--replicates", type=number(int, minimum=1, maximum=100), default=3,
+                    help="training runs per subset, the random subsets drawn afresh in each (default 3); the intervals are "
+                         "over them (1: over one policy's rollouts, which holds no training-run spread)")
     sc.add_argument("--preset", choices=("tiny", "pi05"), default="tiny", help="tiny (CPU) or pi05 (GPU, with --weights)")
     sc.add_argument("--weights", help="pi05: PaliGemma / pi0.5 weights folder")
     sc.add_argument("--steps", type=number(int, minimum=1), default=400, help="training steps per subset")
@@ -88,5 +96,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     sc.add_argument("--replan-every", type=number(int, minimum=1), default=3, help="control ticks between policy calls")
     sc.add_argument("--other-robots", help="robots to re-score the low and high subsets on, comma-separated (default: every "
                     "other installed robot; '' for none)")
+    sc.add_argument("--runner", choices=("auto", "ray", "local"), default="auto",
+                    help="auto (default): a local Ray on a machine with more than one CPU (exports, training runs and "
+                         "rollout sets in parallel), else this process; ray or local: always that")
+    sc.add_argument("--ray-address", default="", help="Ray cluster address (default: a local Ray)")
+    sc.add_argument("--ray-num-cpus", type=number(int, minimum=1))
     sc.add_argument("--json", action="store_true")
     sc.set_defaults(func=cmd_score_controlled, starts_services=True)

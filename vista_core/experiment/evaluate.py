@@ -10,12 +10,14 @@ import numpy as np
 from vista_core.episode import Episode
 from vista_core.experiment.measures import rollout_measures
 from vista_core.experiment.rollout import RolloutStart, desired_as_episode, run_rollout
+from vista_core.experiment.subsets import ExperimentInputError
 
 
 def rollout_start(ep: Episode, truth: dict[str, Any] | None) -> RolloutStart:
     """The start of a held-out single-arm demonstration; its scene (the synthetic ground truth) when known."""
     if len(ep.arms) != 1:
-        raise ValueError(f"{ep.episode_id}: the experiment runs single-arm demonstrations, this one has {len(ep.arms)} arms")
+        raise ExperimentInputError(f"{ep.episode_id}: the experiment runs single-arm demonstrations, this one has "
+                                   f"{len(ep.arms)} arms")
     arm = ep.arms[ep.arm_names[0]]
     scene = camera = None
     if truth:

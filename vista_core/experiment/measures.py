@@ -6,10 +6,15 @@ and the rotation error, the geodesic angle ``2 acos |<q_des,k, q_reached,k>|`` (
 the tick. A tick is *within* when both are <= 5 mm and <= 1 deg (s_ef's perfect band). Task progress
 of tick k is ``k / (T - 1)``; curves are the errors averaged into ``bins`` equal progress bins.
 
-Summaries: the mean over rollouts and its 95 % percentile-bootstrap interval (``n_boot`` resamples
-of the rollouts, seeded); a difference of two policies' means gets a two-sample bootstrap
-interval. Every policy is trained once, so the intervals carry the spread between rollouts, not
-between training runs: that is what the two random subsets (the negative control) measure.
+Summaries. The unit of replication is the training run: every subset is trained K times
+(replicates; replicate r of each subset starts from the same initial weights, and the random
+subsets are drawn afresh in each, :mod:`vista_core.experiment.subsets`). With K >= 2 a subset's
+measure is the mean of its K replicate means (each the mean over that policy's rollouts from the
+held-out starts), with the 95 % Student-t interval over the K replicate means; a difference of two
+subsets is the paired difference d_r = m_r(a) - m_r(b) (paired by initial weights), its mean and
+its 95 % t interval (K - 1 degrees of freedom). With K = 1 there is one policy per subset and the
+intervals can only resample its rollouts (percentile bootstrap, ``n_boot`` resamples, seeded): they
+hold the spread between starts, not between training runs, and the verdict says so.
 """
 
 from __future__ import annotations
@@ -84,31 +89,75 @@ def difference(a: Sequence[float], b: Sequence[float], *, n_boot: int = 2000, se
             "excludes_zero": bool(lo > 0 or hi < 0)}
 
 
-def summarise(per_subset: dict[str, list[dict[str, Any]]], *, n_boot: int = 2000, seed: int = 0) -> dict[str, Any]:
-    """Per subset and measure: mean and interval; per subset the mean error curves and their spread
-    (the 25th-75th percentile band over rollouts); the two differences the verdict rests on."""
-    table = {name: {m: bootstrap_mean([r[m] for r in rolls], n_boot=n_boot, seed=seed) for m in MEASURES}
-             for name, rolls in per_subset.items()}
+def t_interval(values: Sequence[float]) -> dict[str, Any]:
+    """{"mean", "lo", "hi", "n", "values"}: the mean of ``values`` (one per training run) and its
+    95 % Student-t interval, mean -+ t(0.975, n - 1) sd / sqrt(n); no interval for n < 2."""
+    from scipy.stats import t
+
+    v = np.asarray([x for x in values if x is not None and np.isfinite(x)], float)
+    out: dict[str, Any] = {"mean": float(v.mean()) if v.size else float("nan"), "lo": float("nan"), "hi": float("nan"),
+                           "n": int(v.size), "values": [float(x) for x in v]}
+    if v.size >= 2:
+        half = float(t.ppf(0.975, v.size - 1) * v.std(ddof=1) / np.sqrt(v.size))
+        out["lo"], out["hi"] = out["mean"] - half, out["mean"] + half
+    return out
+
+
+def _replicate_means(replicates: Sequence[Sequence[dict[str, Any]]], measure: str) -> list[float]:
+    out = []
+    for rolls in replicates:
+        v = [r[measure] for r in rolls if r[measure] is not None and np.isfinite(r[measure])]
+        out.append(float(np.mean(v)) if v else float("nan"))
+    return out
+
+
+def paired_difference(a: Sequence[Sequence[dict[str, Any]]], b: Sequence[Sequence[dict[str, Any]]],
+                      measure: str = "pos_err_mm") -> dict[str, Any]:
+    """The mean over replicates of d_r = m_r(a) - m_r(b) (replicate means of ``measure``, paired by
+    replicate), its 95 % t interval and whether it excludes 0."""
+    d = [x - y for x, y in zip(_replicate_means(a, measure), _replicate_means(b, measure))]
+    out = t_interval(d)
+    out["excludes_zero"] = bool(out["lo"] > 0 or out["hi"] < 0)  # False while there is no interval (NaN)
+    return out
+
+
+def summarise(per_subset: dict[str, list[list[dict[str, Any]]]], *, n_boot: int = 2000, seed: int = 0) -> dict[str, Any]:
+    """``per_subset``: per subset, per replicate, its rollouts' measures. Per subset and measure: the
+    mean and its interval (module doc); per subset the mean error curves over every rollout and
+    their spread (the 25th-75th percentile band); the two differences the verdict rests on, and the
+    basis of the intervals (``replicates``: K; ``interval``: "training runs" or "rollouts")."""
+    k = min(len(v) for v in per_subset.values())
+    if k < 1 or any(len(v) != k for v in per_subset.values()):
+        raise ValueError("every subset needs the same number (>= 1) of replicates")
+    if k >= 2:
+        table = {name: {m: t_interval(_replicate_means(reps, m)) for m in MEASURES} for name, reps in per_subset.items()}
+        diff = paired_difference
+    else:
+        table = {name: {m: bootstrap_mean([r[m] for r in reps[0]], n_boot=n_boot, seed=seed) for m in MEASURES}
+                 for name, reps in per_subset.items()}
+
+        def diff(a, b):
+            return difference([r["pos_err_mm"] for r in a[0]], [r["pos_err_mm"] for r in b[0]], n_boot=n_boot, seed=seed)
     curves = {}
-    for name, rolls in per_subset.items():
+    for name, reps in per_subset.items():
+        rolls = [r for rep in reps for r in rep]
         for key in ("pos_curve_mm", "rot_curve_deg"):
             c = np.array([r[key] for r in rolls], float)
             curves.setdefault(name, {})[key] = {"mean": np.nanmean(c, axis=0).tolist(), "q25": np.nanpercentile(c, 25, axis=0).tolist(),
                                                "q75": np.nanpercentile(c, 75, axis=0).tolist()}
     diffs = {}
     if "low" in per_subset and "high" in per_subset:
-        diffs["low_minus_high"] = difference([r["pos_err_mm"] for r in per_subset["low"]],
-                                                    [r["pos_err_mm"] for r in per_subset["high"]], n_boot=n_boot, seed=seed)
+        diffs["low_minus_high"] = diff(per_subset["low"], per_subset["high"])
     if "random_a" in per_subset and "random_b" in per_subset:
-        diffs["random_a_minus_random_b"] = difference([r["pos_err_mm"] for r in per_subset["random_a"]],
-                                                             [r["pos_err_mm"] for r in per_subset["random_b"]], n_boot=n_boot,
-                                                             seed=seed)
-    return {"table": table, "curves": curves, "differences": diffs}
+        diffs["random_a_minus_random_b"] = diff(per_subset["random_a"], per_subset["random_b"])
+    return {"table": table, "curves": curves, "differences": diffs, "replicates": k,
+            "interval": "training runs" if k >= 2 else "rollouts"}
 
 
-def verdict(diffs: dict[str, Any]) -> str:
-    """The report's first line: whether high and low separate and whether the control holds; no
-    threshold but the intervals'."""
+def verdict(result: dict[str, Any]) -> str:
+    """The report's first line (``result`` from :func:`summarise`): whether high and low separate
+    and whether the control holds, and what the intervals are over; no threshold but the intervals'."""
+    diffs = result["differences"]
     lh, ab = diffs.get("low_minus_high"), diffs.get("random_a_minus_random_b")
     if lh is None or ab is None:
         return "incomplete: the experiment needs all four subsets"
@@ -120,6 +169,9 @@ def verdict(diffs: dict[str, Any]) -> str:
     b = (f"the random control holds (A - B {ab['mean']:.1f} mm, interval {ab['lo']:.1f} to {ab['hi']:.1f} includes 0)"
          if not ab["excludes_zero"] else
          f"the random control FAILS: random A and B differ (A - B {ab['mean']:.1f} mm, interval {ab['lo']:.1f} to "
-         f"{ab['hi']:.1f} excludes 0): two random training sets already give policies this far apart, which the "
-         "intervals (each trained policy held fixed) do not cover")
-    return f"{a}; {b}."
+         f"{ab['hi']:.1f} excludes 0)" + (": two random training sets already give policies this far apart, which "
+                                           "intervals over one policy's rollouts do not cover" if result["replicates"] < 2 else ""))
+    basis = (f"95 % t intervals over {result['replicates']} training runs per subset, paired by initial weights"
+             if result["replicates"] >= 2 else
+             "one training run per subset: the intervals resample its rollouts and hold no training-run spread")
+    return f"{a}; {b} ({basis})."

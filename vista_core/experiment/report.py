@@ -2,7 +2,8 @@
 validation report) and the JSON summary it is drawn from.
 
 Sections, in order: the verdict (first line), the table (per subset: mean and 95 % bootstrap
-interval of each measure), error over normalised task progress (the paper's failure-analysis
+interval of each measure: over the training runs with replicates, over one policy's rollouts
+without), error over normalised task progress (the paper's failure-analysis
 figure: mean and 25th-75th percentile band per subset), the re-scoring of the low and high
 subsets on the other robots (the paper's cross-embodiment figure), what the subsets hold by
 ground truth (a synthetic corpus), and the run's parameters.
@@ -79,13 +80,19 @@ def write_report(summary: dict[str, Any], out_dir: Path) -> tuple[Path, Path]:
              f"<h1>Score-controlled experiment on {esc(p['embodiment'])}</h1>",
              f"<p class='sub'>catalog <code>{esc(p['catalog'])}</code>, {p['n']} episodes per subset, "
              f"{summary['rollouts_per_policy']} closed-loop rollouts per policy from held-out starts, preset "
-             f"<code>{esc(p['preset'])}</code>, {p['steps']} training steps each from the same initial weights</p>"]
+             f"<code>{esc(p['preset'])}</code>, {p['steps']} training steps each; {res['replicates']} training "
+             f"run{'s' if res['replicates'] != 1 else ''} per subset (replicate r of every subset from the same initial "
+             "weights; the random subsets drawn afresh in each)</p>"]
     d = res["differences"]
+    reps = res["replicates"] >= 2
     rows = "".join(f"<tr><th>{esc(k.replace('_', ' '))} (position error, mm)</th><td>{v['mean']:.1f}</td>"
-                   f"<td>{v['lo']:.1f} to {v['hi']:.1f}</td><td>{'yes' if v['excludes_zero'] else 'no'}</td></tr>"
+                   f"<td>{v['lo']:.1f} to {v['hi']:.1f}</td><td>{'yes' if v['excludes_zero'] else 'no'}</td>"
+                   + (f"<td>{', '.join(f'{x:.1f}' for x in v['values'])}</td>" if reps else "") + "</tr>"
                    for k, v in d.items())
-    parts.append("<h2>Differences of the means</h2><table><tr><th></th><th>mean</th><th>95 % interval</th><th>excludes 0</th></tr>"
-                 f"{rows}</table>")
+    basis = ("95 % t interval over the training runs, paired by replicate" if reps else
+             "95 % bootstrap interval over the rollouts of one training run each: no training-run spread")
+    parts.append(f"<h2>Differences of the means</h2><p class='sub'>{basis}</p><table><tr><th></th><th>mean</th>"
+                 "<th>95 % interval</th><th>excludes 0</th>" + ("<th>per replicate</th>" if reps else "") + f"</tr>{rows}</table>")
     head = "".join(f"<th>{esc(NAMES[s])}</th>" for s in res["table"])
     body = []
     for m in MEASURES:
@@ -94,12 +101,13 @@ def write_report(summary: dict[str, Any], out_dir: Path) -> tuple[Path, Path]:
         body.append(f"<tr><th>{esc(TITLES[m])}</th>{cells}</tr>")
     subset_s = "".join(f"<td>{summary['subsets'][s]['S_mean']:.1f}</td>" for s in res["table"])
     body.append(f"<tr><th>mean S of the training episodes</th>{subset_s}</tr>")
-    parts.append("<h2>Per subset (mean [95 % bootstrap interval] over rollouts)</h2>"
+    parts.append("<h2>Per subset (mean " + ("[95 % t interval over the training runs]" if reps else
+                                            "[95 % bootstrap interval over rollouts]") + ")</h2>"
                  f"<table><tr><th>measure</th>{head}</tr>{''.join(body)}</table>")
     parts.append("<h2>Desired against reached over task progress</h2><div class='figs'>"
                  + _curves_svg(res["curves"], "pos_curve_mm", "position error: desired vs reached", "mm")
                  + _curves_svg(res["curves"], "rot_curve_deg", "rotation error: desired vs reached", "deg") + "</div>"
-                 "<p class='sub'>lines: the mean over rollouts; bands: the 25th-75th percentile.</p>")
+                 "<p class='sub'>lines: the mean over the rollouts of every training run; bands: the 25th-75th percentile.</p>")
     cross = summary.get("cross_embodiment") or {}
     if cross:
         panels = [{"title": f"{robot}: {NAMES[s]} subset (n={len(vals)})", "values": vals, "color": COLORS[s],
@@ -114,9 +122,10 @@ def write_report(summary: dict[str, Any], out_dir: Path) -> tuple[Path, Path]:
     truth = {s: v["truth"] for s, v in summary["subsets"].items() if v.get("truth")}
     if truth:
         kinds = sorted({k for t in truth.values() for k in t})
-        parts.append("<h2>What the subsets hold (the corpus's ground truth)</h2><table><tr><th>subset</th>"
+        parts.append("<h2>What the subsets hold (the corpus's ground truth" + (", mean per training set" if reps else "")
+                     + ")</h2><table><tr><th>subset</th>"
                      + "".join(f"<th>{esc(k)}</th>" for k in kinds) + "</tr>"
-                     + "".join(f"<tr><th>{esc(NAMES[s])}</th>" + "".join(f"<td>{t.get(k, 0)}</td>" for k in kinds) + "</tr>"
+                     + "".join(f"<tr><th>{esc(NAMES[s])}</th>" + "".join(f"<td>{t.get(k, 0):g}</td>" for k in kinds) + "</tr>"
                                for s, t in truth.items()) + "</table>")
     parts.append("<h2>Run parameters</h2><pre>" + esc(json.dumps(p, indent=1, sort_keys=True)) + "</pre>")
     style = ("body{font-family:DejaVu Sans,Arial,sans-serif;margin:24px;max-width:1100px;color:#222}"
