@@ -93,6 +93,13 @@ def test_t_interval_and_paired_difference_by_hand():
     assert t["lo"] == pytest.approx(2.0 - 4.302653 / np.sqrt(3), abs=1e-5) and t["hi"] == pytest.approx(2.0 + 4.302653 / np.sqrt(3), abs=1e-5)
     one = t_interval([5.0])
     assert one["mean"] == 5.0 and one["lo"] != one["lo"]  # no interval from one value
+    clipped = t_interval([0.0, 0.0, 3.0], (0.0, None))  # mean 1, sd sqrt(3): 1 -+ 4.3027, a count's mean is >= 0
+    assert clipped["lo"] == 0.0 and clipped["hi"] == pytest.approx(1.0 + 4.302653, abs=1e-5)
+    shares = [_rolls([1.0]) for _ in range(3)]
+    for rep, w in zip(shares, (1.0, 1.0, 0.4)):
+        rep[0]["within_share"] = w
+    row = summarise({"low": shares, "high": shares})["table"]["low"]["within_share"]
+    assert row["mean"] == pytest.approx(0.8) and row["hi"] == 1.0 and row["lo"] < 0.8  # unclipped hi = 1.66
     # replicate means: a = (11, 12, 16), b = (10, 10, 12) -> d = (1, 2, 4): mean 7/3, sd 1.5275
     a = [_rolls([10.0, 12.0]), _rolls([12.0]), _rolls([15.0, 17.0])]
     b = [_rolls([10.0]), _rolls([9.0, 11.0]), _rolls([12.0])]

@@ -10,9 +10,10 @@ Summaries. The unit of replication is the training run: every subset is trained 
 (replicates; replicate r of each subset starts from the same initial weights, and the random
 subsets are drawn afresh in each, :mod:`vista_core.experiment.subsets`). With K >= 2 a subset's
 measure is the mean of its K replicate means (each the mean over that policy's rollouts from the
-held-out starts), with the 95 % Student-t interval over the K replicate means; a difference of two
-subsets is the paired difference d_r = m_r(a) - m_r(b) (paired by initial weights), its mean and
-its 95 % t interval (K - 1 degrees of freedom). With K = 1 there is one policy per subset and the
+held-out starts), with the 95 % Student-t interval over the K replicate means (clipped to the
+range the measure can take, ``RANGES``); a difference of two subsets is the paired difference
+d_r = m_r(a) - m_r(b) (paired by initial weights), its mean and its 95 % t interval (K - 1
+degrees of freedom). With K = 1 there is one policy per subset and the
 intervals can only resample its rollouts (percentile bootstrap, ``n_boot`` resamples, seeded): they
 hold the spread between starts, not between training runs, and the verdict says so.
 """
@@ -30,6 +31,10 @@ TITLES = {"pos_err_mm": "mean position error (mm)", "rot_err_deg": "mean rotatio
           "pos_err_max_mm": "largest position error (mm)", "within_share": "ticks within 5 mm / 1 deg (share)",
           "s_ef": "s_ef of the desired trajectory", "S": "S of the desired trajectory",
           "ik_failures": "IK failures (ticks)", "clamps": "safety clamps (ticks)"}
+#: the range each measure's mean can take (None: unbounded); a subset's interval is clipped to it
+RANGES: dict[str, tuple[float | None, float | None]] = {
+    "pos_err_mm": (0.0, None), "rot_err_deg": (0.0, 180.0), "pos_err_max_mm": (0.0, None), "within_share": (0.0, 1.0),
+    "s_ef": (0.0, 100.0), "S": (0.0, 100.0), "ik_failures": (0.0, None), "clamps": (0.0, None)}
 
 
 def rotation_error_deg(q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray:
@@ -89,9 +94,11 @@ def difference(a: Sequence[float], b: Sequence[float], *, n_boot: int = 2000, se
             "excludes_zero": bool(lo > 0 or hi < 0)}
 
 
-def t_interval(values: Sequence[float]) -> dict[str, Any]:
+def t_interval(values: Sequence[float], bounds: tuple[float | None, float | None] = (None, None)) -> dict[str, Any]:
     """{"mean", "lo", "hi", "n", "values"}: the mean of ``values`` (one per training run) and its
-    95 % Student-t interval, mean -+ t(0.975, n - 1) sd / sqrt(n); no interval for n < 2."""
+    95 % Student-t interval, mean -+ t(0.975, n - 1) sd / sqrt(n), clipped to ``bounds`` (the range
+    the true mean can take: a count's mean is never below 0, so clipping keeps the coverage); no
+    interval for n < 2."""
     from scipy.stats import t
 
     v = np.asarray([x for x in values if x is not None and np.isfinite(x)], float)
@@ -99,7 +106,9 @@ def t_interval(values: Sequence[float]) -> dict[str, Any]:
                            "n": int(v.size), "values": [float(x) for x in v]}
     if v.size >= 2:
         half = float(t.ppf(0.975, v.size - 1) * v.std(ddof=1) / np.sqrt(v.size))
-        out["lo"], out["hi"] = out["mean"] - half, out["mean"] + half
+        lo, hi = bounds
+        out["lo"] = max(out["mean"] - half, lo) if lo is not None else out["mean"] - half
+        out["hi"] = min(out["mean"] + half, hi) if hi is not None else out["mean"] + half
     return out
 
 
@@ -130,7 +139,7 @@ def summarise(per_subset: dict[str, list[list[dict[str, Any]]]], *, n_boot: int 
     if k < 1 or any(len(v) != k for v in per_subset.values()):
         raise ValueError("every subset needs the same number (>= 1) of replicates")
     if k >= 2:
-        table = {name: {m: t_interval(_replicate_means(reps, m)) for m in MEASURES} for name, reps in per_subset.items()}
+        table = {name: {m: t_interval(_replicate_means(reps, m), RANGES[m]) for m in MEASURES} for name, reps in per_subset.items()}
         diff = paired_difference
     else:
         table = {name: {m: bootstrap_mean([r[m] for r in reps[0]], n_boot=n_boot, seed=seed) for m in MEASURES}
