@@ -46,12 +46,15 @@ def test_both_stages_overfit_and_stage2_freezes_the_backbone(data, tmp_path, cap
 
     reg = tmp_path / "registry"
     with caplog.at_level(logging.INFO, logger="vista.train"):
-        s1 = train(cfg_for(data, reg, "stage1", "steps=250", "log_every=50"))
+        cfg1 = cfg_for(data, reg, "stage1", "steps=250", "log_every=50")
+        s1 = train(cfg1)
     assert s1["stage"] == "stage1" and s1["version"] == 1
     assert s1["loss_last10"] < 0.65 * s1["loss_first10"], s1  # measured 6.2 -> 3.4
-    # the loss at every log_every steps (and the last), with rate and ETA; the curve beside the weights
+    # the loss at every log_every steps (and the last), named by run and stage, with rate and ETA; the curve
+    # beside the weights
     lines = [r.getMessage() for r in caplog.records if r.name == "vista.train"]
-    assert [line.split()[2] for line in lines] == ["1/250", "51/250", "101/250", "151/250", "201/250", "250/250"]
+    assert all(line.startswith(f"{cfg1.name} stage1 step ") for line in lines), lines
+    assert [line.split()[3] for line in lines] == ["1/250", "51/250", "101/250", "151/250", "201/250", "250/250"]
     assert all("loss" in line and "ETA" in line for line in lines)
     curve = (Path(s1["checkpoint"]) / "loss.csv").read_text().splitlines()
     assert curve[0] == "step,loss" and len(curve) == 251 and (Path(s1["checkpoint"]) / "loss.png").stat().st_size > 5000
