@@ -29,7 +29,7 @@ from pydantic import BaseModel, Field
 
 from flows.forms import installed_robots
 from flows.params import arguments, takes
-from flows.runners import local_runner, ray_runner
+from flows.runners import make_runner
 from tasks.experiment import choose_subsets, cross_embodiment, export_subset, heldout_starts, rollouts, train_subset
 from vista_core.experiment.subsets import SUBSETS
 
@@ -94,7 +94,7 @@ def _runner(params: ScoreControlledParameters) -> tuple[str, Any]:
     kind = params.runner
     if kind == "auto":
         kind = "ray" if params.ray_address or params.ray_num_cpus or (os.cpu_count() or 1) > 1 else "local"
-    return kind, (ray_runner(params.ray_address, params.ray_num_cpus) if kind == "ray" else local_runner())
+    return kind, make_runner(kind, params.ray_address, params.ray_num_cpus)
 
 
 def _run(params: ScoreControlledParameters) -> dict[str, Any]:

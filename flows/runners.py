@@ -30,7 +30,12 @@ def task_runner(asked: str, address: str, num_cpus: int | None, source: str, for
     from vista_core.formats.refs import iter_refs
 
     kind = runner_kind(asked, address, num_cpus, lambda n: sum(1 for _ in islice(iter_refs(source, format, options), n + 1)))
-    return kind, (ray_runner(address, num_cpus) if kind == "ray" else local_runner())
+    return kind, make_runner(kind, address, num_cpus)
+
+
+def make_runner(kind: str, address: str = "", num_cpus: int | None = None):
+    """The Prefect task runner for ``kind`` ("ray": :func:`ray_runner`; "local": :func:`local_runner`)."""
+    return ray_runner(address, num_cpus) if kind == "ray" else local_runner()
 
 
 def local_runner():
