@@ -60,3 +60,24 @@ def test_fisheye_projection_matches_rendering():
     assert tuple(img[0, 0]) == (0, 0, 0)  # outside the fisheye circle
     centre = cam.project(np.array([0.0, 0.0, 1.0]))
     np.testing.assert_allclose(centre, [100, 100])
+
+
+def test_load_truth_reads_the_sidecar_as_it_is_now_and_hands_out_copies(tmp_path):
+    import json
+
+    import pytest
+
+    from vista_core.synth.truth import load_truth, sidecar_path
+
+    container = tmp_path / "c.zarr.zip"
+    side = sidecar_path(container)
+    side.write_text(json.dumps({"version": 1, "episodes": [{"strain": {"kind": "none"}}, {"strain": {"kind": "reach"}}]}))
+    assert load_truth(container, "c.zarr.zip#1") == {"strain": {"kind": "reach"}}
+    load_truth(container, "c.zarr.zip#0")["strain"]["kind"] = "changed by a caller"
+    assert load_truth(container, "c.zarr.zip#0") == {"strain": {"kind": "none"}}  # the kept parse is not the caller's
+    assert load_truth(container, "c.zarr.zip#2") is None
+    side.write_text(json.dumps({"version": 1, "episodes": [{"strain": {"kind": "speed", "speed_factor": 2.0}}]}))
+    assert load_truth(container, "c.zarr.zip#0") == {"strain": {"kind": "speed", "speed_factor": 2.0}}  # rewritten: read again
+    side.write_text(json.dumps({"version": 9, "episodes": []}))
+    with pytest.raises(ValueError, match="unsupported scene sidecar version 9"):
+        load_truth(container, "c.zarr.zip#0")

@@ -11,6 +11,8 @@ its timestamp.
 
 from __future__ import annotations
 
+import copy
+import functools
 import json
 import re
 from dataclasses import dataclass
@@ -89,18 +91,27 @@ def write_sidecar(container: str | Path, episodes: Sequence[Episode]) -> Path | 
 _INDEX = re.compile(r"#(\d+)$")
 
 
+@functools.lru_cache(maxsize=2)
+def _sidecar_episodes(path: str, inode: int, mtime_ns: int, size: int) -> list[dict[str, Any]]:
+    """The episodes of the sidecar at ``path``, parsed once per version of the file (a sidecar holds
+    every frame's pose: 3.4 MB for 200 episodes, ~50 ms to parse; readers ask per episode)."""
+    data = json.loads(Path(path).read_text())
+    if data.get("version") != SIDECAR_VERSION:
+        raise ValueError(f"{path}: unsupported scene sidecar version {data.get('version')!r}")
+    return data.get("episodes", [])
+
+
 def load_truth(source: str | Path, episode_id: str) -> dict[str, Any] | None:
-    """The stored truth of the episode ``episode_id`` read from container ``source``, or None."""
+    """The stored truth of the episode ``episode_id`` read from container ``source``, or None (a copy:
+    the parsed sidecar is kept while the file is unchanged)."""
     path = sidecar_path(source)
     if not path.is_file():
         return None
-    data = json.loads(path.read_text())
-    if data.get("version") != SIDECAR_VERSION:
-        raise ValueError(f"{path}: unsupported scene sidecar version {data.get('version')!r}")
+    st = path.stat()
+    eps = _sidecar_episodes(str(path), st.st_ino, st.st_mtime_ns, st.st_size)
     m = _INDEX.search(episode_id)
     k = int(m.group(1)) if m else 0
-    eps = data.get("episodes", [])
-    return eps[k] if k < len(eps) else None
+    return copy.deepcopy(eps[k]) if k < len(eps) else None
 
 
 def truth_for_frame(truth: dict[str, Any], view: str, t_ns: int, tolerance_ns: int = 5_000_000) -> FrameTruth | None:
