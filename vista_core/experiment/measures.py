@@ -24,6 +24,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from vista_core.rotations import quat_angle_between
+
 WITHIN_MM, WITHIN_DEG = 5.0, 1.0
 #: the measures every rollout has (the report's table rows, in order)
 MEASURES = ("pos_err_mm", "rot_err_deg", "pos_err_max_mm", "within_share", "s_ef", "S", "ik_failures", "clamps")
@@ -37,16 +39,11 @@ RANGES: dict[str, tuple[float | None, float | None]] = {
     "s_ef": (0.0, 100.0), "S": (0.0, 100.0), "ik_failures": (0.0, None), "clamps": (0.0, None)}
 
 
-def rotation_error_deg(q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray:
-    """Geodesic angle (deg) between rows of unit quaternions (any convention, same for both)."""
-    d = np.abs(np.sum(np.asarray(q_a, float) * np.asarray(q_b, float), axis=-1))
-    return np.degrees(2.0 * np.arccos(np.clip(d, 0.0, 1.0)))
-
-
 def tick_errors(desired: np.ndarray, reached: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(position error mm (T,), rotation error deg (T,)) of poses (T, 7): xyz m + quaternion."""
+    """(position error mm (T,), rotation error deg (T,)) of poses (T, 7): xyz m + quaternion xyzw
+    (the geodesic angle, :func:`vista_core.rotations.quat_angle_between`)."""
     pos = 1000.0 * np.linalg.norm(desired[:, :3] - reached[:, :3], axis=1)
-    return pos, rotation_error_deg(desired[:, 3:], reached[:, 3:])
+    return pos, np.degrees(quat_angle_between(desired[:, 3:], reached[:, 3:]))
 
 
 def progress_curve(values: np.ndarray, bins: int = 20) -> list[float]:
